@@ -1,0 +1,18 @@
+"""Switched (hybrid) plants: structure, environment, rollouts and the plant registry."""
+
+from . import ex1, fo, mr, spring
+from .check import CheckReport, check
+from .core import HybridSystem, PlantParams, make_params, validate_params
+from .env import EnvState, observe, reset, step
+from .registry import make, names, register
+from .rollout import Trajectory, rollout, rollout_policy, switch_times
+
+for _m in (fo, ex1, mr, spring):
+    register(_m.__name__.rsplit(".", 1)[-1], _m.make)
+del _m
+
+__all__ = [
+    "HybridSystem", "PlantParams", "EnvState", "Trajectory", "CheckReport",
+    "make_params", "validate_params", "observe", "reset", "step", "rollout",
+    "rollout_policy", "switch_times", "make", "names", "register", "check",
+]

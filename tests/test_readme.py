@@ -1,0 +1,28 @@
+"""The README's examples, executed exactly as written there."""
+
+import numpy as np
+
+from readme_blocks import readme_block
+
+
+def test_user_plant_example():
+    ns: dict = {}
+    exec(readme_block("user plant"), ns)
+    tank, params, traj = ns["tank"], ns["tank_params"], ns["traj"]
+    assert ns["report"].ok, str(ns["report"])
+    from prl_jax import systems
+    assert systems.make("tank")[0] is tank
+
+    # independent loop of the same plant with u = 1, in float32 like the library
+    # (the trajectory slides along x = 0.5, so its modes depend on the rounding)
+    f32 = np.float32
+    x, cost, modes = f32(0.0), 0.0, []
+    for _ in range(100):
+        q = 0 if x > f32(0.5) else 1
+        modes.append(q)
+        cost += float(((x - f32(1.0)) ** 2 + f32(0.1)) * f32(0.01))
+        x = x + ((f32(-3.0) * x + f32(1.0)) if q == 0 else f32(1.0)) * f32(0.01)
+    cost += 10.0 * (float(x) - 1.0) ** 2
+    np.testing.assert_allclose(float(traj.cost), cost, rtol=1e-4)
+    np.testing.assert_array_equal(np.asarray(traj.modes), modes)
+    assert set(modes) == {0, 1}  # it crosses the interface (and slides along it)

@@ -1,0 +1,301 @@
+"""Switched-system core: Euler steps, modes, reference costs, rollouts, gradients, errors."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from prl_jax import systems as S
+
+DT = 0.01
+
+
+def one_step(name, x, u):
+    system, params = S.make(name)
+    x_next, q, cost = system.euler(params, jnp.asarray(x, jnp.float32), jnp.asarray(u, jnp.float32))
+    return np.asarray(x_next), int(q), float(cost)
+
+
+# (plant, x, u, expected region, expected x_next, expected L*dt) -- all by hand.
+HAND_STEPS = [
+    ("fo", [2.0], [1.0], 0, [2.0 + (4.0 + 1.0) * DT], 0.5 * (4 + 1) * DT),
+    ("fo", [0.5], [1.0], 1, [0.5 + (-0.5 + 1.0) * DT], 0.5 * (0.25 + 1) * DT),
+    ("ex1", [2.0], [1.0], 0, [2.0 + 2.0 * DT], 0.5 * (4 + 1) * DT),
+    ("ex1", [0.5], [1.0], 1, [0.5 + 1.0 * DT], 0.5 * (0.25 + 1) * DT),
+    # MR: A1 x = (-4, 22), + B u = (-3, 23)
+    ("mr", [-8.0, -6.0], [1.0], 0, [-8.0 - 3 * DT, -6.0 + 23 * DT], 0.5 * (64 + 36 + 1) * DT),
+    # A2 x = (5, -2.5), + B u = (6, -1.5)
+    ("mr", [-3.0, -1.0], [1.0], 1, [-3.0 + 6 * DT, -1.0 - 1.5 * DT], 0.5 * (9 + 1 + 1) * DT),
+    # A3 x = (20.5, 1), + B u = (21.5, 2)
+    ("mr", [-1.0, -4.0], [1.0], 2, [-1.0 + 21.5 * DT, -4.0 + 2 * DT], 0.5 * (1 + 16 + 1) * DT),
+    # A4 x = (-1, 1), + B u = (0, 2)
+    ("mr", [1.0, 1.0], [1.0], 3, [1.0, 1.0 + 2 * DT], 0.5 * (1 + 1 + 1) * DT),
+    # flight: (dz, -g, dL, u)
+    ("spring", [1.0, 0.0, 0.75, 0.0], [2.0], 0, [1.0, -9.8 * DT, 0.75, 2 * DT], 4.0 * DT),
+    # stance: F = 10 * 0.25 + 0.1 * 1.5 = 2.65, F/m - g = 16.7
+    ("spring", [0.5, -1.0, 0.75, 0.5], [0.0], 1, [0.5 - DT, -1.0 + 16.7 * DT, 0.75 + 0.5 * DT, 0.5], 0.0),
+]
+
+
+@pytest.mark.parametrize("name,x,u,q,x_next,cost", HAND_STEPS)
+def test_euler_step_by_hand(name, x, u, q, x_next, cost):
+    got_x, got_q, got_c = one_step(name, x, u)
+    assert got_q == q
+    np.testing.assert_allclose(got_x, x_next, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(got_c, cost, rtol=1e-6, atol=1e-7)
+
+
+# Points on both sides of every interface and on it; the region named first wins ties.
+INTERFACE_POINTS = [
+    ("fo", [1.0 + 1e-4], 0), ("fo", [1.0], 1), ("fo", [1.0 - 1e-4], 1),
+    ("ex1", [1.0 + 1e-4], 0), ("ex1", [1.0], 1), ("ex1", [1.0 - 1e-4], 1),
+    # m12: x2 = -5 (x1 < -5)
+    ("mr", [-6.0, -5.001], 0), ("mr", [-6.0, -5.0], 1), ("mr", [-6.0, -4.999], 1),
+    # m13: x1 = -5 (x2 < -5)
+    ("mr", [-5.001, -6.0], 0), ("mr", [-5.0, -6.0], 2), ("mr", [-4.999, -6.0], 2),
+    # m23: x1 = x2
+    ("mr", [-3.0, -2.999], 1), ("mr", [-3.0, -3.0], 1), ("mr", [-3.0, -3.001], 2),
+    # m24: x1 = -2 (x2 > x1)
+    ("mr", [-2.001, 0.0], 1), ("mr", [-2.0, 0.0], 1), ("mr", [-1.999, 0.0], 3),
+    # m34: x2 = -2 (x1 > x2)
+    ("mr", [0.0, -2.001], 2), ("mr", [0.0, -2.0], 2), ("mr", [0.0, -1.999], 3),
+    # lift-off: z = L
+    ("spring", [0.8001, 0.0, 0.8, 0.0], 0), ("spring", [0.8, 0.0, 0.8, 0.0], 1),
+    ("spring", [0.7999, 0.0, 0.8, 0.0], 1),
+]
+
+
+@pytest.mark.parametrize("name,x,q", INTERFACE_POINTS)
+def test_mode_at_interfaces(name, x, q):
+    system, params = S.make(name)
+    assert int(system.mode(params, jnp.asarray(x, jnp.float32))) == q
+
+
+def test_first_matching_guard_wins():
+    system = S.HybridSystem(
+        name="overlap", n_x=1, n_u=1, t_f=0.1,
+        guards=(lambda p, x: x[0] > 0.0, lambda p, x: x[0] > -1.0),
+        vector_fields=(lambda p, x, u: u, lambda p, x, u: 2 * u, lambda p, x, u: 3 * u),
+        stage_costs=lambda p, x, u: u @ u)
+    params = S.make_params([0.0], -1.0, 1.0)
+    modes = [int(system.mode(params, jnp.array([v]))) for v in (0.5, 0.0, -0.5, -1.0, -2.0)]
+    assert modes == [0, 1, 1, 2, 2]
+
+
+def test_mode_fn_masks_equal_guards():
+    fo, params = S.make("fo")
+    masked = fo.replace(guards=(), mode_fn=lambda p, x: jnp.stack([x[0] > 1.0, x[0] <= 1.0]))
+    xs = jnp.linspace(0.0, 2.0, 41)[:, None]
+    chex.assert_trees_all_equal(jax.vmap(lambda x: fo.mode(params, x))(xs),
+                                jax.vmap(lambda x: masked.mode(params, x))(xs))
+
+
+REFERENCE_U0 = {"fo": 25.488, "ex1": 2.000, "mr": 44.169, "spring": 0.901}
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE_U0))
+def test_reference_cost_u_zero(name):
+    system, params = S.make(name)
+    traj = S.rollout(system, params, jnp.zeros((system.n_steps, 1)))
+    assert abs(float(traj.cost) - REFERENCE_U0[name]) < 1e-3
+    assert float(traj.J) == -float(traj.cost)
+    chex.assert_shape(traj.states, (system.n_steps + 1, system.n_x))
+    chex.assert_shape(traj.modes, (system.n_steps,))
+
+
+def test_spring_reference_final_state():
+    system, params = S.make("spring")
+    traj = S.rollout(system, params, jnp.zeros((system.n_steps, 1)))
+    z, dz = np.asarray(traj.states[-1, :2])
+    assert abs(z - 0.966) < 1e-3 and abs(dz + 0.949) < 1e-3
+
+
+def test_mr_region_sequence_u_zero():
+    system, params = S.make("mr")
+    modes = np.asarray(S.rollout(system, params, jnp.zeros((system.n_steps, 1))).modes)
+    runs = [int(modes[0])] + [int(m) for a, m in zip(modes[:-1], modes[1:]) if m != a]
+    assert runs == [0, 1, 0, 1, 0, 1, 0, 1, 0, 1, 2, 3]
+    first_r3 = int(np.argmax(modes == 2))
+    assert first_r3 >= 29  # chatters along x2 = -5 until then
+    with jax.enable_x64(True):
+        system64, params64 = S.make("mr")
+        modes64 = S.rollout(system64, params64, jnp.zeros((system64.n_steps, 1))).modes
+        assert params64.x0.dtype == jnp.float64
+    np.testing.assert_array_equal(np.asarray(modes64), modes)
+
+
+@pytest.mark.parametrize("name", ["fo", "mr", "spring"])
+def test_vmapped_rollouts_equal_loop_and_jit_equals_eager(name):
+    system, params = S.make(name)
+    controls = jax.random.uniform(jax.random.PRNGKey(1), (4, system.n_steps, 1),
+                                  minval=-3.0, maxval=3.0)
+    batched = jax.jit(jax.vmap(lambda c: S.rollout(system, params, c)))(controls)
+    for i in range(4):
+        eager = S.rollout(system, params, controls[i])
+        np.testing.assert_allclose(batched.states[i], eager.states, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(batched.modes[i], eager.modes)
+        np.testing.assert_allclose(batched.cost[i], eager.cost, rtol=1e-5)
+
+
+def test_vmap_over_params():
+    system, params = S.make("spring")
+    masses = jnp.array([0.1, 0.2, 0.3])
+    batch = jax.vmap(lambda m: params.replace(consts={**params.consts, "m": m}))(masses)
+    zeros = jnp.zeros((system.n_steps, 1))
+    costs = jax.vmap(lambda p: S.rollout(system, p, zeros).cost)(batch)
+    for m, c in zip(masses, costs):
+        single = params.replace(consts={**params.consts, "m": m})
+        np.testing.assert_allclose(c, S.rollout(system, single, zeros).cost, rtol=1e-6)
+    assert len(set(np.round(np.asarray(costs), 4))) == 3
+
+
+@pytest.mark.parametrize("name", ["fo", "mr", "spring"])
+def test_grad_matches_finite_differences(name):
+    with jax.enable_x64(True):
+        system, params = S.make(name)
+        u = jax.random.uniform(jax.random.PRNGKey(0), (system.n_steps, 1), jnp.float64, -1.0, 1.0)
+        cost = lambda c: S.rollout(system, params, c).cost
+        grad = np.asarray(jax.grad(cost)(u))
+        base_modes = np.asarray(S.rollout(system, params, u).modes)
+        eps = 1e-6
+        checked = 0
+        for k in range(0, system.n_steps, max(1, system.n_steps // 10)):
+            e = jnp.zeros_like(u).at[k, 0].set(eps)
+            up, um = S.rollout(system, params, u + e), S.rollout(system, params, u - e)
+            if not (np.array_equal(up.modes, base_modes) and np.array_equal(um.modes, base_modes)):
+                continue  # the perturbation crosses an interface: C is not smooth there
+            fd = (float(up.cost) - float(um.cost)) / (2 * eps)
+            np.testing.assert_allclose(grad[k, 0], fd, rtol=1e-5, atol=1e-8)
+            checked += 1
+        assert checked >= 5
+
+
+def test_env_reset_step_and_rewards_sum_to_minus_cost():
+    system, params = S.make("spring")
+    key = jax.random.PRNGKey(0)
+    obs, state = system.reset(key, params)
+    np.testing.assert_allclose(obs, [1.0, 0.0, 0.75, 0.0, 0.0])
+    controls = 0.5 * jnp.sin(jnp.arange(system.n_steps))[:, None]
+    rewards, dones, modes = [], [], []
+    step = jax.jit(system.step)
+    for k in range(system.n_steps):
+        obs, state, r, d, info = step(key, state, controls[k], params)
+        rewards.append(float(r)); dones.append(bool(d)); modes.append(int(info["mode"]))
+    traj = S.rollout(system, params, controls)
+    np.testing.assert_allclose(sum(rewards), -float(traj.cost), rtol=1e-5)
+    assert dones == [False] * (system.n_steps - 1) + [True]
+    assert modes == np.asarray(traj.modes).tolist()
+    np.testing.assert_allclose(obs[-1], system.t_f, rtol=1e-6)
+
+
+def test_env_clips_actions_and_perturbs_x0():
+    system, params = S.make("fo")
+    _, state = system.reset(jax.random.PRNGKey(0), params)
+    _, s1, r, _, info = system.step(None, state, jnp.array([100.0]), params)
+    assert float(info["u"][0]) == 10.0
+    np.testing.assert_allclose(s1.x, [2.0 + (4.0 + 10.0) * DT], rtol=1e-6)
+    noisy = params.replace(x0_noise=jnp.asarray(0.1))
+    x0s = jax.vmap(lambda k: system.reset(k, noisy)[1].x)(jax.random.split(jax.random.PRNGKey(1), 500))
+    assert 0.08 < float(jnp.std(x0s)) < 0.12 and abs(float(jnp.mean(x0s)) - 2.0) < 0.02
+
+
+def test_closed_loop_rollout_equals_open_loop_replay():
+    system, params = S.make("mr")
+    policy = lambda obs: jnp.tanh(obs[:1] + obs[1:2]) * 3.0 - obs[2:]
+    closed = S.rollout_policy(system, params, policy)
+    replay = S.rollout(system, params, closed.controls)
+    np.testing.assert_allclose(closed.cost, replay.cost, rtol=1e-6)
+    np.testing.assert_array_equal(closed.modes, replay.modes)
+
+
+def test_switch_times():
+    assert S.switch_times([0, 0, 1, 1, 1, 0], 0.01) == [(0.02, 0, 1), (0.05, 1, 0)]
+    assert S.switch_times([1, 1, 1], 0.01) == []
+
+
+# ---- bad input ---------------------------------------------------------------------
+
+def test_unknown_plant_lists_known_ones():
+    with pytest.raises(ValueError, match="unknown plant 'hopper'.*ex1, fo, mr, spring"):
+        S.make("hopper")
+
+
+def test_module_attribute_paths():
+    system, _ = S.make("prl_jax.systems.fo:make")
+    assert system.name == "fo"
+    with pytest.raises(ValueError, match="cannot import module"):
+        S.make("no_such_module_xyz:plant")
+    with pytest.raises(ValueError, match="has no attribute 'nope'"):
+        S.make("prl_jax.systems.fo:nope")
+
+
+def test_wrong_control_shape():
+    system, params = S.make("fo")
+    with pytest.raises(ValueError, match=r"controls have shape \(50, 1\), expected \(N, n_u\) = \(100, 1\)"):
+        S.rollout(system, params, jnp.zeros((50, 1)))
+
+
+@pytest.mark.parametrize("changes,msg", [
+    ({"dt": 0.0}, "dt must be > 0"), ({"dt": -0.01}, "dt must be > 0"),
+    ({"t_f": 1.005}, "not a multiple of dt"), ({"t_f": 0.0}, "t_f must be > 0"),
+])
+def test_bad_horizon(changes, msg):
+    system, _ = S.make("fo")
+    with pytest.raises(ValueError, match=msg):
+        system.replace(**changes)
+
+
+@pytest.mark.parametrize("x0,msg", [([float("nan")], "x0 is not finite"),
+                                    ([1.0, 2.0], r"x0 has shape \(2,\), expected \(1,\)")])
+def test_bad_params(x0, msg):
+    system, params = S.make("fo")
+    with pytest.raises(ValueError, match=msg):
+        S.validate_params(system, params.replace(x0=jnp.asarray(x0)))
+
+
+def test_bad_structure():
+    with pytest.raises(ValueError, match="3 guards for 2 regions"):
+        S.HybridSystem(name="bad", n_x=1, n_u=1, guards=(None,) * 3,
+                       vector_fields=(None, None), stage_costs=None)
+
+
+def test_check_passes_paper_plants():
+    for name in S.names():
+        report = S.check(*S.make(name))
+        assert report.ok, str(report)
+
+
+def test_check_reports_python_branching_and_bad_outputs():
+    def branching_guard(p, x):
+        if x[0] > 1.0:  # Python branching on a traced value
+            return True
+        return False
+
+    base = dict(name="user", n_x=1, n_u=1, t_f=0.1, stage_costs=lambda p, x, u: u @ u)
+    params = S.make_params([0.5], -1.0, 1.0)
+    report = S.check(S.HybridSystem(guards=(branching_guard,),
+                                    vector_fields=(lambda p, x, u: u, lambda p, x, u: -u), **base), params)
+    assert not report.ok and "Python branching" in str(report) and "guard 0" in str(report)
+
+    report = S.check(S.HybridSystem(guards=(), vector_fields=(lambda p, x, u: jnp.ones(2),),
+                                    **base), params)
+    assert "vector field 0" in str(report) and "shape (2,)" in str(report)
+
+    report = S.check(S.HybridSystem(guards=(), vector_fields=(lambda p, x, u: jnp.log(x - 10.0),),
+                                    **base), params)
+    assert "non-finite output" in str(report)
+
+    report = S.check(S.HybridSystem(guards=(), mode_fn=lambda p, x: jnp.int32(3),
+                                    vector_fields=(lambda p, x, u: u, lambda p, x, u: -u),
+                                    **base), params)
+    assert "index out of range [0, 2)" in str(report)
+
+
+def test_register_rejects_duplicates_and_accepts_user_plants():
+    with pytest.raises(ValueError, match="already registered"):
+        S.register("fo", S.fo.make)
+    S.register("fo-copy-for-test", S.fo.make(), overwrite=True)
+    assert "fo-copy-for-test" in S.names()
+    system, _ = S.make("fo-copy-for-test")
+    assert system.name == "fo"
