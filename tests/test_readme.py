@@ -26,3 +26,18 @@ def test_user_plant_example():
     np.testing.assert_allclose(float(traj.cost), cost, rtol=1e-4)
     np.testing.assert_array_equal(np.asarray(traj.modes), modes)
     assert set(modes) == {0, 1}  # it crosses the interface (and slides along it)
+
+
+def test_custom_actor_example():
+    ns: dict = {}
+    exec(readme_block("custom actor"), ns)
+    result = ns["result"]
+    assert result.train_J.shape == (2, 20)
+    assert np.isfinite(result.final_cost).all() and not result.diverged.any()
+    # the gate sees x only: changing t must not change the gate
+    actor, params = ns["SoftGatedActor"](), None
+    import jax, jax.numpy as jnp
+    params = jax.tree.map(lambda a: a[0], result.actor_params)
+    obs = jnp.array([[1.5, 0.0], [1.5, 0.9]])
+    _, choice = actor.apply(params, obs)
+    assert int(choice[0]) == int(choice[1])

@@ -299,3 +299,16 @@ def test_register_rejects_duplicates_and_accepts_user_plants():
     assert "fo-copy-for-test" in S.names()
     system, _ = S.make("fo-copy-for-test")
     assert system.name == "fo"
+
+
+def test_single_region_plant():
+    lq = S.HybridSystem(name="lq", n_x=1, n_u=1, t_f=0.05, guards=(),
+                        vector_fields=(lambda p, x, u: x + u,),
+                        stage_costs=lambda p, x, u: 0.5 * (x @ x + u @ u))
+    params = S.make_params([1.0], -10.0, 10.0)
+    traj = S.rollout(lq, params, jnp.zeros((5, 1)))
+    xs = 1.01 ** np.arange(6)
+    np.testing.assert_allclose(traj.states[:, 0], xs, rtol=1e-6)
+    np.testing.assert_allclose(traj.cost, 0.5 * np.sum(xs[:5] ** 2) * 0.01, rtol=1e-6)
+    np.testing.assert_array_equal(traj.modes, 0)
+    assert S.check(lq, params).ok

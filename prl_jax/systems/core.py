@@ -145,6 +145,8 @@ class HybridSystem:
                 raise ValueError(f"plant {self.name!r}: mode_fn returned masks of shape "
                                  f"{out.shape}, expected ({self.n_regions},)")
             masks = list(out)
+        if not masks:  # a single region
+            return jnp.zeros((), jnp.int32)
         return jnp.select(masks, list(range(len(masks))),
                           default=self.n_regions - 1).astype(jnp.int32)
 
@@ -154,6 +156,8 @@ class HybridSystem:
 
     def _select(self, fns, q, *args):
         outs = [jnp.asarray(fn(*args)) for fn in fns]
+        if len(outs) == 1:
+            return outs[0]
         return jnp.select([q == i for i in range(len(outs))], outs)
 
     def f(self, params: PlantParams, x: Array, u: Array, q: Array | None = None) -> Array:

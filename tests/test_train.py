@@ -1,0 +1,250 @@
+"""Networks, buffer, DDPG update and the vectorised trainer."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from prl_jax import buffer as replay
+from prl_jax import systems
+from prl_jax.ddpg import HParams, init_learner, make_nets, polyak, update
+from prl_jax.networks import MLP, Critic, PiecewiseActor, RLActor, gumbel_softmax_st
+from prl_jax.train import Config, best_label_agreement, evaluate, make_train, run, stack_hparams
+
+SMALL = dict(plant="fo", episodes=20, eval_every=10, a_hid=16, c_hid=32, batch_size=16,
+             buffer_size=2000)
+
+
+# ---- Gumbel-softmax and actors ---------------------------------------------------------
+
+@pytest.mark.parametrize("temperature", [0.01, 0.001, 1.0])
+def test_gumbel_forward_is_exactly_one_hot_and_grad_is_soft_path(temperature):
+    key = jax.random.PRNGKey(3)
+    logits = jax.random.normal(jax.random.PRNGKey(0), (8, 4))
+    w = gumbel_softmax_st(logits, key, temperature)
+    assert set(np.unique(np.asarray(w)).tolist()) <= {0.0, 1.0}
+    np.testing.assert_array_equal(np.asarray(w).sum(-1), np.ones(8))
+    c = jax.random.normal(jax.random.PRNGKey(1), (8, 4))
+    g_hard = jax.grad(lambda l: jnp.sum(gumbel_softmax_st(l, key, temperature) * c))(logits)
+    g = jax.random.gumbel(key, logits.shape)
+    g_soft = jax.grad(lambda l: jnp.sum(jax.nn.softmax((l + g) / temperature) * c))(logits)
+    assert np.all(np.isfinite(np.asarray(g_hard)))
+    np.testing.assert_allclose(g_hard, g_soft, rtol=1e-5, atol=1e-6)
+    # the hard sample is the argmax of the perturbed logits
+    np.testing.assert_array_equal(np.argmax(np.asarray(w), -1), np.argmax(np.asarray(logits + g), -1))
+
+
+def test_prl_evaluation_uses_selector_argmax():
+    actor = PiecewiseActor(n_u=1, n_d=3, a_l=2, a_hid=16)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (32, 2))
+    params = actor.init(jax.random.PRNGKey(1), obs)
+    u, choice = actor.apply(params, obs)
+    logits = MLP((16, 16), 3).apply({"params": params["params"]["selector"]}, obs)
+    mus = jnp.stack([jnp.tanh(MLP((16, 16), 1).apply(
+        {"params": jax.tree.map(lambda a: a[k], params["params"]["policies"])}, obs))
+        for k in range(3)], axis=1)
+    want = np.argmax(np.asarray(logits), -1)
+    np.testing.assert_array_equal(choice, want)
+    np.testing.assert_allclose(u, np.asarray(mus)[np.arange(32), want], rtol=1e-6)
+
+
+def test_prl_with_one_subpolicy_is_rl_actor():
+    obs = jax.random.normal(jax.random.PRNGKey(0), (16, 3))
+    prl = PiecewiseActor(n_u=1, n_d=1, a_l=2, a_hid=8)
+    p = prl.init(jax.random.PRNGKey(1), obs)
+    rl_params = {"params": {"MLP_0": jax.tree.map(lambda a: a[0], p["params"]["policies"])}}
+    u_rl, _ = RLActor(n_u=1, a_l=2, a_hid=8).apply(rl_params, obs)
+    u_prl, choice = prl.apply(p, obs, jax.random.PRNGKey(2), 0.01)
+    np.testing.assert_allclose(u_prl, u_rl, rtol=1e-6)
+    np.testing.assert_array_equal(choice, 0)
+
+
+# ---- replay buffer and update ----------------------------------------------------------
+
+def _batch(values):
+    v = jnp.asarray(values, jnp.float32)
+    return replay.Transition(obs=v[:, None], action=v[:, None], reward=v, next_obs=v[:, None],
+                             done=jnp.zeros_like(v))
+
+
+def test_buffer_wraps_around():
+    buf = replay.init(5, obs_dim=1, n_u=1)
+    buf = replay.add(buf, 0, _batch([1, 2, 3]))
+    buf = replay.add(buf, 3, _batch([4, 5, 6, 7]))  # slots 3, 4, 0, 1
+    np.testing.assert_array_equal(buf.reward, [6, 7, 3, 4, 5])
+    assert int(replay.size(buf, 7)) == 5 and int(replay.size(buf, 3)) == 3
+
+
+def test_buffer_samples_only_filled_slots():
+    buf = replay.add(replay.init(100, obs_dim=1, n_u=1), 0, _batch([10, 20, 30]))
+    batch = replay.sample(buf, jax.random.PRNGKey(0), 3, 2000)
+    assert set(np.unique(np.asarray(batch.reward)).tolist()) == {10.0, 20.0, 30.0}
+    np.testing.assert_array_equal(batch.obs[:, 0], batch.reward)  # rows stay together
+
+
+def test_polyak_formula():
+    target = {"w": jnp.array([1.0, 2.0])}
+    online = {"w": jnp.array([3.0, -2.0])}
+    out = polyak(target, online, 0.25)
+    np.testing.assert_allclose(out["w"], [0.25 * 3 + 0.75 * 1, 0.25 * -2 + 0.75 * 2])
+
+
+def _learner_and_batch(algo="rl"):
+    hp = Config().hparams()
+    actor = RLActor(n_u=1, a_hid=8) if algo == "rl" else PiecewiseActor(n_u=1, n_d=2, a_hid=8)
+    nets = make_nets(actor, Critic(c_hid=8), hp)
+    learner = init_learner(nets, jax.random.PRNGKey(0), obs_dim=2, n_u=1)
+    k = jax.random.split(jax.random.PRNGKey(1), 5)
+    batch = replay.Transition(
+        obs=jax.random.normal(k[0], (16, 2)), action=jax.random.uniform(k[1], (16, 1), minval=-1),
+        reward=-jax.random.uniform(k[2], (16,)), next_obs=jax.random.normal(k[3], (16, 2)),
+        done=(jax.random.uniform(k[4], (16,)) < 0.3).astype(jnp.float32))
+    return nets, learner, batch, hp
+
+
+def test_critic_target_does_not_bootstrap_on_terminal_steps():
+    nets, learner, batch, hp = _learner_and_batch()
+    batch = batch._replace(done=jnp.ones(16))
+    # with every step terminal and gamma = 1, the critic loss is mean (Q - r)^2
+    _, losses = update(nets, learner, batch, jax.random.PRNGKey(2), hp)
+    q = nets.critic.apply(learner.critic, batch.obs, batch.action)
+    np.testing.assert_allclose(losses["critic_loss"], jnp.mean((q - batch.reward) ** 2), rtol=1e-5)
+    batch = batch._replace(done=jnp.zeros(16))
+    _, losses2 = update(nets, learner, batch, jax.random.PRNGKey(2), hp)
+    nu, _ = nets.actor.apply(learner.actor_target, batch.next_obs)
+    y = batch.reward + nets.critic.apply(learner.critic_target, batch.next_obs, nu)
+    np.testing.assert_allclose(losses2["critic_loss"], jnp.mean((q - y) ** 2), rtol=1e-5)
+
+
+def test_update_moves_targets_by_tau_and_is_traced_once():
+    nets, learner, batch, hp = _learner_and_batch("prl")
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
+    def step(learner, batch, key):
+        return update(nets, learner, batch, key, hp)
+
+    new, _ = step(learner, batch, jax.random.PRNGKey(0))
+    new2, _ = step(new, batch, jax.random.PRNGKey(1))  # same shapes: no retrace
+    want = jax.tree.map(lambda t, o: 0.995 * t + 0.005 * o, learner.critic_target, new.critic)
+    chex.assert_trees_all_close(new.critic_target, want, rtol=1e-6)
+    chex.assert_trees_all_equal_shapes(new2, learner)
+
+
+# ---- the trainer ------------------------------------------------------------------------
+
+def _vmapped_and_looped(algo, episodes, temperature):
+    """5 seeds vmapped, and the same single-seed program called per seed.
+
+    Batched and unbatched matmuls round differently and training amplifies rounding
+    (on fo, whose trajectories slide along x = 1, a last-bit difference flips a mode and
+    float32 runs part after 1-6 episodes). So the invariant is checked in float64 on a
+    smooth single-region plant: RL over 20 episodes, PRL over 10 at T = 1 (at T = 0.01
+    the straight-through gradient, scaled by 1/T at near-ties of the selector, lifts
+    float64 rounding to 1e-7 within one episode: a property of the algorithm)."""
+    with jax.enable_x64(True):
+        lq = systems.HybridSystem(name="lq", n_x=1, n_u=1, t_f=1.0, guards=(),
+                                  vector_fields=(lambda p, x, u: x + u,),
+                                  stage_costs=lambda p, x, u: 0.5 * (x @ x + u @ u))
+        plant = (lq, systems.make_params([1.0], -10.0, 10.0))
+        config = Config(algo=algo, n_d=2, temperature=temperature, **{**SMALL, "episodes": episodes,
+                                             "eval_every": min(10, episodes)})
+        train = make_train(config, plant=plant)
+        hp = config.hparams()
+        keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(5, dtype=jnp.uint32))
+        _, vm = jax.jit(jax.vmap(train, (0, None)))(keys, hp)
+        single = jax.jit(train)
+        loop = [single(keys[i], hp)[1] for i in range(5)]
+        again = single(keys[2], hp)[1]
+        assert vm["train_J"].dtype == jnp.float64
+    return vm, loop, again
+
+
+@pytest.mark.parametrize("algo,episodes,temperature", [("rl", 20, 0.01), ("prl", 10, 1.0)])
+def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical(algo, episodes, temperature):
+    vm, loop, again = _vmapped_and_looped(algo, episodes, temperature)
+    chex.assert_shape(vm["train_J"], (5, episodes))
+    for i in range(5):
+        np.testing.assert_allclose(vm["train_J"][i], loop[i]["train_J"], rtol=1e-6)
+        np.testing.assert_allclose(vm["eval_C"][i], loop[i]["eval_C"], rtol=1e-6)
+    assert len(set(np.round(np.asarray(vm["train_J"][:, -1]), 6))) == 5  # seeds differ
+    chex.assert_trees_all_equal(loop[2], again)
+
+
+def test_same_seed_twice_is_identical_in_float32():
+    config = Config(algo="prl", **SMALL)
+    a, b = run(config, seeds=[3]), run(config, seeds=[3])
+    np.testing.assert_array_equal(a.train_J, b.train_J)
+    np.testing.assert_array_equal(a.eval_C, b.eval_C)
+
+
+def test_short_fo_training_lowers_cost():
+    config = Config(plant="fo", algo="rl", episodes=40, eval_every=10, a_hid=32, c_hid=64,
+                    batch_size=32, buffer_size=5000, sigma=0.15)
+    result = run(config, seeds=3)
+    initial, final = result.eval_C[:, 0], result.final_cost
+    assert np.median(final) < 0.75 * np.median(initial), (initial, final)
+    assert np.all(final < initial), (initial, final)
+    assert np.median(final) < 9.0, final  # u = 0 costs 25.5, the optimum about 6.6
+    assert not result.diverged.any()
+
+
+def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
+    base = Config(algo="rl", **SMALL)
+    configs = [base, base.replace(sigma=0.2, actor_lr=3e-3)]
+    grid = run(base, seeds=2, grid=stack_hparams(configs))
+    chex.assert_shape(grid.train_J, (2, 2, 20))
+    for g, cfg in enumerate(configs):
+        single = run(cfg, seeds=2)
+        np.testing.assert_allclose(grid.train_J[g], single.train_J, rtol=1e-4, atol=1e-4)
+
+
+def test_n_envs_parallel_rollouts():
+    config = Config(algo="rl", n_envs=4, **SMALL)
+    result = run(config, seeds=1)
+    chex.assert_shape(result.train_J, (1, 20))
+    assert np.isfinite(result.final_cost).all()
+
+
+def test_divergence_is_detected_per_seed():
+    system, params = systems.make("fo")
+    exploding = system.replace(name="exploding",
+                               stage_costs=(lambda p, x, u: 1e38 * (10.0 + u @ u),) * 2)
+    result = run(Config(algo="rl", **SMALL), seeds=2, plant=(exploding, params))
+    np.testing.assert_array_equal(result.diverged_at, [0, 0])
+    assert result.diverged.all()
+
+
+def test_evaluate_reports_trajectory_modes_and_choices():
+    result = run(Config(algo="prl", **SMALL), seeds=1)
+    seed0 = jax.tree.map(lambda a: a[0], result.actor_params)
+    ev = evaluate(result.trainer, seed0)
+    np.testing.assert_allclose(ev["cost"], result.final_cost[0], rtol=1e-5)
+    chex.assert_shape(ev["states"], (101, 1))
+    assert ev["switch_times"] == systems.switch_times(ev["modes"], 0.01)
+    assert set(np.unique(ev["choices"]).tolist()) <= {0, 1}
+    assert 0.5 <= ev["agreement"] <= 1.0  # best relabelling of two labels is >= 1/2
+
+
+def test_best_label_agreement():
+    modes = [0, 0, 1, 1, 1, 2]
+    assert best_label_agreement([2, 2, 0, 0, 0, 1], modes, 3, 3) == 1.0
+    assert best_label_agreement([0, 0, 0, 0, 0, 0], modes, 3, 3) == 0.5
+    assert best_label_agreement([1, 0, 0, 0, 1, 1], modes, 2, 3) == pytest.approx(4 / 6)
+
+
+@pytest.mark.parametrize("changes,field", [
+    ({"temperature": 0.0}, "temperature"), ({"temperature": -1.0}, "temperature"),
+    ({"n_d": 0}, "n_d"), ({"batch_size": 100, "buffer_size": 50}, "batch_size"),
+    ({"plant": "hopper"}, "plant"), ({"actor_lr": 0.0}, "actor_lr"),
+    ({"critic_lr": -1e-3}, "critic_lr"), ({"episodes": 25}, "episodes"),
+])
+def test_config_validation_names_the_field(changes, field):
+    with pytest.raises(ValueError, match=f"Config.{field}"):
+        Config(**changes)
+
+
+def test_unknown_algorithm():
+    with pytest.raises(ValueError, match="Config.algo: unknown algorithm 'ppo'"):
+        make_train(Config(algo="ppo"))
