@@ -305,40 +305,68 @@ def stack_hparams(configs: list[Config]) -> HParams:
                      for f in HParams._fields))
 
 
+def _batched(fn, seed_axes, grid_axes, grid: bool):
+    """vmap over seeds, then (with a grid) over the hyperparameter grid."""
+    fn = jax.vmap(fn, in_axes=seed_axes)
+    return jax.vmap(fn, in_axes=grid_axes) if grid else fn
+
+
 def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-        actor=None, critic=None, plant=None) -> RunResult:
+        actor=None, critic=None, plant=None, chunks: int = 1,
+        progress: Callable[[int, int], None] | None = None) -> RunResult:
     """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
 
     With ``grid`` (an ``HParams`` of 1-D arrays, e.g. from ``stack_hparams``) the grid x
-    seeds is one program and every array gets a leading grid axis.
+    seeds is one program and every array gets a leading grid axis. ``chunks`` > 1 runs
+    the episodes in that many calls of the same compiled program (carry passed along,
+    results identical) and calls ``progress(episodes_done, episodes)`` after each.
     """
     seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
     if not seed_list:
         raise ValueError("run: need at least one seed")
-    train = make_train(config, actor=actor, critic=critic, plant=plant)
+    trainer = make_trainer(config, actor=actor, critic=critic, plant=plant)
+    n_blocks = trainer.n_blocks
+    if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
+        raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
+    per_chunk = n_blocks // chunks
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed_list, jnp.uint32))
-    if grid is None:
-        fn = jax.vmap(train, in_axes=(0, None))
-        hp = config.hparams()
-    else:
-        fn = jax.vmap(jax.vmap(train, in_axes=(0, None)), in_axes=(None, 0))
-        hp = grid
+    hp = config.hparams() if grid is None else grid
+    is_grid = grid is not None
+
+    def start(key, hp):
+        state = trainer.init(key, hp)
+        return state, trainer.evaluate(state.learner.actor).cost
+
+    start_fn = _batched(start, (0, None), (None, 0), is_grid)  # (keys, hp)
+    chunk_fn = _batched(lambda s, h, b: trainer.blocks(s, h, b, per_chunk),
+                        (0, None, None), (0, 0, None), is_grid)  # (state, hp, first block)
     t0 = time.perf_counter()
-    compiled = jax.jit(fn).lower(keys, hp).compile()
+    start_c = jax.jit(start_fn).lower(keys, hp).compile()
+    state0, eval0 = start_c(keys, hp)
+    chunk_c = jax.jit(chunk_fn, donate_argnums=0).lower(state0, hp, 0).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    state, metrics = compiled(keys, hp)
-    jax.block_until_ready(metrics)
+    state, parts = state0, []
+    for c in range(chunks):
+        state, metrics = chunk_c(state, hp, c * per_chunk)
+        parts.append(metrics)
+        if progress is not None:
+            jax.block_until_ready(metrics)
+            progress((c + 1) * per_chunk * config.eval_every, config.episodes)
+    jax.block_until_ready(state)
     run_s = time.perf_counter() - t0
-    m = jax.tree.map(np.asarray, metrics)
+    axis = 2 if is_grid else 1  # the block axis, after [grid,] seeds
+    m = {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=axis) for k in parts[0]}
+    m = flatten_block_metrics(m)
+    eval_C = np.concatenate([np.asarray(eval0)[..., None], m["eval_C"]], axis=-1)
     return RunResult(
         config=config, seeds=seed_list, train_J=m["train_J"],
         eval_episodes=np.arange(0, config.episodes + 1, config.eval_every),
-        eval_C=m["eval_C"], final_cost=m["eval_C"][..., -1], diverged_at=m["diverged_at"],
+        eval_C=eval_C, final_cost=eval_C[..., -1], diverged_at=np.asarray(state.diverged_at),
         critic_loss=m["critic_loss"], actor_loss=m["actor_loss"],
         actor_params=jax.tree.map(np.asarray, state.learner.actor),
         critic_params=jax.tree.map(np.asarray, state.learner.critic),
-        compile_s=compile_s, run_s=run_s, trainer=train.trainer)
+        compile_s=compile_s, run_s=run_s, trainer=trainer)
 
 
 def best_label_agreement(choices, modes, n_choices: int, n_regions: int) -> float:

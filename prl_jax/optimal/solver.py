@@ -177,11 +177,14 @@ def _run_refine(system, params, controls, schedules, margin):
 
 def _distinct(controls, schedules, costs, origins):
     """One start per schedule (the cheapest), so equal pieces are not polished twice."""
-    keep = {}
+    keep, count = {}, {}
     for i in np.argsort(costs, kind="stable"):
-        keep.setdefault(schedules[i].tobytes(), i)
+        key = schedules[i].tobytes()
+        keep.setdefault(key, i)
+        count[key] = count.get(key, 0) + 1
     idx = sorted(keep.values())
-    return controls[idx], schedules[idx], [origins[i] for i in idx]
+    mult = np.array([count[schedules[i].tobytes()] for i in idx])
+    return controls[idx], schedules[idx], [origins[i] for i in idx], mult
 
 
 def _neighbours(sched: np.ndarray, shifts=(1, 2, 4)) -> np.ndarray:
@@ -279,7 +282,7 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         scheds = np.stack([np.asarray(t.modes) for t in replays])
         costs = np.array([float(t.cost) for t in replays])
         n_cand = len(cand)
-        cand, scheds, origin_all = _distinct(cand, scheds, costs, origin_all)
+        cand, scheds, origin_all, mult = _distinct(cand, scheds, costs, origin_all)
 
         u_p, c_p, m_p, ok_p = _run_refine(system, p64, cand, scheds, margin)
         per_method = {}
@@ -320,7 +323,7 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         cost64 = float(tr64.cost)
 
     cost = float(tr.cost)
-    n_agree = int(np.sum(ok_p & (c_p <= cost64 + _AGREE_RTOL * (1 + abs(cost64)))))
+    n_agree = int(np.sum(mult[ok_p & (c_p <= cost64 + _AGREE_RTOL * (1 + abs(cost64)))]))
     if searched:
         method += "+schedule-search"
     return Solution(
