@@ -22,13 +22,13 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "plants": ["fo"], "algos": ["rl", "prl"], "seeds": 5,
         "temperatures": [0.01], "settings": [[2, 64, 64]],
-        "episodes": {"fo": 300}, "config": {},
+        "episodes": {"default": 300}, "config": {},
     },
     # SPEC §5: the paper's Fig. 3, panels (a)-(f).
     "fig3": {
         "plants": ["fo", "mr", "spring"], "algos": ["rl", "prl"], "seeds": 5,
         "temperatures": [0.01, 0.001], "settings": FIG3_SETTINGS,
-        "episodes": {"fo": 500, "mr": 300, "spring": 500}, "config": {},
+        "episodes": {"fo": 500, "mr": 300, "spring": 500, "default": 300}, "config": {},
     },
 }
 

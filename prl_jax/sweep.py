@@ -288,9 +288,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         sweep, title = sweep_from_args(args, parser)
-        specs = presets.expand(sweep)
-        for plant in sweep["plants"]:
+        for plant in sweep.get("plants") or []:
             systems.make(plant)
+        specs = presets.expand(sweep)
     except (ValueError, TypeError) as e:
         parser.error(str(e).splitlines()[0])
     log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))

@@ -42,14 +42,6 @@ def _cast(params: PlantParams, dtype) -> PlantParams:
     return jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
 
 
-def _bucket(n: int) -> int:
-    return max(8, 1 << (n - 1).bit_length())
-
-
-def _pad(a: np.ndarray, size: int) -> np.ndarray:
-    return np.concatenate([a, np.repeat(a[:1], size - len(a), axis=0)]) if size > len(a) else a
-
-
 # ---- 1. starts -------------------------------------------------------------------------
 
 def _initial_controls(system, params, n_random: int, seed: int) -> np.ndarray:
@@ -71,27 +63,23 @@ def _initial_controls(system, params, n_random: int, seed: int) -> np.ndarray:
 
 
 @partial(jax.jit, static_argnums=(0, 3))
-def _descend(system, params, u0, n_iter):
-    """L-BFGS on the true (jumping) cost, u = mid + half tanh(z) to stay in the box."""
+def _descend(system, params, u, n_iter):
+    """L-BFGS on the true (jumping) cost from one start, u = mid + half tanh(z) to stay in
+    the box. Returns (controls, cost)."""
     mid, half = (params.u_high + params.u_low) / 2, (params.u_high - params.u_low) / 2
     fun = lambda z: rollout(system, params, mid + half * jnp.tanh(z)).cost
     opt = optax.lbfgs()
     vg = optax.value_and_grad_from_state(fun)
+    z = jnp.arctanh(jnp.clip((u - mid) / half, -0.995, 0.995))
 
-    def one(u):
-        z = jnp.arctanh(jnp.clip((u - mid) / half, -0.995, 0.995))
+    def step(_, carry):
+        z, st = carry
+        val, g = vg(z, state=st)
+        upd, st = opt.update(g, st, z, value=val, grad=g, value_fn=fun)
+        return optax.apply_updates(z, upd), st
 
-        def step(_, carry):
-            z, st = carry
-            val, g = vg(z, state=st)
-            upd, st = opt.update(g, st, z, value=val, grad=g, value_fn=fun)
-            return optax.apply_updates(z, upd), st
-
-        z, _ = jax.lax.fori_loop(0, n_iter, step, (z, opt.init(z)))
-        u = mid + half * jnp.tanh(z)
-        return u, fun(z)
-
-    return jax.vmap(one)(u0)
+    z, _ = jax.lax.fori_loop(0, n_iter, step, (z, opt.init(z)))
+    return mid + half * jnp.tanh(z), fun(z)
 
 
 def _dp_grids(system, budget: float) -> list[tuple[tuple[int, ...], int]]:
@@ -126,51 +114,44 @@ def _dp_starts(system, params, trajectories, budget) -> np.ndarray:
 
 # ---- 2./3. polish with the schedule fixed -----------------------------------------------
 
-@partial(jax.jit, static_argnums=(0, 5))
-def _refine(system, params, controls, schedules, margin, n_rounds=2):
-    """Per candidate: probe the interfaces, polish, replay for real; twice (the second
-    round re-probes, or takes the replay's schedule if a mode moved). Returns the best
-    verified round: (controls, true cost, modes, ok)."""
+@partial(jax.jit, static_argnums=(0, 4))
+def _refine(system, params, u, sched, n_rounds, margin):
+    """One candidate: probe the interfaces, polish, replay for real; ``n_rounds`` times
+    (a later round re-probes, or takes the replay's schedule if a mode moved). Returns
+    the best round: (controls, true cost, modes, ok) -- ok: the replay kept the
+    schedule and every constraint holds."""
     mode0 = system.mode(params, params.x0)
     scale = 0.1 * (1.0 + jnp.abs(params.x0))
+    sched = sched.at[0].set(mode0)
 
-    def one(u, sched):
-        sched = sched.at[0].set(mode0)
+    def rnd(carry, _):
+        u, sched, best = carry
+        states, _ = forced_rollout(system, params, u, sched)
+        radius = 0.5 * (jnp.max(states, 0) - jnp.min(states, 0)) + scale
+        planes = probe_planes(system, params, states, sched, radius, margin)
+        res = polish(system, params, u, sched, planes)
+        u1 = system.clip(params, res.controls)
+        tr = rollout(system, params, u1)
+        ok = jnp.all(tr.modes == sched) & (res.violation <= 0.1 * margin)
+        b_u, b_c, b_m, b_ok = best
+        take = (ok & (~b_ok | (tr.cost < b_c))) | (~b_ok & ~ok & (tr.cost < b_c))
+        pick = lambda new, old: jnp.where(take, new, old)
+        best = (pick(u1, b_u), pick(tr.cost, b_c), pick(tr.modes, b_m), take | b_ok)
+        return (u1, tr.modes, best), None
 
-        def rnd(carry, _):
-            u, sched, best = carry
-            states, _ = forced_rollout(system, params, u, sched)
-            radius = 0.5 * (jnp.max(states, 0) - jnp.min(states, 0)) + scale
-            planes = probe_planes(system, params, states, sched, radius, margin)
-            res = polish(system, params, u, sched, planes)
-            u1 = system.clip(params, res.controls)
-            tr = rollout(system, params, u1)
-            ok = jnp.all(tr.modes == sched) & (res.violation <= 0.1 * margin)
-            b_u, b_c, b_m, b_ok = best
-            take = (ok & (~b_ok | (tr.cost < b_c))) | (~b_ok & ~ok & (tr.cost < b_c))
-            pick = lambda new, old: jnp.where(take, new, old)
-            best = (pick(u1, b_u), pick(tr.cost, b_c), pick(tr.modes, b_m), take | b_ok)
-            return (u1, tr.modes, best), None
-
-        tr0 = rollout(system, params, system.clip(params, u))
-        best = (u, jnp.asarray(jnp.inf, u.dtype), tr0.modes, jnp.asarray(False))
-        (_, _, best), _ = jax.lax.scan(rnd, (u, sched, best), None, length=n_rounds)
-        return best
-
-    return jax.vmap(one)(controls, schedules)
+    tr0 = rollout(system, params, system.clip(params, u))
+    best = (u, jnp.asarray(jnp.inf, u.dtype), tr0.modes, jnp.asarray(False))
+    (_, _, best), _ = jax.lax.scan(rnd, (u, sched, best), None, length=n_rounds)
+    return best
 
 
-_CHUNK = 8  # one compiled batch size for every refine call
-
-
-def _run_refine(system, params, controls, schedules, margin):
-    n = len(controls)
-    size = -(-n // _CHUNK) * _CHUNK
-    controls, schedules = _pad(controls, size), _pad(schedules, size)
+def _run_refine(system, params, controls, schedules, margin, n_rounds=2):
+    """Refine candidates one by one (one compiled program; a vmap over the L-BFGS line
+    searches is ~4x slower than a loop on CPU)."""
     margin = jnp.asarray(margin, params.x0.dtype)
-    outs = [_refine(system, params, jnp.asarray(controls[i:i + _CHUNK]),
-                    jnp.asarray(schedules[i:i + _CHUNK]), margin) for i in range(0, size, _CHUNK)]
-    u, c, m, ok = (np.concatenate([np.asarray(o[j]) for o in outs])[:n] for j in range(4))
+    outs = [_refine(system, params, jnp.asarray(u), jnp.asarray(s), n_rounds, margin)
+            for u, s in zip(controls, schedules)]
+    u, c, m, ok = (np.stack([np.asarray(o[j]) for o in outs]) for j in range(4))
     c = np.where(np.isfinite(c), c, np.inf)
     return u, c, m, ok
 
@@ -187,20 +168,43 @@ def _distinct(controls, schedules, costs, origins):
     return controls[idx], schedules[idx], [origins[i] for i in idx], mult
 
 
-def _neighbours(sched: np.ndarray, shifts=(1, 2, 4)) -> np.ndarray:
-    """Schedules with one switching step moved earlier or later by each shift."""
+def _neighbours(sched: np.ndarray, shifts=(1, 2, 3), short: int = 3) -> np.ndarray:
+    """Schedules one move away: a switching step moved earlier or later by each shift;
+    a run of at most ``short`` steps merged into the run before or after it; or a
+    chattering cluster (switches at most ``short`` apart, A..B alternating) replaced by
+    a single switch from A to B at each step of the cluster."""
     n = len(sched)
     out, seen = [], {sched.tobytes()}
-    for k in np.nonzero(sched[1:] != sched[:-1])[0] + 1:
+
+    def add(s):
+        if s.tobytes() not in seen:
+            seen.add(s.tobytes())
+            out.append(s)
+
+    starts = np.concatenate([[0], np.nonzero(sched[1:] != sched[:-1])[0] + 1, [n]])
+    for k in starts[1:-1]:
         for j in shifts:
             later = sched.copy()
             later[k:min(n, k + j)] = sched[k - 1]
             earlier = sched.copy()
             earlier[max(1, k - j):k] = sched[k]
-            for s in (later, earlier):
-                if s.tobytes() not in seen:
-                    seen.add(s.tobytes())
-                    out.append(s)
+            add(later)
+            add(earlier)
+    for a, b in zip(starts[1:-1], starts[2:]):   # runs [a, b) after the first
+        if b - a <= short:
+            for fill in (sched[a - 1], sched[b] if b < n else sched[a - 1]):
+                s = sched.copy()
+                s[a:b] = fill
+                add(s)
+    switches = starts[1:-1]
+    groups = np.split(switches, np.nonzero(np.diff(switches) > short)[0] + 1) if len(switches) else []
+    for g in groups:
+        if len(g) >= 2 and sched[g[0] - 1] != sched[g[-1]]:
+            for j in range(g[0], g[-1] + 1):
+                s = sched.copy()
+                s[g[0]:j] = sched[g[0] - 1]
+                s[j:g[-1]] = sched[g[-1]]
+                add(s)
     return np.array(out, sched.dtype).reshape(-1, n)
 
 
@@ -229,7 +233,8 @@ def _resample(init, n_steps: int) -> np.ndarray:
 
 
 def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
-          n_random: int = 8, n_iter: int = 100, max_search: int = 8,
+          n_random: int = 8, n_iter: int = 100, max_search: int = 10,
+          n_search_starts: int = 2,
           margin: float | None = None, dp_budget: float = 4e7, seed: int = 0,
           verbose: bool = False) -> Solution:
     """Optimal open-loop controls of the discrete problem (Euler, u held per step, bounds).
@@ -238,7 +243,8 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         solution at a coarser dt. dp: "auto" (grid DP for n_x <= 2), True or False.
     margin: distance kept from every interface, in state units (default
         1e-5 (1 + |x0|_inf)); grown x10 (up to 3 times) if the replay flips a mode.
-    max_search: rounds of the schedule search. Returns a ``Solution``.
+    max_search: rounds of the schedule search, from each of the ``n_search_starts``
+        best polished starts. Returns a ``Solution``.
     """
     if not isinstance(system, HybridSystem):
         raise TypeError(f"system must be a HybridSystem, got {type(system).__name__}")
@@ -263,9 +269,9 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
                                  f"columns, expected n_u = {system.n_u}")
             starts = np.concatenate([starts, u_init[None]])
             origin.append("init")
-        size = _bucket(len(starts))
-        u_g, c_g = _descend(system, p64, jnp.asarray(_pad(starts, size)), n_iter)
-        u_g, c_g = np.asarray(u_g)[:len(starts)], np.asarray(c_g)[:len(starts)]
+        outs = [_descend(system, p64, jnp.asarray(u), n_iter) for u in starts]
+        u_g = np.stack([np.asarray(o[0]) for o in outs])
+        c_g = np.array([float(o[1]) for o in outs])
         if init is not None:  # keep the given controls themselves as a start too
             u_g[-1] = np.clip(u_init, np.asarray(p64.u_low), np.asarray(p64.u_high))
         log(f"gradient starts: best C = {np.min(c_g):.6g} ({time.perf_counter() - t0:.1f} s)")
@@ -295,18 +301,24 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         log(f"polished: C = {best_c:.8g} by {method} ({time.perf_counter() - t0:.1f} s)")
 
         searched = False
-        for r in range(max_search):
-            nb = _neighbours(best_m.astype(np.int32))
-            if len(nb) == 0:
-                break
-            u_n, c_n, m_n, ok_n = _run_refine(system, p64, np.repeat(best_u[None], len(nb), 0),
-                                              nb, margin)
-            j = _best(c_n, ok_n)
-            if not (ok_n[j] and c_n[j] < best_c - 1e-12 * (1 + abs(best_c))):
-                break
-            best_u, best_c, best_m, best_ok = u_n[j], c_n[j], m_n[j], ok_n[j]
-            searched = True
-            log(f"schedule search {r + 1}: C = {best_c:.8g} ({len(nb)} neighbours)")
+        order = [j for j in np.argsort(np.where(ok_p, c_p, np.inf), kind="stable") if ok_p[j]]
+        for j0 in order[:n_search_starts]:
+            u_s, c_s, m_s = u_p[j0], c_p[j0], m_p[j0].astype(np.int32)
+            for r in range(max_search):
+                nb = _neighbours(m_s)
+                if len(nb) == 0:
+                    break
+                u_n, c_n, m_n, ok_n = _run_refine(system, p64, np.repeat(u_s[None], len(nb), 0),
+                                                  nb, margin, n_rounds=1)
+                j = _best(c_n, ok_n)
+                if not (ok_n[j] and c_n[j] < c_s - 1e-12 * (1 + abs(c_s))):
+                    break
+                u_s, c_s, m_s = u_n[j], c_n[j], m_n[j].astype(np.int32)
+                log(f"schedule search from start {j0}, round {r + 1}: C = {c_s:.8g} "
+                    f"({len(nb)} neighbours, {time.perf_counter() - t0:.1f} s)")
+            if c_s < best_c - 1e-12 * (1 + abs(best_c)):
+                best_u, best_c, best_m, best_ok = u_s, c_s, m_s, True
+                method, searched = origin_all[j0], True
 
         # replay in the caller's precision; keep away from interfaces until modes hold
         used = margin

@@ -1,0 +1,197 @@
+"""The sweep CLI end to end on a tiny config: outputs, resume, interruption, bad input."""
+
+import csv
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from prl_jax import presets, sweep
+from prl_jax.results import episodes_to_within, load_policy
+from prl_jax.train import evaluate
+
+TINY = """
+plants = ["fo"]
+algos = ["rl", "prl"]
+seeds = 2
+episodes = 10
+temperatures = [0.01, 0.1]
+settings = [[1, 8, 16]]
+
+[config]
+eval_every = 5
+c_hid = 16
+buffer_size = 2000
+"""
+C_STAR = 6.6  # a planted reference optimum, to check the gap arithmetic
+
+
+def _run(args):
+    return sweep.main(args + ["--quiet"])
+
+
+@pytest.fixture(scope="session")
+def tiny_sweep(tmp_path_factory):
+    root = tmp_path_factory.mktemp("sweep")
+    cfg = root / "tiny.toml"
+    cfg.write_text(TINY)
+    out = root / "out"
+    (out / "reference").mkdir(parents=True)
+    (out / "reference" / "fo.json").write_text(json.dumps({"cost": C_STAR, "states": [[2.0]] * 101,
+                                                            "controls": [[0.0]] * 100, "modes": [0] * 100}))
+    assert _run(["--config", str(cfg), "--out", str(out)]) == 0
+    return cfg, out
+
+
+def test_outputs_exist_and_agree(tiny_sweep):
+    _, out = tiny_sweep
+    for name in ("results.json", "curves.csv", "summary.md", "fig3.png", "trajectories_fo.png"):
+        assert (out / name).is_file(), name
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    # RL once (T-independent), PRL at two temperatures; 2 seeds each
+    assert [(r["algo"], r["temperature"], r["seed"]) for r in runs] == [
+        ("rl", None, 0), ("rl", None, 1), ("prl", 0.01, 0), ("prl", 0.01, 1), ("prl", 0.1, 0), ("prl", 0.1, 1)]
+    for r in runs:
+        assert len(r["train_J"]) == 10 and r["eval"]["episodes"] == [0, 5, 10]
+        assert r["setting"] == {"a_l": 1, "a_hid": 8, "bs": 16}
+        assert r["final_cost"] == r["eval"]["C"][-1] == -r["final_J"]
+        assert r["gap"] == pytest.approx((r["final_cost"] - C_STAR) / C_STAR)
+        assert r["config"]["episodes"] == 10 and not r["diverged"]
+    # both PRL temperatures ran in one compiled group
+    assert len({r["group"] for r in runs if r["algo"] == "prl"}) == 1
+
+    with open(out / "curves.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 6 * 10
+    assert {int(r["run"]) for r in rows} == set(range(6))
+    for r in rows:
+        run = runs[int(r["run"])]
+        assert float(r["train_J"]) == run["train_J"][int(r["episode"]) - 1]
+        assert int(r["seed"]) == run["seed"]
+
+    summary = (out / "summary.md").read_text()
+    for algo, T in (("rl", 0.01), ("prl", 0.01), ("prl", 0.1)):
+        sel = [r for r in runs if r["algo"] == algo and r["temperature"] in (None, T)]
+        fj = np.array([r["final_J"] for r in sel])
+        gaps = [r["gap"] for r in sel]
+        curve = np.mean([r["train_J"] for r in sel], axis=0)
+        line = (f"| {algo.upper()} | (1, 8, 16) | 2 | {fj.mean():.4f} ± {fj.std():.4f} | "
+                f"{episodes_to_within(curve)} | {100 * np.mean(gaps):.1f} % ({100 * np.median(gaps):.1f} %) | 0 |")
+        section = summary.split(f"## fo, T = {T}")[1].split("##")[0]
+        assert line in section, (line, section)
+
+
+def test_saved_params_replay_the_reported_cost(tiny_sweep):
+    _, out = tiny_sweep
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    for r in (runs[1], runs[4]):
+        trainer, actor, _ = load_policy(out, r)
+        assert evaluate(trainer, actor)["cost"] == pytest.approx(r["final_cost"], rel=1e-5)
+
+
+def test_resume_does_no_training_and_rewrites_identical_files(tiny_sweep, tmp_path, monkeypatch):
+    cfg, out = tiny_sweep
+    copy = tmp_path / "out"
+    shutil.copytree(out, copy)
+    before = {n: (copy / n).read_bytes() for n in ("results.json", "curves.csv", "summary.md")}
+
+    def no_training(*a, **k):
+        raise AssertionError("a finished group was trained again")
+
+    monkeypatch.setattr(sweep, "run_group", no_training)
+    assert _run(["--config", str(cfg), "--out", str(copy)]) == 0
+    for n, data in before.items():
+        assert (copy / n).read_bytes() == data, n
+
+
+def test_kill_after_one_group_keeps_it(tiny_sweep, tmp_path, monkeypatch):
+    cfg, out = tiny_sweep
+    real = sweep.run_group
+    calls = []
+
+    def interrupted_second(group, progress=None):
+        calls.append(group.id)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(group, progress)
+
+    monkeypatch.setattr(sweep, "run_group", interrupted_second)
+    part = tmp_path / "part"
+    assert _run(["--config", str(cfg), "--out", str(part), "--no-reference", "--no-figures"]) == 130
+    kept = json.loads((part / "results.json").read_text())["runs"]
+    assert [r["algo"] for r in kept] == ["rl", "rl"]
+    full = json.loads((out / "results.json").read_text())["runs"]
+    assert [r["train_J"] for r in kept] == [r["train_J"] for r in full[:2]]
+
+    monkeypatch.setattr(sweep, "run_group", real)
+    assert _run(["--config", str(cfg), "--out", str(part), "--no-reference", "--no-figures"]) == 0
+    resumed = json.loads((part / "results.json").read_text())["runs"]
+    assert [r["train_J"] for r in resumed] == [r["train_J"] for r in full]
+
+
+def test_group_failure_does_not_stop_the_others(tiny_sweep, tmp_path, monkeypatch):
+    cfg, _ = tiny_sweep
+    real = sweep.run_group
+
+    def rl_breaks(group, progress=None):
+        if group.configs[0].algo == "rl":
+            raise FloatingPointError("boom")
+        return real(group, progress)
+
+    monkeypatch.setattr(sweep, "run_group", rl_breaks)
+    out = tmp_path / "o"
+    assert _run(["--config", str(cfg), "--out", str(out), "--no-reference", "--no-figures"]) == 1
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    assert {r["algo"] for r in runs} == {"prl"} and len(runs) == 4
+
+
+def test_grouping_by_shape():
+    specs = presets.expand(presets.PRESETS["fig3"])
+    groups = sweep.group_runs(specs)
+    # per plant: 3 RL settings + 3 PRL settings (both temperatures vmapped together)
+    assert len(specs) == 3 * (3 + 3 * 2) * 5 and len(groups) == 3 * 6
+    for g in groups:
+        assert len({sweep.shape_key(c) for c in g.configs}) == 1
+        assert len(g.configs) == (1 if g.configs[0].algo == "rl" else 2)
+
+
+def test_fig3_preset_matches_experiments_file():
+    from pathlib import Path
+    path = Path(__file__).resolve().parents[1] / "experiments" / "fig3.toml"
+    assert presets.expand(presets.load_sweep_file(path)) == presets.expand(presets.PRESETS["fig3"])
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--preset", "nope"], "unknown preset 'nope'"),
+    (["--plant", "hopper"], "unknown plant 'hopper'"),
+    (["--algo", "ppo"], "unknown algorithm 'ppo'"),
+    (["--setting", "2,64"], "expected a_l,a_hid,bs"),
+    (["--temperature", "0"], "temperatures"),
+    (["--seeds", "x"], "invalid int value"),
+    (["--set", "warp=3"], "unknown Config fields ['warp']"),
+    (["--config", "/nonexistent.toml"], "does not exist"),
+])
+def test_bad_input_exits_2_with_one_line(args, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert message in err[-1] and "Traceback" not in "\n".join(err)
+
+
+def test_malformed_config_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("plants = [fo\n")
+    with pytest.raises(SystemExit) as e:
+        sweep.main(["--config", str(bad)])
+    assert e.value.code == 2 and "is malformed" in capsys.readouterr().err
+
+
+def test_cli_process_gives_no_traceback():
+    proc = subprocess.run([sys.executable, "-m", "prl_jax.sweep", "--plant", "hopper"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "unknown plant 'hopper'" in proc.stderr and "Traceback" not in proc.stderr
