@@ -3,7 +3,7 @@
 Layout of a sweep directory:
   groups/<id>.json      one finished group (its runs), written atomically
   params/<id>.npz       its trained actor/critic parameters, stacked [grid, seed]
-  reference/<plant>.json  the cached reference optimum (prl_jax.optimal)
+  reference/<plant>_dt<dt>.json  the cached reference optimum (prl_jax.optimal)
   results.json, curves.csv, summary.md, fig3.png, trajectories_<plant>.png
 Everything but the figures is assembled from groups/ alone, so a resumed sweep writes
 byte-identical files.

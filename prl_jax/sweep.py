@@ -156,22 +156,32 @@ def run_group(group: Group, progress: Progress | None = None) -> tuple[dict, Run
     return group_record(group, result), result
 
 
-def reference_optima(plants: list[str], out_dir: Path, log=print) -> dict[str, dict | None]:
-    """The discrete optimum of every plant (``prl_jax.optimal.solve``), cached in
-    ``<out>/reference/<plant>.json``."""
+def reference_optima(specs: list[RunSpec], out_dir: Path, log=print) -> dict[str, dict | None]:
+    """The discrete optimum (``prl_jax.optimal.solve``) of every plant of the sweep at
+    the sweep's dt, cached in ``<out>/reference/<plant>_dt<dt>.json``."""
     from . import optimal
+    dts: dict[str, set] = {}
+    for spec in specs:
+        dts.setdefault(spec.config.plant, set()).add(spec.config.dt)
     out = {}
-    for plant in plants:
-        path = out_dir / "reference" / f"{plant.replace(':', '_')}.json"
+    for plant, plant_dts in dts.items():
+        if len(plant_dts) > 1:
+            log(f"reference optimum of {plant}: skipped, the sweep uses several dt {sorted(map(str, plant_dts))}")
+            out[plant] = None
+            continue
+        system, params = systems.make(plant)
+        dt = plant_dts.pop()
+        system = system if dt is None else system.replace(dt=dt)
+        path = out_dir / "reference" / f"{_safe(plant)}_dt{system.dt:g}.json"
         if path.is_file():
             out[plant] = json.loads(path.read_text())
             continue
         t0 = time.perf_counter()
-        solution = optimal.solve(*systems.make(plant))
+        solution = optimal.solve(system, params)
         out[plant] = solution.to_dict()
         results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
-        log(f"reference optimum of {plant}: C* = {solution.cost:.4f} ({solution.method}, "
-            f"{time.perf_counter() - t0:.1f} s)")
+        log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
+            f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
     return out
 
 
@@ -301,9 +311,8 @@ def main(argv: list[str] | None = None) -> int:
     todo = [g for g in groups if g.id not in finished]
     log(f"sweep {title!r}: {len(specs)} runs in {len(groups)} compiled groups "
         f"({len(groups) - len(todo)} already done) -> {out_dir}")
-    plants = list(dict.fromkeys(sweep["plants"]))
-    references = ({p: None for p in plants} if args.no_reference
-                  else reference_optima(plants, out_dir, log))
+    references = ({p: None for p in sweep["plants"]} if args.no_reference
+                  else reference_optima(specs, out_dir, log))
     progress = Progress(groups, enabled=not args.quiet)
     for g in groups:
         if g.id in finished:

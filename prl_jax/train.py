@@ -305,21 +305,42 @@ def stack_hparams(configs: list[Config]) -> HParams:
                      for f in HParams._fields))
 
 
-def _batched(fn, seed_axes, grid_axes, grid: bool):
-    """vmap over seeds, then (with a grid) over the hyperparameter grid."""
-    fn = jax.vmap(fn, in_axes=seed_axes)
-    return jax.vmap(fn, in_axes=grid_axes) if grid else fn
+def run_sharding(n_runs: int, devices=None):
+    """A 1-D mesh over ``devices`` (default: all of ``jax.devices()``) for the run axis,
+    and the padded run count (a multiple of the device count)."""
+    devices = list(jax.devices() if devices is None else devices)
+    mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
+    padded = -(-n_runs // len(devices)) * len(devices)
+    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs")), padded
+
+
+def _global_array(a, sharding) -> jax.Array:
+    """An array laid out by ``sharding`` from the same host data on every process (with
+    ``jax.distributed.initialize`` each process supplies only its addressable shards)."""
+    a = np.asarray(a)
+    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+
+def _to_host(a) -> np.ndarray:
+    """The whole array on this host (gathered from the other processes of a cluster)."""
+    if jax.process_count() > 1 and isinstance(a, jax.Array) and not a.is_fully_addressable:
+        from jax.experimental import multihost_utils
+        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
+    return np.asarray(a)
 
 
 def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-        actor=None, critic=None, plant=None, chunks: int = 1,
+        actor=None, critic=None, plant=None, chunks: int = 1, devices=None,
         progress: Callable[[int, int], None] | None = None) -> RunResult:
     """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
 
     With ``grid`` (an ``HParams`` of 1-D arrays, e.g. from ``stack_hparams``) the grid x
-    seeds is one program and every array gets a leading grid axis. ``chunks`` > 1 runs
-    the episodes in that many calls of the same compiled program (carry passed along,
-    results identical) and calls ``progress(episodes_done, episodes)`` after each.
+    seeds is one program and every array gets a leading grid axis. Internally all runs
+    (grid x seeds) form one vmapped run axis, sharded across ``devices`` (default: every
+    device JAX sees; on a CPU, ``import prl_jax`` makes one host device per core), padded
+    to a multiple of the device count. ``chunks`` > 1 runs the episodes in that many calls
+    of the same compiled program (carry passed along, results identical) and calls
+    ``progress(episodes_done, episodes)`` after each.
     """
     seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
     if not seed_list:
@@ -329,43 +350,58 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
         raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
     per_chunk = n_blocks // chunks
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seed_list, jnp.uint32))
     hp = config.hparams() if grid is None else grid
-    is_grid = grid is not None
+    n_grid = 1 if grid is None else int(np.shape(grid.actor_lr)[0])
+    n_seeds = len(seed_list)
+    n_runs = n_grid * n_seeds
+    sharding, padded = run_sharding(n_runs, devices)
+    # run r = (grid g, seed s) with r = g * n_seeds + s; padding repeats the last run
+    take = np.minimum(np.arange(padded), n_runs - 1)
+    seeds_flat = np.tile(np.asarray(seed_list, np.uint32), n_grid)[take]
+    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds_flat))
+    hp_flat = jax.tree.map(lambda v: jnp.repeat(jnp.broadcast_to(jnp.asarray(v), (n_grid,)),
+                                                n_seeds)[take], hp)
+    keys, hp_flat = jax.tree.map(lambda a: _global_array(a, sharding), (keys, hp_flat))
 
     def start(key, hp):
         state = trainer.init(key, hp)
         return state, trainer.evaluate(state.learner.actor).cost
 
-    start_fn = _batched(start, (0, None), (None, 0), is_grid)  # (keys, hp)
-    chunk_fn = _batched(lambda s, h, b: trainer.blocks(s, h, b, per_chunk),
-                        (0, None, None), (0, 0, None), is_grid)  # (state, hp, first block)
+    chunk = lambda s, h, b: trainer.blocks(s, h, b, per_chunk)
+    # every array carries the run axis first: one sharding for all of them, in and out,
+    # so each chunk's carry is already where the next chunk wants it
+    replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
-    start_c = jax.jit(start_fn).lower(keys, hp).compile()
-    state0, eval0 = start_c(keys, hp)
-    chunk_c = jax.jit(chunk_fn, donate_argnums=0).lower(state0, hp, 0).compile()
+    start_c = jax.jit(jax.vmap(start), in_shardings=sharding, out_shardings=sharding
+                      ).lower(keys, hp_flat).compile()
+    state0, eval0 = start_c(keys, hp_flat)
+    chunk_c = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
+                      in_shardings=(sharding, sharding, replicated), out_shardings=sharding
+                      ).lower(state0, hp_flat, jnp.int32(0)).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     state, parts = state0, []
     for c in range(chunks):
-        state, metrics = chunk_c(state, hp, c * per_chunk)
+        state, metrics = chunk_c(state, hp_flat, jnp.int32(c * per_chunk))
         parts.append(metrics)
         if progress is not None:
             jax.block_until_ready(metrics)
             progress((c + 1) * per_chunk * config.eval_every, config.episodes)
     jax.block_until_ready(state)
     run_s = time.perf_counter() - t0
-    axis = 2 if is_grid else 1  # the block axis, after [grid,] seeds
-    m = {k: np.concatenate([np.asarray(p[k]) for p in parts], axis=axis) for k in parts[0]}
-    m = flatten_block_metrics(m)
-    eval_C = np.concatenate([np.asarray(eval0)[..., None], m["eval_C"]], axis=-1)
+
+    lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
+    unflat = lambda a: _to_host(a)[:n_runs].reshape(lead + np.shape(a)[1:])
+    m = {k: np.concatenate([_to_host(p[k]) for p in parts], axis=1) for k in parts[0]}
+    m = jax.tree.map(unflat, flatten_block_metrics(m))
+    eval_C = np.concatenate([unflat(eval0)[..., None], m["eval_C"]], axis=-1)
     return RunResult(
         config=config, seeds=seed_list, train_J=m["train_J"],
         eval_episodes=np.arange(0, config.episodes + 1, config.eval_every),
-        eval_C=eval_C, final_cost=eval_C[..., -1], diverged_at=np.asarray(state.diverged_at),
+        eval_C=eval_C, final_cost=eval_C[..., -1], diverged_at=unflat(state.diverged_at),
         critic_loss=m["critic_loss"], actor_loss=m["actor_loss"],
-        actor_params=jax.tree.map(np.asarray, state.learner.actor),
-        critic_params=jax.tree.map(np.asarray, state.learner.critic),
+        actor_params=jax.tree.map(unflat, state.learner.actor),
+        critic_params=jax.tree.map(unflat, state.learner.critic),
         compile_s=compile_s, run_s=run_s, trainer=trainer)
 
 

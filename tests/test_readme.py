@@ -41,3 +41,24 @@ def test_custom_actor_example():
     obs = jnp.array([[1.5, 0.0], [1.5, 0.9]])
     _, choice = actor.apply(params, obs)
     assert int(choice[0]) == int(choice[1])
+
+
+def test_optimal_example():
+    ns: dict = {}
+    exec(readme_block("optimal"), ns)
+    sol, traj = ns["sol"], ns["traj"]
+    assert sol.cost == float(traj.cost)
+    assert abs(sol.cost - 6.600004) < 1e-4  # the table in the README
+    assert sol.method == "dp" and sol.switch_times == [(0.32, 0, 1)]
+    assert ns["cached"].cost == sol.cost
+
+
+def test_hjb_example():
+    ns: dict = {}
+    exec(readme_block("hjb"), ns)
+    jump, stats, on, R = ns["jump"], ns["stats"], ns["on"], np.asarray(ns["R"])
+    np.testing.assert_allclose(np.asarray(on)[:, 0], 1.0, atol=1e-6)  # points on x = 1
+    assert np.all(np.abs(np.asarray(jump.jump)) < 0.02)   # V continuous up to O(dt)
+    assert np.all(np.asarray(jump.slope_jump) > 1)        # ... but with a kink
+    assert stats["all"]["count"] == 100 and stats["all"]["max_abs"] < 0.01
+    assert abs(R[0]) < 0.01

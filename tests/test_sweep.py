@@ -40,7 +40,7 @@ def tiny_sweep(tmp_path_factory):
     cfg.write_text(TINY)
     out = root / "out"
     (out / "reference").mkdir(parents=True)
-    (out / "reference" / "fo.json").write_text(json.dumps({"cost": C_STAR, "states": [[2.0]] * 101,
+    (out / "reference" / "fo_dt0.01.json").write_text(json.dumps({"cost": C_STAR, "states": [[2.0]] * 101,
                                                             "controls": [[0.0]] * 100, "modes": [0] * 100}))
     assert _run(["--config", str(cfg), "--out", str(out)]) == 0
     return cfg, out

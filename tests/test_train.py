@@ -144,10 +144,7 @@ def _vmapped_and_looped(algo, episodes, temperature):
     the straight-through gradient, scaled by 1/T at near-ties of the selector, lifts
     float64 rounding to 1e-7 within one episode: a property of the algorithm)."""
     with jax.enable_x64(True):
-        lq = systems.HybridSystem(name="lq", n_x=1, n_u=1, t_f=1.0, guards=(),
-                                  vector_fields=(lambda p, x, u: x + u,),
-                                  stage_costs=lambda p, x, u: 0.5 * (x @ x + u @ u))
-        plant = (lq, systems.make_params([1.0], -10.0, 10.0))
+        plant = _lq_plant()
         config = Config(algo=algo, n_d=2, temperature=temperature, **{**SMALL, "episodes": episodes,
                                              "eval_every": min(10, episodes)})
         train = make_train(config, plant=plant)
@@ -191,13 +188,16 @@ def test_short_fo_training_lowers_cost():
 
 
 def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
-    base = Config(algo="rl", **SMALL)
-    configs = [base, base.replace(sigma=0.2, actor_lr=3e-3)]
-    grid = run(base, seeds=2, grid=stack_hparams(configs))
-    chex.assert_shape(grid.train_J, (2, 2, 20))
-    for g, cfg in enumerate(configs):
-        single = run(cfg, seeds=2)
-        np.testing.assert_allclose(grid.train_J[g], single.train_J, rtol=1e-4, atol=1e-4)
+    # float64 on a smooth plant, for the reason given in _vmapped_and_looped
+    with jax.enable_x64(True):
+        base = Config(algo="rl", **SMALL)
+        configs = [base, base.replace(sigma=0.2, actor_lr=3e-3)]
+        grid = run(base, seeds=2, grid=stack_hparams(configs), plant=_lq_plant())
+        chex.assert_shape(grid.train_J, (2, 2, 20))
+        for g, cfg in enumerate(configs):
+            single = run(cfg, seeds=2, plant=_lq_plant())
+            np.testing.assert_allclose(grid.train_J[g], single.train_J, rtol=1e-4)
+    assert not np.allclose(grid.train_J[0], grid.train_J[1])
 
 
 def test_n_envs_parallel_rollouts():
@@ -248,3 +248,36 @@ def test_config_validation_names_the_field(changes, field):
 def test_unknown_algorithm():
     with pytest.raises(ValueError, match="Config.algo: unknown algorithm 'ppo'"):
         make_train(Config(algo="ppo"))
+
+
+def _lq_plant():
+    """A smooth single-region plant (dx/dt = x + u) in JAX's current default float."""
+    lq = systems.HybridSystem(name="lq", n_x=1, n_u=1, t_f=1.0, guards=(),
+                              vector_fields=(lambda p, x, u: x + u,),
+                              stage_costs=lambda p, x, u: 0.5 * (x @ x + u @ u))
+    return lq, systems.make_params([1.0], -10.0, 10.0)
+
+
+@pytest.mark.parametrize("n_seeds", [4, 3])  # 3 seeds on 2 devices: padded run axis
+def test_sharded_run_equals_single_device_run(n_seeds):
+    devices = jax.devices()
+    assert len(devices) >= 2, "conftest imports prl_jax first: one host device per core"
+    with jax.enable_x64(True):
+        config = Config(algo="rl", **SMALL)
+        sharded = run(config, seeds=n_seeds, plant=_lq_plant())
+        single = run(config, seeds=n_seeds, plant=_lq_plant(), devices=devices[:1])
+    chex.assert_shape(sharded.train_J, (n_seeds, 20))
+    np.testing.assert_allclose(sharded.train_J, single.train_J, rtol=1e-4)
+    np.testing.assert_allclose(sharded.eval_C, single.eval_C, rtol=1e-4)
+
+
+def test_chunked_run_equals_one_program():
+    config = Config(algo="prl", **SMALL)
+    seen = []
+    chunked = run(config, seeds=2, chunks=2, progress=lambda d, t: seen.append((d, t)))
+    whole = run(config, seeds=2)
+    assert seen == [(10, 20), (20, 20)]
+    np.testing.assert_array_equal(chunked.train_J, whole.train_J)
+    np.testing.assert_array_equal(chunked.eval_C, whole.eval_C)
+    with pytest.raises(ValueError, match="chunks=3 must divide the 2 evaluation blocks"):
+        run(config, seeds=1, chunks=3)

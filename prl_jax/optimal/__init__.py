@@ -3,7 +3,7 @@
 from .dp import ValueGrid, greedy_rollout, solve_grid
 from .schedule import forced_rollout, polish, probe_planes
 from .solution import Solution
-from .solver import solve
+from .solver import solve, solve_continuation
 
-__all__ = ["Solution", "solve", "ValueGrid", "solve_grid", "greedy_rollout",
+__all__ = ["Solution", "solve", "solve_continuation", "ValueGrid", "solve_grid", "greedy_rollout",
            "forced_rollout", "polish", "probe_planes"]

@@ -63,7 +63,8 @@ def grid_points(lo: Array, hi: Array, n_grid: tuple[int, ...]) -> Array:
 
 def solve_grid(system: HybridSystem, params: PlantParams, lo: Array, hi: Array,
                n_grid: tuple[int, ...], n_controls: int) -> ValueGrid:
-    """Backward DP over ``system.n_steps`` steps on the box [lo, hi]."""
+    """Backward DP over ``system.n_steps`` steps on the box [lo, hi]: ``n_grid`` points
+    per state axis, ``n_controls`` per control axis (a product grid if n_u > 1)."""
     if len(n_grid) != system.n_x:
         raise ValueError(f"plant {system.name!r}: n_grid has {len(n_grid)} entries, expected n_x = {system.n_x}")
     lo, hi = jnp.asarray(lo, params.x0.dtype), jnp.asarray(hi, params.x0.dtype)

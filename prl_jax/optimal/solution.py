@@ -53,18 +53,21 @@ class Solution(NamedTuple):
             "margin": float(self.margin), "plant": str(self.plant), "dt": float(self.dt),
             "seconds": float(self.seconds),
             "candidates": {str(k): float(v) for k, v in self.candidates.items()},
+            "dtype": str(np.asarray(self.controls).dtype),
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "Solution":
-        """Inverse of ``to_dict`` (controls and states come back as float32 arrays)."""
+        """Inverse of ``to_dict``; controls and states come back in the dtype they had
+        (JSON floats hold float32 and float64 values exactly)."""
         missing = [k for k in ("cost", "controls", "states", "modes", "method") if k not in d]
         if missing:
             raise ValueError(f"Solution.from_dict: missing keys {missing}")
+        dtype = np.dtype(d.get("dtype", "float32"))
         return cls(
             cost=float(d["cost"]),
-            controls=np.asarray(d["controls"], np.float32),
-            states=np.asarray(d["states"], np.float32),
+            controls=np.asarray(d["controls"], dtype),
+            states=np.asarray(d["states"], dtype),
             modes=np.asarray(d["modes"], np.int32),
             switch_times=[(float(t), int(a), int(b)) for t, a, b in d.get("switch_times", [])],
             method=str(d["method"]), n_agree=int(d.get("n_agree", 0)),

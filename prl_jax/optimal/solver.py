@@ -1,21 +1,23 @@
 """``solve``: the optimal open-loop control of the discrete problem (SPEC §1).
 
-The cost jumps where a state crosses an interface, so plain gradient descent stops at
-the wrong switching structure. ``solve`` therefore searches over schedules (the region
-of every step) and optimises smoothly within one:
+The cost jumps where a state crosses an interface (the region of a step, and so f and
+L of eq. 3-4, changes), so plain gradient descent stops at the wrong switching
+structure. ``solve`` searches over *schedules* (the region of every step) and
+optimises smoothly within one:
 
-1. starts: multi-start L-BFGS on the true cost (constants over the box and random
-   smooth controls, vmapped) and, for n_x <= 2, the greedy rollout of grid dynamic
-   programming (which sees every region at once);
+1. starts: multi-start L-BFGS on the true cost (constant controls over the box and
+   random smooth ones) and, for n_x <= 2, the greedy rollouts of grid dynamic
+   programming, which sees every region at once;
 2. each start is polished with its schedule held fixed (``schedule.polish``: the
-   interfaces are constraints with a margin, so the controls keep their modes when
-   replayed in float32);
-3. schedule search: move each switching step of the best by 1, 2, 4 steps either way
-   and polish again, while that improves;
-4. the winner is replayed with ``systems.rollout`` in the caller's precision; the
+   interfaces become constraints kept with a margin);
+3. schedule search: from the best polished starts, move a switching step by 1-3 (or
+   N/50) steps,
+   merge a short run, or collapse a chattering cluster into one switch, and polish
+   again, while that improves;
+4. the winner is replayed with ``systems.rollout`` in the caller's precision and the
    reported cost *is* that replay (the margin grows if a mode would flip).
 
-Everything up to the replay runs in float64. Deterministic for a given ``seed``.
+Everything before the replay runs in float64. Deterministic for a given ``seed``.
 """
 
 from __future__ import annotations
@@ -35,21 +37,36 @@ from . import dp as dp_mod
 from .schedule import forced_rollout, polish, probe_planes
 from .solution import Solution
 
-_AGREE_RTOL = 1e-4
+_AGREE_RTOL = 1e-4  # starts whose final cost is this close to the optimum "agree"
 
 
 def _cast(params: PlantParams, dtype) -> PlantParams:
     return jax.tree.map(lambda a: jnp.asarray(a, dtype), params)
 
 
+@partial(jax.jit, static_argnums=0)
+def _replay_batch(system, params, controls):
+    tr = jax.vmap(lambda u: rollout(system, params, u))(controls)
+    return tr.modes, tr.cost, tr.states
+
+
+def _replay(system, params, controls):
+    """True rollouts of (B, N, n_u) controls as numpy (modes, costs, states); the batch
+    is padded to a multiple of 32 so that one compiled program serves every call."""
+    controls = np.asarray(controls)
+    b = len(controls)
+    pad = np.concatenate([controls, np.repeat(controls[:1], -b % 32, 0)])
+    return tuple(np.asarray(a)[:b] for a in _replay_batch(system, params, jnp.asarray(pad)))
+
+
 # ---- 1. starts -------------------------------------------------------------------------
 
-def _initial_controls(system, params, n_random: int, seed: int) -> np.ndarray:
+def _initial_controls(system, params, constants: bool, n_random: int, seed: int) -> np.ndarray:
     """Constant controls over the box (u = 0 included when inside) and random smooth ones."""
     lo, hi = np.asarray(params.u_low), np.asarray(params.u_high)
     n, m = system.n_steps, system.n_u
-    levels = [lo + (hi - lo) * a for a in np.linspace(0.05, 0.95, 7)]
-    if np.all((lo < 0) & (hi > 0)):
+    levels = [lo + (hi - lo) * a for a in np.linspace(0.05, 0.95, 7)] if constants else []
+    if constants and np.all((lo < 0) & (hi > 0)):
         levels.append(np.zeros(m))
     starts = [np.broadcast_to(c, (n, m)) for c in levels]
     rng = np.random.default_rng(seed)
@@ -59,13 +76,13 @@ def _initial_controls(system, params, n_random: int, seed: int) -> np.ndarray:
         ph = rng.uniform(0, 2 * np.pi, size=(4, m))
         wave = sum(a[j] * np.cos(np.pi * (j + 1) * t + ph[j]) for j in range(4))
         starts.append((lo + hi) / 2 + (hi - lo) / 2 * 0.6 * np.tanh(wave))
-    return np.stack(starts).astype(np.float64)
+    return np.array(starts, np.float64).reshape(-1, n, m)
 
 
 @partial(jax.jit, static_argnums=(0, 3))
 def _descend(system, params, u, n_iter):
-    """L-BFGS on the true (jumping) cost from one start, u = mid + half tanh(z) to stay in
-    the box. Returns (controls, cost)."""
+    """Plain gradient descent's answer from one start: L-BFGS on the true (jumping) cost,
+    u = mid + half tanh(z) to stay in the box. Returns (controls, cost)."""
     mid, half = (params.u_high + params.u_low) / 2, (params.u_high - params.u_low) / 2
     fun = lambda z: rollout(system, params, mid + half * jnp.tanh(z)).cost
     opt = optax.lbfgs()
@@ -82,82 +99,85 @@ def _descend(system, params, u, n_iter):
     return mid + half * jnp.tanh(z), fun(z)
 
 
-def _dp_grids(system, budget: float) -> list[tuple[tuple[int, ...], int]]:
-    """Two grid resolutions (diverse starts) whose points x controls x steps ~ budget."""
-    out = []
-    for b in (budget, budget / 4):
-        per = b / system.n_steps
-        if system.n_x == 1:
-            c = max(21, int(math.sqrt(per / 5)))
-            out.append(((5 * c + 1,), c | 1))
-        else:
-            g = max(11, int(round(per ** (1 / (system.n_x + 1)))))
-            out.append(((g,) * system.n_x, g | 1))
-    return out
+def _dp_grid(system, budget: float) -> tuple[tuple[int, ...], int]:
+    """Grid size and control points per control axis with points x controls x steps
+    ~ budget (the controls are a product grid when n_u > 1)."""
+    per = budget / system.n_steps
+    if system.n_x == 1:
+        c = max(21, int(math.sqrt(per / 5)))
+        grid = (5 * c + 1,)
+    else:
+        c = max(11, int(round(per ** (1 / (system.n_x + 1)))))
+        grid = (c,) * system.n_x
+    return grid, max(3, int(round(c ** (1 / system.n_u)))) | 1
 
 
-def _dp_starts(system, params, trajectories, budget) -> np.ndarray:
-    """Greedy rollouts of grid DP over a box around the good start trajectories."""
-    xs = np.concatenate([np.asarray(t).reshape(-1, system.n_x) for t in trajectories])
+_solve_grid = jax.jit(dp_mod.solve_grid, static_argnums=(0, 4, 5))
+_greedy = jax.jit(dp_mod.greedy_rollout, static_argnums=(0, 3))
+
+
+def _dp_starts(system, params, states: np.ndarray, budget) -> np.ndarray:
+    """Greedy rollouts of grid DP over a box around the given trajectories (+30 %); for
+    n_x >= 2 a second box, larger by 1/3 cell and shifted, gives a second start whose
+    grid errors differ (same shapes: no second compile)."""
+    xs = states.reshape(-1, system.n_x)
     x0 = np.asarray(params.x0)
     lo, hi = np.minimum(xs.min(0), x0), np.maximum(xs.max(0), x0)
     pad = 0.3 * (hi - lo) + 0.05 * (1 + np.abs(x0))
     lo, hi = lo - pad, hi + pad
-    starts = []
-    for n_grid, n_c in _dp_grids(system, budget):
-        grid = jax.jit(dp_mod.solve_grid, static_argnums=(0, 4, 5))(
-            system, params, jnp.asarray(lo), jnp.asarray(hi), n_grid, n_c)
-        starts.append(np.asarray(jax.jit(dp_mod.greedy_rollout, static_argnums=(0, 3))(
-            system, params, grid, 2001)))
-    return np.stack(starts)
+    n_grid, n_c = _dp_grid(system, budget)
+    boxes = [(lo, hi)]
+    if system.n_x >= 2:
+        cell = (hi - lo) / (np.asarray(n_grid) - 1)
+        boxes.append((lo - cell / 3, hi + cell / 2))
+    return np.stack([np.asarray(_greedy(system, params, _solve_grid(
+        system, params, jnp.asarray(a), jnp.asarray(b), n_grid, n_c), 2001)) for a, b in boxes])
 
 
 # ---- 2./3. polish with the schedule fixed -----------------------------------------------
 
-@partial(jax.jit, static_argnums=(0, 4))
-def _refine(system, params, u, sched, n_rounds, margin):
-    """One candidate: probe the interfaces, polish, replay for real; ``n_rounds`` times
-    (a later round re-probes, or takes the replay's schedule if a mode moved). Returns
-    the best round: (controls, true cost, modes, ok) -- ok: the replay kept the
-    schedule and every constraint holds."""
-    mode0 = system.mode(params, params.x0)
-    scale = 0.1 * (1.0 + jnp.abs(params.x0))
-    sched = sched.at[0].set(mode0)
-
-    def rnd(carry, _):
-        u, sched, best = carry
-        states, _ = forced_rollout(system, params, u, sched)
-        radius = 0.5 * (jnp.max(states, 0) - jnp.min(states, 0)) + scale
-        planes = probe_planes(system, params, states, sched, radius, margin)
-        res = polish(system, params, u, sched, planes)
-        u1 = system.clip(params, res.controls)
-        tr = rollout(system, params, u1)
-        ok = jnp.all(tr.modes == sched) & (res.violation <= 0.1 * margin)
-        b_u, b_c, b_m, b_ok = best
-        take = (ok & (~b_ok | (tr.cost < b_c))) | (~b_ok & ~ok & (tr.cost < b_c))
-        pick = lambda new, old: jnp.where(take, new, old)
-        best = (pick(u1, b_u), pick(tr.cost, b_c), pick(tr.modes, b_m), take | b_ok)
-        return (u1, tr.modes, best), None
-
-    tr0 = rollout(system, params, system.clip(params, u))
-    best = (u, jnp.asarray(jnp.inf, u.dtype), tr0.modes, jnp.asarray(False))
-    (_, _, best), _ = jax.lax.scan(rnd, (u, sched, best), None, length=n_rounds)
-    return best
+@partial(jax.jit, static_argnums=0)
+def _refine_round(system, params, u, sched, margin):
+    """Probe the interfaces around the forced trajectory, polish, replay for real.
+    Returns (controls, true cost, true modes, ok); ok: the replay kept the schedule and
+    every constraint holds with the margin."""
+    sched = sched.at[0].set(system.mode(params, params.x0))
+    states, _ = forced_rollout(system, params, u, sched)
+    radius = 0.5 * (jnp.max(states, 0) - jnp.min(states, 0)) + 0.1 * (1.0 + jnp.abs(params.x0))
+    planes = probe_planes(system, params, states, sched, radius, margin)
+    res = polish(system, params, u, sched, planes)
+    u1 = system.clip(params, res.controls)
+    tr = rollout(system, params, u1)
+    ok = jnp.all(tr.modes == sched) & (res.violation <= 0.1 * margin)
+    return u1, tr.cost, tr.modes, ok
 
 
-def _run_refine(system, params, controls, schedules, margin, n_rounds=2):
-    """Refine candidates one by one (one compiled program; a vmap over the L-BFGS line
-    searches is ~4x slower than a loop on CPU)."""
+def _refine(system, params, controls, schedules, margin, n_rounds=2):
+    """Refine candidates one by one: up to ``n_rounds`` rounds each, until one is
+    verified (a later round polishes the replay's schedule where a mode moved); the
+    best round is kept, a verified one first. One compiled program; on CPU a vmap over the L-BFGS line
+    searches is ~4x slower than this loop."""
     margin = jnp.asarray(margin, params.x0.dtype)
-    outs = [_refine(system, params, jnp.asarray(u), jnp.asarray(s), n_rounds, margin)
-            for u, s in zip(controls, schedules)]
-    u, c, m, ok = (np.stack([np.asarray(o[j]) for o in outs]) for j in range(4))
-    c = np.where(np.isfinite(c), c, np.inf)
-    return u, c, m, ok
+    out_u, out_c, out_m, out_ok = [], [], [], []
+    for u, s in zip(controls, schedules):
+        best = None
+        u, s = jnp.asarray(u), jnp.asarray(s)
+        for _ in range(n_rounds):
+            u, c, s, ok = _refine_round(system, params, u, s, margin)
+            c, ok = float(c), bool(ok)
+            c = c if math.isfinite(c) else math.inf
+            if best is None or (ok, -c) > (best[3], -best[1]):
+                best = (np.asarray(u), c, np.asarray(s), ok)
+            if ok:
+                break
+        for lst, v in zip((out_u, out_c, out_m, out_ok), best):
+            lst.append(v)
+    return np.stack(out_u), np.array(out_c), np.stack(out_m).astype(np.int32), np.array(out_ok)
 
 
 def _distinct(controls, schedules, costs, origins):
-    """One start per schedule (the cheapest), so equal pieces are not polished twice."""
+    """One start per schedule (the cheapest), so equal pieces are not polished twice;
+    also how many starts each one stands for."""
     keep, count = {}, {}
     for i in np.argsort(costs, kind="stable"):
         key = schedules[i].tobytes()
@@ -165,15 +185,16 @@ def _distinct(controls, schedules, costs, origins):
         count[key] = count.get(key, 0) + 1
     idx = sorted(keep.values())
     mult = np.array([count[schedules[i].tobytes()] for i in idx])
-    return controls[idx], schedules[idx], [origins[i] for i in idx], mult
+    return controls[idx], schedules[idx], [origins[i] for i in idx], mult, costs[idx]
 
 
-def _neighbours(sched: np.ndarray, shifts=(1, 2, 3), short: int = 3) -> np.ndarray:
+def _neighbours(sched: np.ndarray, shifts=None, short: int = 3) -> np.ndarray:
     """Schedules one move away: a switching step moved earlier or later by each shift;
     a run of at most ``short`` steps merged into the run before or after it; or a
-    chattering cluster (switches at most ``short`` apart, A..B alternating) replaced by
-    a single switch from A to B at each step of the cluster."""
+    chattering cluster (switches at most ``short`` apart, from A to B) replaced by a
+    single switch from A to B at each step of the cluster."""
     n = len(sched)
+    shifts = shifts or (1, 2, 3, max(5, n // 50))
     out, seen = [], {sched.tobytes()}
 
     def add(s):
@@ -182,7 +203,8 @@ def _neighbours(sched: np.ndarray, shifts=(1, 2, 3), short: int = 3) -> np.ndarr
             out.append(s)
 
     starts = np.concatenate([[0], np.nonzero(sched[1:] != sched[:-1])[0] + 1, [n]])
-    for k in starts[1:-1]:
+    switches = starts[1:-1]
+    for k in switches:
         for j in shifts:
             later = sched.copy()
             later[k:min(n, k + j)] = sched[k - 1]
@@ -196,7 +218,6 @@ def _neighbours(sched: np.ndarray, shifts=(1, 2, 3), short: int = 3) -> np.ndarr
                 s = sched.copy()
                 s[a:b] = fill
                 add(s)
-    switches = starts[1:-1]
     groups = np.split(switches, np.nonzero(np.diff(switches) > short)[0] + 1) if len(switches) else []
     for g in groups:
         if len(g) >= 2 and sched[g[0] - 1] != sched[g[-1]]:
@@ -208,19 +229,34 @@ def _neighbours(sched: np.ndarray, shifts=(1, 2, 3), short: int = 3) -> np.ndarr
     return np.array(out, sched.dtype).reshape(-1, n)
 
 
-def _best(cost, ok):
-    score = np.where(ok, cost, np.inf)
-    return int(np.argmin(score)) if np.any(ok) else int(np.argmin(cost))
+def _best(cost, ok) -> int:
+    return int(np.argmin(np.where(ok, cost, np.inf))) if np.any(ok) else int(np.argmin(cost))
+
+
+def _search(system, params, u, c, m, margin, max_rounds, log):
+    """Best-improvement local search over schedule neighbours."""
+    for r in range(max_rounds):
+        nb = _neighbours(m)
+        if len(nb) == 0:
+            break
+        u_n, c_n, m_n, ok_n = _refine(system, params, np.repeat(u[None], len(nb), 0), nb,
+                                      margin, n_rounds=1)
+        j = _best(c_n, ok_n)
+        if not (ok_n[j] and c_n[j] < c - 1e-12 * (1 + abs(c))):
+            break
+        u, c, m = u_n[j], c_n[j], m_n[j]
+        log(f"  schedule search round {r + 1}: C = {c:.8g} ({len(nb)} neighbours)")
+    return u, c, m
 
 
 # ---- 4. replay in the caller's precision ---------------------------------------------------
 
-def _replay(system, params, controls):
+def _replay_user(system, params, controls):
+    """``systems.rollout`` eagerly (what a user does) and jitted; do their modes agree?"""
     u = jnp.asarray(np.asarray(controls), params.x0.dtype)
     tr = rollout(system, params, u)
     jitted = jax.jit(lambda c: rollout(system, params, c))(u)
-    same = bool(np.array_equal(np.asarray(tr.modes), np.asarray(jitted.modes)))
-    return tr, same
+    return tr, bool(np.array_equal(np.asarray(tr.modes), np.asarray(jitted.modes)))
 
 
 def _resample(init, n_steps: int) -> np.ndarray:
@@ -228,23 +264,29 @@ def _resample(init, n_steps: int) -> np.ndarray:
     init = np.asarray(init, np.float64)
     if init.ndim == 1:
         init = init[:, None]
+    if init.ndim != 2 or len(init) == 0:
+        raise ValueError(f"init must be controls of shape (steps, n_u), got shape {init.shape}")
     idx = np.minimum((np.arange(n_steps) * len(init)) // n_steps, len(init) - 1)
     return init[idx]
 
 
 def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
-          n_random: int = 8, n_iter: int = 100, max_search: int = 10,
-          n_search_starts: int = 2,
-          margin: float | None = None, dp_budget: float = 4e7, seed: int = 0,
-          verbose: bool = False) -> Solution:
+          constants: bool = True, n_random: int = 8, n_iter: int = 100, n_polish: int = 6,
+          max_search: int = 10, n_search_starts: int = 2, margin: float | None = None,
+          dp_budget: float = 4e7, seed: int = 0, verbose: bool = False) -> Solution:
     """Optimal open-loop controls of the discrete problem (Euler, u held per step, bounds).
 
-    init: extra start controls (any number of steps; resampled in time), e.g. the
-        solution at a coarser dt. dp: "auto" (grid DP for n_x <= 2), True or False.
-    margin: distance kept from every interface, in state units (default
-        1e-5 (1 + |x0|_inf)); grown x10 (up to 3 times) if the replay flips a mode.
-    max_search: rounds of the schedule search, from each of the ``n_search_starts``
-        best polished starts. Returns a ``Solution``.
+    init: an extra start (controls of any number of steps, resampled in time), e.g. the
+        solution at a coarser dt; with ``dp=False, constants=False, n_random=0`` it is
+        the only start. dp: "auto" (grid DP when n_x <= 2), True or False.
+    constants / n_random: gradient starts from 8 constant controls over the box and from
+        ``n_random`` random smooth controls (``seed``), ``n_iter`` L-BFGS steps each; of
+        those with distinct schedules the ``n_polish`` cheapest are polished (every DP
+        and init start is). dp_budget: grid points x controls x steps of the DP.
+    max_search / n_search_starts: rounds of schedule search from each of the best
+        polished starts (those within 2 % of the best). margin: distance kept from every interface, in state units
+        (default 1e-5 (1 + |x0|_inf)); grown x10, up to 3 times, if the replay in the
+        caller's precision flips a mode.
     """
     if not isinstance(system, HybridSystem):
         raise TypeError(f"system must be a HybridSystem, got {type(system).__name__}")
@@ -252,95 +294,116 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if dp not in ("auto", True, False):
         raise ValueError(f"dp must be 'auto', True or False, got {dp!r}")
     t0 = time.perf_counter()
-    log = print if verbose else (lambda *a, **k: None)
+    say = print if verbose else (lambda *a, **k: None)
+    log = lambda msg: say(f"[{time.perf_counter() - t0:5.1f} s] {msg}")
     n = system.n_steps
     if margin is None:
         margin = 1e-5 * (1.0 + float(np.max(np.abs(np.asarray(params.x0)))))
+    if not (margin > 0):
+        raise ValueError(f"margin must be > 0, got {margin!r}")
     use_dp = (system.n_x <= 2) if dp == "auto" else bool(dp)
 
     with jax.enable_x64(True):
         p64 = _cast(params, jnp.float64)
-        starts = _initial_controls(system, p64, n_random, seed)
+        starts = _initial_controls(system, p64, constants, n_random, seed)
         origin = ["gradient"] * len(starts)
         if init is not None:
             u_init = _resample(init, n)
-            if u_init.shape != (n, system.n_u):
+            if u_init.shape[1] != system.n_u:
                 raise ValueError(f"plant {system.name!r}: init has {u_init.shape[1]} control "
                                  f"columns, expected n_u = {system.n_u}")
-            starts = np.concatenate([starts, u_init[None]])
-            origin.append("init")
-        outs = [_descend(system, p64, jnp.asarray(u), n_iter) for u in starts]
-        u_g = np.stack([np.asarray(o[0]) for o in outs])
-        c_g = np.array([float(o[1]) for o in outs])
-        if init is not None:  # keep the given controls themselves as a start too
-            u_g[-1] = np.clip(u_init, np.asarray(p64.u_low), np.asarray(p64.u_high))
-        log(f"gradient starts: best C = {np.min(c_g):.6g} ({time.perf_counter() - t0:.1f} s)")
-        cands, origin_all = [u_g], list(origin)
+            u_init = np.clip(u_init, np.asarray(p64.u_low), np.asarray(p64.u_high))
+        if len(starts) == 0 and init is None and not use_dp:
+            raise ValueError("no starts: give init, constants=True, n_random > 0 or dp=True")
+        cands, origins = [], []
+        if len(starts):
+            outs = [_descend(system, p64, jnp.asarray(u), n_iter) for u in starts]
+            cands.append(np.stack([np.asarray(o[0]) for o in outs]))
+            origins += origin
+            log(f"gradient starts: best C = {min(float(o[1]) for o in outs):.6g}")
+        if init is not None:
+            cands.append(u_init[None])
+            origins.append("init")
         if use_dp:
-            good = np.isfinite(c_g) & (c_g <= 3 * np.nanmin(c_g))
-            trajs = [np.asarray(rollout(system, p64, jnp.asarray(u)).states) for u in u_g[good]]
-            u_dp = _dp_starts(system, p64, trajs, dp_budget)
+            pool = np.concatenate(cands) if cands else np.zeros((1, n, system.n_u))
+            _, c_pool, s_pool = _replay(system, p64, pool)
+            finite = np.isfinite(c_pool) & np.all(np.isfinite(s_pool), axis=(1, 2))
+            good = finite & (c_pool <= 3 * np.min(c_pool, initial=np.inf, where=finite))
+            x0 = np.asarray(p64.x0)
+            box = s_pool[good] if np.any(good) else np.stack([x0 - 1 - abs(x0), x0 + 1 + abs(x0)])
+            u_dp = _dp_starts(system, p64, box, dp_budget)
             cands.append(u_dp)
-            origin_all += ["dp"] * len(u_dp)
-            log(f"dp starts ({time.perf_counter() - t0:.1f} s)")
+            origins += ["dp"] * len(u_dp)
+            log(f"dp starts ({len(u_dp)})")
         cand = np.concatenate(cands)
-        replays = [rollout(system, p64, jnp.asarray(u)) for u in cand]
-        scheds = np.stack([np.asarray(t.modes) for t in replays])
-        costs = np.array([float(t.cost) for t in replays])
-        n_cand = len(cand)
-        cand, scheds, origin_all, mult = _distinct(cand, scheds, costs, origin_all)
+        m0, c0, _ = _replay(system, p64, cand)
+        n_starts = len(cand)
+        cand, scheds, origins, mult, c0 = _distinct(cand, m0.astype(np.int32), c0, origins)
+        # polish every DP / init start and the best ``n_polish`` gradient ones
+        rank = np.argsort(np.where(np.array(origins) == "gradient", c0, -np.inf), kind="stable")
+        keep = np.sort(rank[:n_polish + sum(o != "gradient" for o in origins)])
+        cand, scheds, mult = cand[keep], scheds[keep], mult[keep]
+        origins = [origins[i] for i in keep]
 
-        u_p, c_p, m_p, ok_p = _run_refine(system, p64, cand, scheds, margin)
-        per_method = {}
-        for o, c, ok in zip(origin_all, c_p, ok_p):
+        u_p, c_p, m_p, ok_p = _refine(system, p64, cand, scheds, margin)
+        per_method: dict[str, float] = {}
+        for o, c, ok in zip(origins, c_p, ok_p):
             if ok:
-                per_method[o] = min(per_method.get(o, np.inf), float(c))
+                per_method[o] = min(per_method.get(o, math.inf), float(c))
         i = _best(c_p, ok_p)
-        best_u, best_c, best_m, best_ok = u_p[i], c_p[i], m_p[i], ok_p[i]
-        method = origin_all[i]
-        log(f"polished: C = {best_c:.8g} by {method} ({time.perf_counter() - t0:.1f} s)")
+        log(f"polished {len(cand)} distinct starts: C = {c_p[i]:.8g} by {origins[i]}")
 
-        searched = False
+        searched = np.zeros(len(cand), bool)
         order = [j for j in np.argsort(np.where(ok_p, c_p, np.inf), kind="stable") if ok_p[j]]
-        for j0 in order[:n_search_starts]:
-            u_s, c_s, m_s = u_p[j0], c_p[j0], m_p[j0].astype(np.int32)
-            for r in range(max_search):
-                nb = _neighbours(m_s)
-                if len(nb) == 0:
-                    break
-                u_n, c_n, m_n, ok_n = _run_refine(system, p64, np.repeat(u_s[None], len(nb), 0),
-                                                  nb, margin, n_rounds=1)
-                j = _best(c_n, ok_n)
-                if not (ok_n[j] and c_n[j] < c_s - 1e-12 * (1 + abs(c_s))):
-                    break
-                u_s, c_s, m_s = u_n[j], c_n[j], m_n[j].astype(np.int32)
-                log(f"schedule search from start {j0}, round {r + 1}: C = {c_s:.8g} "
-                    f"({len(nb)} neighbours, {time.perf_counter() - t0:.1f} s)")
-            if c_s < best_c - 1e-12 * (1 + abs(best_c)):
-                best_u, best_c, best_m, best_ok = u_s, c_s, m_s, True
-                method, searched = origin_all[j0], True
+        near = [j for j in order if c_p[j] <= c_p[order[0]] + 0.02 * abs(c_p[order[0]])] if order else []
+        for j in near[:n_search_starts]:
+            log(f"schedule search from start {j} ({origins[j]}, C = {c_p[j]:.8g})")
+            u_s, c_s, m_s = _search(system, p64, u_p[j], c_p[j], m_p[j], margin, max_search, log)
+            searched[j] = c_s < c_p[j]
+            u_p[j], c_p[j], m_p[j] = u_s, c_s, m_s
+        i = _best(c_p, ok_p)
+        # a tie goes to a start that needed no search (the report says who found it)
+        ties = ok_p & (c_p <= c_p[i] + 1e-9 * (1 + abs(c_p[i]))) & ~searched
+        i = int(np.argmax(ties)) if np.any(ties) else i
+        best_u, best_m = u_p[i], m_p[i]
+        method = origins[i] + ("+schedule-search" if searched[i] else "")
 
-        # replay in the caller's precision; keep away from interfaces until modes hold
+        # replay in the caller's precision; move away from interfaces until modes hold
         used = margin
         for attempt in range(4):
-            tr64 = rollout(system, p64, jnp.asarray(best_u))
-            tr, same = _replay(system, params, best_u)
-            modes_ok = same and np.array_equal(np.asarray(tr.modes), np.asarray(tr64.modes))
-            if modes_ok or attempt == 3:
+            m64, c64, _ = _replay(system, p64, best_u[None])
+            tr, same = _replay_user(system, params, best_u)
+            if (same and np.array_equal(np.asarray(tr.modes), m64[0])) or attempt == 3:
                 break
             used *= 10.0
-            log(f"replay flips a mode; margin -> {used:g}")
-            u_r, c_r, m_r, ok_r = _run_refine(system, p64, best_u[None], best_m[None], used)
-            best_u, best_m = u_r[0], m_r[0]
-        cost64 = float(tr64.cost)
+            log(f"replay in {params.x0.dtype} flips a mode; margin -> {used:g}")
+            u_r, _, m_r, ok_r = _refine(system, p64, best_u[None], best_m[None], used)
+            if ok_r[0]:
+                best_u, best_m = u_r[0], m_r[0]
+        cost64 = float(c64[0])
 
     cost = float(tr.cost)
-    n_agree = int(np.sum(mult[ok_p & (c_p <= cost64 + _AGREE_RTOL * (1 + abs(cost64)))]))
-    if searched:
-        method += "+schedule-search"
+    agree = ok_p & (c_p <= cost64 + _AGREE_RTOL * (1 + abs(cost64)))
+    log(f"C = {cost:.8g} (float64 replay {cost64:.8g}), {method}")
     return Solution(
         cost=cost, controls=np.asarray(tr.controls), states=np.asarray(tr.states),
         modes=np.asarray(tr.modes), switch_times=switch_times(tr.modes, system.dt),
-        method=method, n_agree=n_agree, n_starts=n_cand, cost64=cost64, margin=used,
-        plant=system.name, dt=system.dt, seconds=time.perf_counter() - t0,
+        method=method, n_agree=int(np.sum(mult[agree])), n_starts=n_starts, cost64=cost64,
+        margin=used, plant=system.name, dt=system.dt, seconds=time.perf_counter() - t0,
         candidates=per_method)
+
+
+def solve_continuation(system: HybridSystem, params: PlantParams, dts, **kwargs) -> list[Solution]:
+    """Solve at ``dts[0]`` with every start, then at each finer step from the previous
+    solution only (its schedule is searched again), e.g. ``dts=(0.01, 0.001)`` for the
+    continuous-time limit. ``kwargs`` go to the first ``solve``."""
+    dts = [float(d) for d in dts]
+    if not dts:
+        raise ValueError("dts must name at least one step")
+    first = system if abs(dts[0] - system.dt) < 1e-12 else system.replace(dt=dts[0])
+    out = [solve(first, params, **kwargs)]
+    for dt in dts[1:]:
+        out.append(solve(system.replace(dt=dt), params, init=out[-1].controls, dp=False,
+                         constants=False, n_random=0, seed=kwargs.get("seed", 0),
+                         verbose=kwargs.get("verbose", False)))
+    return out

@@ -1,0 +1,245 @@
+"""Training speed of prl_jax, measured, with the ratios taken inside one run.
+
+    python benchmarks/speed.py            # full tables (several minutes on 2 CPU cores)
+    python benchmarks/speed.py --quick    # the same tables, small sizes (< 1 min)
+    python benchmarks/speed.py --json out.json
+
+Sections:
+  headline   fo, 5 seeds x 200 episodes x 100 steps, (2, 64) networks, batch 64,
+             RL and PRL, on all devices and on one; compile and run time apart
+  progress   the sweep's chunked execution (10 chunks + progress line) vs one call
+  seeds      1, 5, 20, 100 seeds vmapped in one program: throughput and time per seed
+  n_envs     parallel rollouts per seed
+  grid       4 temperatures x 5 seeds in one program vs 4 programs
+  baseline   the same JAX episode driven one seed at a time by a Python loop over
+             episodes (a straightforward port) vs the one-program run
+  flops      FLOPs per update (XLA cost analysis), achieved FLOP/s vs a large matmul
+  memory     peak resident memory of a 100-seed MR run (in a subprocess)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import time
+
+import prl_jax  # noqa: F401  -- before jax: one host device per core
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from prl_jax import buffer as replay
+from prl_jax import systems
+from prl_jax.ddpg import make_nets, init_learner, update
+from prl_jax.train import Config, make_trainer, run, stack_hparams
+
+NET = dict(a_l=2, a_hid=64, c_l=2, c_hid=64, batch_size=64)
+
+
+def steps_of(config: Config, seeds: int) -> int:
+    """Environment steps of a run: seeds x episodes x N x n_envs."""
+    system, _ = systems.make(config.plant)
+    return seeds * config.episodes * system.n_steps * config.n_envs
+
+
+REPEAT = 2  # run times are the best of REPEAT runs (1 with --quick)
+
+
+def timed_run(config, seeds, **kw):
+    rs = [run(config, seeds=seeds, **kw) for _ in range(REPEAT)]
+    r = min(rs, key=lambda x: x.run_s)
+    n = steps_of(config, seeds)
+    return {"compile_s": min(x.compile_s for x in rs), "run_s": r.run_s, "env_steps_per_s": n / r.run_s,
+            "updates_per_s": n / config.n_envs / r.run_s, "final_cost_median": float(np.median(r.final_cost))}
+
+
+def row(label, d):
+    return (f"{label:<44} compile {d['compile_s']:6.1f} s   run {d['run_s']:7.2f} s   "
+            f"{d['env_steps_per_s']:9.0f} env steps/s   {d['updates_per_s']:9.0f} updates/s")
+
+
+def headline(q):
+    out = {}
+    for algo in ("rl", "prl"):
+        cfg = Config(plant="fo", algo=algo, episodes=40 if q else 200, **NET)
+        for name, devs in (("all devices", None), ("1 device", jax.devices()[:1])):
+            d = timed_run(cfg, 5, devices=devs)
+            out[f"{algo} {name}"] = d
+            print(row(f"fo {algo.upper()} 5 seeds x {cfg.episodes} ep, {name}", d), flush=True)
+    return out
+
+
+def progress_overhead(q):
+    """The sweep runs its programs in 10 chunks to print progress: what does that cost?"""
+    cfg = Config(plant="fo", algo="prl", episodes=40 if q else 200, **NET)
+    one = timed_run(cfg, 5)
+    n = min(10, cfg.episodes // cfg.eval_every)
+    ten = timed_run(cfg, 5, chunks=n, progress=lambda done, total: None)
+    print(row("fo PRL 5 seeds, one call", one))
+    print(row(f"fo PRL 5 seeds, {n} chunks + progress", ten))
+    print(f"  chunked / one call run time: {ten['run_s'] / one['run_s']:.3f}", flush=True)
+    return {"one_call": one, "ten_chunks": ten, "ratio": ten["run_s"] / one["run_s"]}
+
+
+def seeds_scaling(q):
+    out = {}
+    for plant in ("fo",) if q else ("fo", "mr"):
+        for algo in ("rl", "prl"):
+            cfg = Config(plant=plant, algo=algo, episodes=10 if q else 20, eval_every=10, **NET)
+            for n in ((1, 5) if q else (1, 5, 20, 100)):
+                d = timed_run(cfg, n)
+                d["seconds_per_seed"] = d["run_s"] / n
+                out[f"{plant} {algo} {n}"] = d
+                print(row(f"{plant} {algo.upper()} {n:3d} seeds x {cfg.episodes} ep", d)
+                      + f"   {d['seconds_per_seed']:.3f} s/seed", flush=True)
+    return out
+
+
+def n_envs_scaling(q):
+    out = {}
+    for algo in ("rl", "prl"):
+        for n_envs in ((1, 4) if q else (1, 4, 16)):
+            cfg = Config(plant="fo", algo=algo, episodes=10 if q else 40, n_envs=n_envs, **NET)
+            d = timed_run(cfg, 5)
+            out[f"{algo} {n_envs}"] = d
+            print(row(f"fo {algo.upper()} 5 seeds, n_envs = {n_envs}", d), flush=True)
+    return out
+
+
+def grid_scaling(q):
+    base = Config(plant="fo", algo="prl", episodes=10 if q else 40, **NET)
+    configs = [base.replace(temperature=T) for T in (1.0, 0.1, 0.01, 0.001)]
+    t0 = time.perf_counter()
+    one = timed_run(base, 5, grid=stack_hparams(configs))
+    one["env_steps_per_s"] *= 4
+    one["updates_per_s"] *= 4
+    print(row("fo PRL 4 T x 5 seeds, one program", one), flush=True)
+    sep_compile, sep_run = 0.0, 0.0
+    for c in configs:
+        d = timed_run(c, 5)
+        sep_compile += d["compile_s"]
+        sep_run += d["run_s"]
+    n = 4 * steps_of(base, 5)
+    sep = {"compile_s": sep_compile, "run_s": sep_run, "env_steps_per_s": n / sep_run,
+           "updates_per_s": n / sep_run}
+    print(row("fo PRL 4 T x 5 seeds, 4 programs", sep), flush=True)
+    print(f"  one program / 4 programs: run time ratio {sep_run / one['run_s']:.2f}x, "
+          f"compile {sep_compile / one['compile_s']:.2f}x  ({time.perf_counter() - t0:.0f} s)")
+    return {"one_program": one, "four_programs": sep}
+
+
+def sequential_baseline(q):
+    """Python loop over seeds and episodes around the same jitted one-episode program."""
+    out = {}
+    episodes = 10 if q else 40
+    for algo in ("rl", "prl"):
+        cfg = Config(plant="fo", algo=algo, episodes=episodes, eval_every=1, **NET)
+        trainer = make_trainer(cfg)
+        hp = cfg.hparams()
+        init = jax.jit(trainer.init)
+        one_episode = jax.jit(lambda s, h, b: trainer.blocks(s, h, b, 1))
+        t0 = time.perf_counter()
+        state = init(jax.random.PRNGKey(0), hp)
+        jax.block_until_ready(one_episode(state, hp, 0))
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for seed in range(5):
+            state = init(jax.random.PRNGKey(seed), hp)
+            for ep in range(episodes):
+                state, metrics = one_episode(state, hp, ep)
+                float(metrics["train_J"].ravel()[0])  # what a loop that logs each episode does
+        run_s = time.perf_counter() - t0
+        n = steps_of(cfg, 5)
+        seq = {"compile_s": compile_s, "run_s": run_s, "env_steps_per_s": n / run_s, "updates_per_s": n / run_s}
+        vec = timed_run(cfg.replace(eval_every=10 if episodes % 10 == 0 else 1), 5)
+        out[algo] = {"sequential": seq, "one_program": vec, "speedup": seq["run_s"] / vec["run_s"]}
+        print(row(f"fo {algo.upper()} 5 seeds, Python loop over seeds x episodes", seq), flush=True)
+        print(row(f"fo {algo.upper()} 5 seeds, one program", vec), flush=True)
+        print(f"  speed-up of the one-program design: {out[algo]['speedup']:.2f}x", flush=True)
+    return out
+
+
+def flops(q, headline_rates):
+    out = {}
+    system_obs, n_u, bs = 2, 1, 64
+    for algo in ("rl", "prl"):
+        cfg = Config(plant="fo", algo=algo, **NET)
+        trainer = make_trainer(cfg)
+        hp = cfg.hparams()
+        nets = make_nets(trainer.actor, trainer.critic, hp)
+        learner = init_learner(nets, jax.random.PRNGKey(0), system_obs, n_u)
+        batch = replay.Transition(jnp.zeros((bs, system_obs)), jnp.zeros((bs, n_u)), jnp.zeros(bs),
+                                  jnp.zeros((bs, system_obs)), jnp.zeros(bs))
+        compiled = jax.jit(lambda l, b, k: update(nets, l, b, k, hp)).lower(
+            learner, batch, jax.random.PRNGKey(1)).compile()
+        ca = compiled.cost_analysis()
+        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
+        f = float(ca.get("flops", float("nan")))
+        rate = headline_rates.get(f"{algo} all devices", {}).get("updates_per_s", float("nan"))
+        out[algo] = {"flops_per_update": f, "achieved_flops_per_s": f * rate}
+        print(f"{algo.upper()} update: {f / 1e6:.2f} MFLOP (XLA cost analysis); at "
+              f"{rate:.0f} updates/s that is {f * rate / 1e9:.2f} GFLOP/s", flush=True)
+    n = 1024 if q else 2048
+    a = jnp.ones((n, n), jnp.float32)
+    mm = jax.jit(lambda x: x @ x)
+    jax.block_until_ready(mm(a))
+    reps = 5 if q else 20
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        r = mm(a)
+    jax.block_until_ready(r)
+    peak = 2 * n ** 3 * reps / (time.perf_counter() - t0)
+    out["matmul_flops_per_s"] = peak
+    print(f"{n}x{n} float32 matmul on one device: {peak / 1e9:.1f} GFLOP/s")
+    for algo in ("rl", "prl"):
+        frac = out[algo]["achieved_flops_per_s"] / peak
+        out[algo]["fraction_of_matmul"] = frac
+        print(f"  {algo.upper()} training reaches {100 * frac:.1f} % of the matmul rate")
+    return out
+
+
+def memory(q):
+    seeds, episodes = (20, 2) if q else (100, 10)
+    code = (
+        "import prl_jax, resource, sys\n"
+        "from prl_jax.train import Config, run\n"
+        f"r = run(Config(plant='mr', algo='prl', episodes={episodes}, eval_every={episodes}), seeds={seeds})\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    kib = int(proc.stdout.strip().splitlines()[-1])
+    print(f"peak resident memory, MR PRL, {seeds} seeds x {episodes} episodes (buffer 50 000 "
+          f"per seed): {kib / 1024:.0f} MiB")
+    return {"seeds": seeds, "episodes": episodes, "peak_rss_mib": kib / 1024}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true", help="small sizes, under a minute")
+    p.add_argument("--json", help="also write the figures to this JSON file")
+    p.add_argument("--only", help="comma-separated sections (headline,seeds,n_envs,grid,baseline,flops,memory)")
+    args = p.parse_args()
+    global REPEAT
+    REPEAT = 1 if args.quick else REPEAT
+    print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} JAX devices "
+          f"({jax.devices()[0].platform}), jax {jax.__version__}", flush=True)
+    sections = args.only.split(",") if args.only else \
+        ["headline", "progress", "seeds", "n_envs", "grid", "baseline", "flops", "memory"]
+    res, t0 = {}, time.perf_counter()
+    for s in sections:
+        print(f"\n== {s} ==", flush=True)
+        if s == "flops":
+            res[s] = flops(args.quick, res.get("headline", {}))
+        else:
+            res[s] = {"headline": headline, "progress": progress_overhead, "seeds": seeds_scaling, "n_envs": n_envs_scaling,
+                      "grid": grid_scaling, "baseline": sequential_baseline, "memory": memory}[s](args.quick)
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

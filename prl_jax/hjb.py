@@ -1,0 +1,421 @@
+"""Gradient-based checks of a value function against the HJB equation (paper eq. 5-6).
+
+A value function here is ``value_fn(x, t) -> cost-to-go`` (x of shape (n_x,), t a
+scalar; lower is better, the convention of SPEC §1). The checks, all vectorised over
+points with ``vmap`` and differentiated with ``jax.grad`` / ``jax.jvp``:
+
+* ``residual``: the continuous HJB residual
+  ``R(x, t) = dV/dt + min_u [L_q(x, u) + grad_x V . f_q(x, u)]``, q = q(x) (eq. 5-6 in the
+  cost convention; zero for the true V wherever it is differentiable), or with
+  ``policy`` the residual of that policy, ``dV/dt + L_q(x, mu) + grad_x V . f_q(x, mu)``;
+* ``bellman_residual``: the one-step residual of the *discrete* problem,
+  ``V(x, t_k) - min_u [L_q(x, u) dt + V(x + f_q(x, u) dt, t_k + dt)]`` (and
+  ``V(x, t_f) - psi(x)`` at the horizon) -- zero for the exact discrete value;
+* ``interface_jump``: V on the two sides of a switching interface, extrapolated to it
+  with the one-sided directional derivatives (Theorem III.1: V is continuous there,
+  its gradient need not be), so a kink does not count as a jump;
+* value functions from a trained critic (``value_from_critic``, V = -Q(obs, mu(obs)))
+  and from grid dynamic programming (``value_from_dp``);
+* statistics per region, along trajectories and on grids (``region_stats``,
+  ``along_trajectory``, ``on_grid``); the heat map is ``prl_jax.plots.hjb``.
+
+The minimum over the box [u_low, u_high] is exact when the minimised function is
+quadratic in u (control-affine plant, quadratic control cost: the quadratic model from
+the gradient and Hessian at the box centre is minimised over the box in closed form)
+and otherwise comes from a fine grid search refined by golden sections; ``method="auto"``
+takes the better of the two, which is always a feasible value.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Callable, NamedTuple
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .systems.core import HybridSystem, PlantParams
+
+Array = jax.Array
+ValueFn = Callable[[Array, Array], Array]
+Policy = Callable[[Array], Array]
+
+_METHODS = ("auto", "quadratic", "search")
+
+
+# ---- inputs -------------------------------------------------------------------------------
+
+def _points(system: HybridSystem, params: PlantParams, xs, ts):
+    xs = jnp.asarray(xs, params.x0.dtype)
+    if xs.ndim == 1 and system.n_x == 1:
+        xs = xs[:, None]
+    if xs.ndim != 2 or xs.shape[1] != system.n_x:
+        raise ValueError(f"plant {system.name!r}: xs must have shape (P, n_x) = (P, {system.n_x}), "
+                         f"got {tuple(xs.shape)}")
+    ts = jnp.asarray(ts, params.x0.dtype)
+    if ts.ndim > 1 or (ts.ndim == 1 and ts.shape[0] != xs.shape[0]):
+        raise ValueError(f"plant {system.name!r}: ts must be a scalar or have shape (P,) = "
+                         f"({xs.shape[0]},), got {tuple(ts.shape)}")
+    return xs, jnp.broadcast_to(ts, (xs.shape[0],))
+
+
+def _check_method(method):
+    if method not in _METHODS:
+        raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
+
+
+def _obs(x, t):
+    return jnp.concatenate([x, jnp.reshape(t, (1,)).astype(x.dtype)])
+
+
+_COMPILED: "OrderedDict[tuple, tuple]" = OrderedDict()
+
+
+def _compiled(build: Callable, *key):
+    """``jax.jit(build())``, cached on the identity of the functions and plant in ``key``
+    (held in the cache, so an id is not reused while its entry lives): checking the same
+    value function again, on other points or params, does not compile again."""
+    k = tuple((type(o).__name__, id(o)) if callable(o) or isinstance(o, HybridSystem) else o
+              for o in key)
+    if k in _COMPILED:
+        _COMPILED.move_to_end(k)
+        return _COMPILED[k][1]
+    fn = jax.jit(build())
+    _COMPILED[k] = (key, fn)
+    if len(_COMPILED) > 64:
+        _COMPILED.popitem(last=False)
+    return fn
+
+
+# ---- minimum over the control box ------------------------------------------------------------
+
+def _golden(g, a, b, iters=40):
+    """Golden-section minimum of a scalar g on [a, b] (n_u = 1)."""
+    r = (np.sqrt(5.0) - 1.0) / 2.0
+
+    def body(_, ab):
+        a, b = ab
+        c, d = b - r * (b - a), a + r * (b - a)
+        left = g(c) < g(d)
+        return jnp.where(left, a, c), jnp.where(left, d, b)
+
+    a, b = jax.lax.fori_loop(0, iters, body, (a, b))
+    return 0.5 * (a + b)
+
+
+def minimize_box(g: Callable[[Array], Array], u_low: Array, u_high: Array, *,
+                 method: str = "auto", n_search: int = 401) -> tuple[Array, Array]:
+    """``(u*, g(u*))`` for a scalar function g of u over the box [u_low, u_high].
+
+    "quadratic": minimise the quadratic model of g at the box centre over the box (exact
+    when g is quadratic in u: closed form for n_u = 1, projected gradient otherwise);
+    "search": a grid of ``n_search`` points (per axis n_search^(1/n_u)), refined by
+    golden sections when n_u = 1; "auto": the better of the two (the closed form on a
+    tie within rounding).
+    """
+    _check_method(method)
+    n_u = u_low.shape[0]
+    mid = (u_low + u_high) / 2
+    cands = []
+    if method in ("auto", "quadratic"):
+        g0, gr = jax.value_and_grad(g)(mid)
+        hess = jax.hessian(g)(mid)
+        model = lambda u: g0 + gr @ (u - mid) + 0.5 * (u - mid) @ hess @ (u - mid)
+        if n_u == 1:
+            h = hess[0, 0]
+            crit = jnp.clip(mid - gr / jnp.where(h > 0, h, 1.0), u_low, u_high)
+            ends = [crit, u_low, u_high]
+            vals = jnp.stack([jnp.where((h > 0) | (k > 0), model(e), jnp.inf) for k, e in enumerate(ends)])
+            u_q = jnp.stack(ends)[jnp.argmin(vals)]
+        else:
+            lmax = jnp.maximum(jnp.max(jnp.abs(jnp.linalg.eigvalsh(hess))), 1e-12)
+            u_q = jax.lax.fori_loop(0, 300, lambda _, u: jnp.clip(u - (gr + hess @ (u - mid)) / lmax,
+                                                                  u_low, u_high), mid)
+        cands.append(u_q)
+    if method in ("auto", "search"):
+        per = n_search if n_u == 1 else max(5, int(round(n_search ** (1.0 / n_u))))
+        axes = [jnp.linspace(u_low[i], u_high[i], per) for i in range(n_u)]
+        grid = jnp.stack([m.ravel() for m in jnp.meshgrid(*axes, indexing="ij")], -1)
+        vals = jax.vmap(g)(grid)
+        j = jnp.argmin(vals)
+        u_s = grid[j]
+        if n_u == 1:
+            step = (u_high - u_low) / (per - 1)
+            g1 = lambda s: g(jnp.reshape(s, (1,)))
+            s = _golden(g1, jnp.maximum(u_s[0] - step[0], u_low[0]), jnp.minimum(u_s[0] + step[0], u_high[0]))
+            u_s = jnp.where(g1(s) < vals[j], jnp.reshape(s, (1,)), u_s)
+        cands.append(u_s)
+    us = jnp.stack(cands)
+    vals = jax.vmap(g)(us)
+    if len(cands) == 1:
+        return us[0], vals[0]
+    # the search only wins by more than rounding (ties keep the closed form's u)
+    tol = 100 * jnp.finfo(vals.dtype).eps * (1.0 + jnp.abs(vals[0]))
+    k = jnp.where(vals[1] < vals[0] - tol, 1, 0)
+    return us[k], vals[k]
+
+
+# ---- residuals --------------------------------------------------------------------------------
+
+class HJBTerms(NamedTuple):
+    """Per point: the residual, the minimising (or policy) control, the region, V, dV/dt
+    and grad_x V."""
+    residual: Array  # (P,)
+    u: Array         # (P, n_u)
+    mode: Array      # (P,)
+    value: Array     # (P,)
+    dv_dt: Array     # (P,)
+    grad_x: Array    # (P, n_x)
+
+
+def hjb_terms(value_fn: ValueFn, system: HybridSystem, params: PlantParams, xs, ts, *,
+              policy: Policy | None = None, method: str = "auto", n_search: int = 401) -> HJBTerms:
+    """The HJB residual (eq. 5-6, cost convention) with its parts, per point (x_i, t_i).
+    ``policy(obs) -> u`` with obs = (x, t) gives the policy residual instead of the min."""
+    _check_method(method)
+    xs, ts = _points(system, params, xs, ts)
+    build = lambda: jax.vmap(partial(_hjb_one, value_fn, system, policy, method, n_search),
+                             in_axes=(None, 0, 0))
+    return _compiled(build, "hjb", value_fn, system, policy, method, n_search)(params, xs, ts)
+
+
+def _hjb_one(value_fn, system, policy, method, n_search, params, x, t) -> HJBTerms:
+    v, (gx, gt) = jax.value_and_grad(value_fn, argnums=(0, 1))(x, t)
+    q = system.mode(params, x)
+    ham = lambda u: system.stage_cost(params, x, u, q) + gx @ system.f(params, x, u, q)
+    if policy is None:
+        u, h = minimize_box(ham, params.u_low, params.u_high, method=method, n_search=n_search)
+    else:
+        u = system.clip(params, jnp.reshape(policy(_obs(x, t)), (system.n_u,)))
+        h = ham(u)
+    return HJBTerms(gt + h, u, q, v, gt, gx)
+
+
+def residual(value_fn: ValueFn, system: HybridSystem, params: PlantParams, xs, ts, *,
+             policy: Policy | None = None, method: str = "auto", n_search: int = 401) -> Array:
+    """HJB residual ``R(x, t) = dV/dt + min_u [L_q + grad_x V . f_q]`` per point, shape (P,).
+
+    xs: (P, n_x) states; ts: (P,) times or one time. With ``policy`` the minimum is
+    replaced by u = clip(policy(obs)). Zero for the optimal V where it is differentiable;
+    its size elsewhere says how far ``value_fn`` is from solving eq. 5.
+    """
+    return hjb_terms(value_fn, system, params, xs, ts, policy=policy, method=method,
+                     n_search=n_search).residual
+
+
+def bellman_residual(value_fn: ValueFn, system: HybridSystem, params: PlantParams, xs, ts, *,
+                     policy: Policy | None = None, method: str = "auto",
+                     n_search: int = 401) -> Array:
+    """One-step residual of the discrete problem per point, shape (P,):
+    ``V(x, t) - min_u [L_q(x, u) dt + V(x + f_q(x, u) dt, t + dt)]`` (u over the box, or
+    u = clip(policy(obs))), and ``V(x, t_f) - psi(x)`` where t >= t_f - dt/2."""
+    _check_method(method)
+    xs, ts = _points(system, params, xs, ts)
+    build = lambda: jax.vmap(partial(_bellman_one, value_fn, system, policy, method, n_search),
+                             in_axes=(None, 0, 0))
+    return _compiled(build, "bellman", value_fn, system, policy, method, n_search)(params, xs, ts)
+
+
+def _bellman_one(value_fn, system, policy, method, n_search, params, x, t):
+    dt = system.dt
+
+    def step(u):
+        x_next, _, cost = system.euler(params, x, u)
+        return cost + value_fn(x_next, t + dt)
+
+    if policy is None:
+        _, best = minimize_box(step, params.u_low, params.u_high, method=method, n_search=n_search)
+    else:
+        best = step(system.clip(params, jnp.reshape(policy(_obs(x, t)), (system.n_u,))))
+    end = t >= system.t_f - 0.5 * dt
+    return value_fn(x, t) - jnp.where(end, system.terminal(params, x), best)
+
+
+# ---- interfaces (Theorem III.1) ----------------------------------------------------------------
+
+class Jump(NamedTuple):
+    """Across an interface at x along a unit direction d, from x - eps d to x + eps d."""
+    jump: Array        # (P,) V+ - V-, each side extrapolated to x with its slope (~0 if continuous)
+    slope_jump: Array  # (P,) dV/dd on the + side minus on the - side (a kink; may be != 0)
+    raw: Array         # (P,) V(x + eps d) - V(x - eps d)
+    mode_minus: Array  # (P,) region at x - eps d
+    mode_plus: Array   # (P,) region at x + eps d
+
+    @property
+    def crosses(self) -> Array:
+        """Whether the two probe points lie in different regions."""
+        return self.mode_minus != self.mode_plus
+
+
+def interface_jump(value_fn: ValueFn, system: HybridSystem, params: PlantParams, xs, ts, *,
+                   direction=None, eps: float = 1e-2) -> Jump:
+    """Jump of V across the interface through each x_i (e.g. from ``interface_points``)
+    along ``direction`` (n_x,) or (P, n_x) (default the first axis), at time t_i.
+
+    ``V+ = V(x + eps d) - eps dV/dd(x + eps d)`` and ``V- = V(x - eps d) + eps dV/dd(x - eps d)``
+    (directional derivatives by ``jax.jvp``): O(eps^2) for a continuous V even with a
+    kink at x, the size of the step for a discontinuous one. Choose eps larger than the
+    resolution of a tabulated V (a few grid cells) and small against its curvature.
+    """
+    xs, ts = _points(system, params, xs, ts)
+    d = jnp.eye(system.n_x, dtype=xs.dtype)[0] if direction is None else jnp.asarray(direction, xs.dtype)
+    d = jnp.broadcast_to(d, xs.shape)
+    d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+
+    def one(params, x, t, d, eps):
+        side = lambda y: jax.jvp(lambda z: value_fn(z, t), (y,), (d,))
+        vp, sp = side(x + eps * d)
+        vm, sm = side(x - eps * d)
+        return Jump((vp - eps * sp) - (vm + eps * sm), sp - sm, vp - vm,
+                    system.mode(params, x - eps * d), system.mode(params, x + eps * d))
+
+    build = lambda: jax.vmap(one, in_axes=(None, 0, 0, 0, None))
+    fn = _compiled(build, "jump", value_fn, system)
+    return fn(params, xs, ts, d, jnp.asarray(eps, xs.dtype))
+
+
+def interface_points(system: HybridSystem, params: PlantParams, a, b, n_bisect: int = 60) -> Array:
+    """Where the segment from a_i to b_i (each (P, n_x)) crosses an interface, by
+    bisection on the region index; a_i and b_i must lie in different regions."""
+    a, _ = _points(system, params, a, 0.0)
+    b, _ = _points(system, params, b, 0.0)
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must have the same shape, got {a.shape} and {b.shape}")
+    qa = jax.vmap(lambda x: system.mode(params, x))(a)
+    qb = jax.vmap(lambda x: system.mode(params, x))(b)
+    if bool(jnp.any(qa == qb)):
+        raise ValueError(f"plant {system.name!r}: {int(jnp.sum(qa == qb))} segment(s) have both "
+                         f"ends in the same region; no interface to find")
+
+    def one(x0, x1, q0):
+        def body(_, lh):
+            lo, hi = lh
+            mid = 0.5 * (lo + hi)
+            same = system.mode(params, x0 + mid * (x1 - x0)) == q0
+            return jnp.where(same, mid, lo), jnp.where(same, hi, mid)
+
+        lo, hi = jax.lax.fori_loop(0, n_bisect, body, (jnp.zeros((), a.dtype), jnp.ones((), a.dtype)))
+        return x0 + 0.5 * (lo + hi) * (x1 - x0)
+
+    return jax.jit(jax.vmap(one))(a, b, qa)
+
+
+# ---- value functions ----------------------------------------------------------------------------
+
+def value_from_critic(q_fn: Callable[[Array, Array], Array], policy_fn: Policy) -> ValueFn:
+    """``V(x, t) = -Q(obs, mu(obs))`` with obs = (x, t), t in seconds, u in plant units.
+
+    SPEC §1: rewards are -L dt (and -psi at the last step), so Q is the return-to-go in
+    cost units and its negative is the cost-to-go V of the HJB equation.
+    """
+    def value_fn(x, t):
+        obs = _obs(jnp.asarray(x), jnp.asarray(t))
+        return -jnp.reshape(q_fn(obs, jnp.reshape(policy_fn(obs), (-1,))), ())
+    return value_fn
+
+
+def value_from_grid(grid) -> ValueFn:
+    """V(x, t) from an ``optimal.ValueGrid``: multilinear in x, linear in t between steps."""
+    from .optimal.dp import value
+    return lambda x, t: value(grid, jnp.asarray(x), jnp.asarray(t))
+
+
+def value_from_dp(system: HybridSystem, params: PlantParams, lo, hi, *, n_grid=None,
+                  n_controls: int | None = None) -> ValueFn:
+    """The discrete value of grid dynamic programming (paper eq. 5, Euler step
+    ``system.dt``) on the box [lo, hi], interpolated (``value_from_grid``). Default grid:
+    2001 points for 1-D plants, 101 per axis for 2-D; controls: 401 in all (per axis
+    401^(1/n_u)). The box should hold every state of interest with room (leaving it is
+    penalised)."""
+    from .optimal.dp import solve_grid
+    lo = jnp.asarray(np.atleast_1d(lo), params.x0.dtype)
+    hi = jnp.asarray(np.atleast_1d(hi), params.x0.dtype)
+    if lo.shape != (system.n_x,) or hi.shape != (system.n_x,) or not bool(jnp.all(lo < hi)):
+        raise ValueError(f"plant {system.name!r}: need lo < hi of shape ({system.n_x},), "
+                         f"got {lo.tolist()} and {hi.tolist()}")
+    if n_grid is None:
+        n_grid = {1: (2001,), 2: (101, 101)}.get(system.n_x)
+        if n_grid is None:
+            raise ValueError(f"plant {system.name!r}: give n_grid for n_x = {system.n_x}")
+    if n_controls is None:
+        n_controls = max(3, int(round(401 ** (1 / system.n_u))))
+    grid = jax.jit(solve_grid, static_argnums=(0, 4, 5))(system, params, lo, hi, tuple(n_grid), n_controls)
+    return value_from_grid(grid)
+
+
+# ---- statistics ---------------------------------------------------------------------------------
+
+def region_stats(residuals, modes, system: HybridSystem) -> dict[str, dict[str, float]]:
+    """Per region (by name) and "all": count, mean |R|, rms and max |R| (NaNs skipped)."""
+    r = np.asarray(residuals, float)
+    m = np.asarray(modes)
+    if r.shape != m.shape:
+        raise ValueError(f"residuals {r.shape} and modes {m.shape} must have the same shape")
+    out = {}
+    for name, mask in [(n, m == i) for i, n in enumerate(system.region_names)] + [("all", np.ones_like(m, bool))]:
+        v = r[mask & np.isfinite(r)]
+        out[name] = {"count": int(v.size),
+                     "mean_abs": float(np.mean(np.abs(v))) if v.size else float("nan"),
+                     "rms": float(np.sqrt(np.mean(v ** 2))) if v.size else float("nan"),
+                     "max_abs": float(np.max(np.abs(v))) if v.size else float("nan")}
+    return out
+
+
+def along_trajectory(value_fn: ValueFn, system: HybridSystem, params: PlantParams, states, *,
+                     kind: str = "hjb", policy: Policy | None = None,
+                     **kwargs) -> tuple[Array, Array]:
+    """Residuals at (x_k, t_k = k dt), k < N, of a trajectory's states (N+1, n_x) (the
+    optimal one from ``optimal.solve``, a learned one from ``systems.rollout_policy``).
+    kind: "hjb" (``residual``) or "bellman" (``bellman_residual``). Returns (R, modes)."""
+    states = jnp.asarray(states, params.x0.dtype)
+    if states.ndim != 2 or states.shape[1] != system.n_x or states.shape[0] < 2:
+        raise ValueError(f"plant {system.name!r}: states must have shape (N+1, {system.n_x}), "
+                         f"got {tuple(states.shape)}")
+    xs = states[:-1]
+    ts = jnp.arange(xs.shape[0], dtype=xs.dtype) * system.dt
+    fn = {"hjb": residual, "bellman": bellman_residual}.get(kind)
+    if fn is None:
+        raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
+    r = fn(value_fn, system, params, xs, ts, policy=policy, **kwargs)
+    return r, jax.vmap(lambda x: system.mode(params, x))(xs)
+
+
+class GridResiduals(NamedTuple):
+    xs: Array        # (n_t, n_points, n_x)
+    ts: Array        # (n_t,)
+    residual: Array  # (n_t, n_points)
+    value: Array     # (n_t, n_points)
+    mode: Array      # (n_t, n_points)
+
+
+def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi, *,
+            n_points=101, n_t: int = 51, t_max: float | None = None, kind: str = "hjb",
+            policy: Policy | None = None, **kwargs) -> GridResiduals:
+    """Residuals on a regular grid of states (``n_points`` per axis over [lo, hi]) times
+    ``n_t`` times in [0, t_max] (default t_f - dt, the last step that has one)."""
+    from .optimal.dp import grid_points
+    lo = jnp.asarray(np.atleast_1d(lo), params.x0.dtype)
+    hi = jnp.asarray(np.atleast_1d(hi), params.x0.dtype)
+    if lo.shape != (system.n_x,) or hi.shape != (system.n_x,):
+        raise ValueError(f"plant {system.name!r}: lo and hi must have shape ({system.n_x},)")
+    counts = (n_points,) * system.n_x if np.isscalar(n_points) else tuple(n_points)
+    pts = grid_points(lo, hi, counts)
+    t_max = system.t_f - system.dt if t_max is None else t_max
+    ts = jnp.linspace(0.0, t_max, n_t).astype(pts.dtype)
+    xs = jnp.broadcast_to(pts, (n_t,) + pts.shape).reshape(-1, system.n_x)
+    tt = jnp.repeat(ts, pts.shape[0])
+    if kind == "hjb":
+        terms = hjb_terms(value_fn, system, params, xs, tt, policy=policy, **kwargs)
+        r, v = terms.residual, terms.value
+    elif kind == "bellman":
+        r = bellman_residual(value_fn, system, params, xs, tt, policy=policy, **kwargs)
+        v = jax.jit(jax.vmap(value_fn))(xs, tt)
+    else:
+        raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
+    modes = jax.vmap(lambda x: system.mode(params, x))(xs)
+    shape = (n_t, pts.shape[0])
+    return GridResiduals(xs.reshape(shape + (system.n_x,)), ts, r.reshape(shape),
+                         v.reshape(shape), modes.reshape(shape))

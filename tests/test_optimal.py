@@ -1,0 +1,214 @@
+"""optimal.solve: discrete optima against an independent DP, the paper's continuous
+values, Riccati, constant-control baselines, and the float32 replay of what it returns."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from prl_jax import systems as S
+from prl_jax.optimal import Solution, solve
+from prl_jax.optimal import __main__ as cli
+from prl_jax.optimal.solver import _neighbours
+
+PAPER = {"ex1": (0.4694, 1.0209), "fo": (0.3132, 6.5274)}  # (tau, C), paper Fig. 1
+
+
+@pytest.fixture(scope="session")
+def solved():
+    """Each plant solved once at dt = 0.01 (default float32 params, as a user calls it)."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            system, params = S.make(name)
+            cache[name] = (system, params, solve(system, params))
+        return cache[name]
+    return get
+
+
+@pytest.fixture(scope="session")
+def fine(solved):
+    """fo and ex1 at dt = 0.001, continued from the dt = 0.01 optimum."""
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            system, params, coarse = solved(name)
+            cache[name] = solve(system.replace(dt=0.001), params, init=coarse.controls,
+                                dp=False, constants=False, n_random=0)
+        return cache[name]
+    return get
+
+
+# ---- an independent dynamic programme for the 1-D plants (numpy, float64) -------------------
+
+FIELDS = {"fo": lambda x, u: np.where(x > 1.0, 2.0 * x + u, -x + u),
+          "ex1": lambda x, u: np.where(x > 1.0, 2.0 * u, u)}
+
+
+def numpy_dp(name, dt=0.01, n_x=4001, n_u=401):
+    """Backward DP on x in [-1, 15] with np.interp, then the greedy policy replayed with
+    the true dynamics; returns (C of that replay, its switching step)."""
+    f = FIELDS[name]
+    cost = lambda x, u: 0.5 * (x * x + u * u)
+    n = int(round(1.0 / dt))
+    xs, us = np.linspace(-1.0, 15.0, n_x), np.linspace(-10.0, 10.0, n_u)
+    X, U = np.meshgrid(xs, us, indexing="ij")
+    nxt, stage = X + f(X, U) * dt, cost(X, U) * dt
+    values = [np.zeros(n_x)]
+    for _ in range(n):
+        values.append((stage + np.interp(nxt, xs, values[-1])).min(axis=1))
+    values = values[::-1]
+    fine_u = np.linspace(-10.0, 10.0, 8001)
+    x, c, first_r2 = 2.0, 0.0, None
+    for k in range(n):
+        q = cost(x, fine_u) * dt + np.interp(x + f(x, fine_u) * dt, xs, values[k + 1])
+        u = fine_u[np.argmin(q)]
+        if first_r2 is None and x <= 1.0:
+            first_r2 = k
+        c += cost(x, u) * dt
+        x = x + f(x, u) * dt
+    return c, first_r2
+
+
+@pytest.mark.parametrize("name", ["fo", "ex1"])
+def test_discrete_optimum_matches_independent_dp(solved, name):
+    system, params, sol = solved(name)
+    c_dp, k_dp = numpy_dp(name)
+    assert abs(sol.cost - c_dp) / c_dp < 0.005
+    assert sol.cost <= c_dp * (1 + 1e-5)  # the DP policy is feasible, so it cannot be better
+    (t, a, b), = sol.switch_times  # one switch, R1 -> R2, at the DP's step (+-1)
+    assert (a, b) == (0, 1) and abs(round(t / system.dt) - k_dp) <= 1
+
+
+def test_fo_escapes_the_gradient_trap(solved):
+    system, params, sol = solved("fo")
+    assert abs(sol.cost - 6.600) < 2e-3           # the optimum, crossing x = 1 at t = 0.32
+    assert sol.candidates["gradient"] > 6.9       # every gradient start: C ~ 6.94, no crossing
+    assert sol.method.startswith("dp") and 1 <= sol.n_agree <= sol.n_starts
+    x = sol.states[:-1, 0]
+    k = int(np.argmax(x <= 1.0))
+    assert sol.switch_times[0][0] == pytest.approx(k * system.dt)
+    # the optimum touches the interface; what is returned keeps a margin on the R2 side
+    assert 0.0 < 1.0 - x[k] < 1e-3 and 1.0 - x[k] >= 0.5 * sol.margin
+
+
+@pytest.mark.parametrize("name", ["fo", "ex1", "mr"])
+def test_returned_controls_reproduce_reported_cost(solved, name):
+    system, params, sol = solved(name)
+    u = jnp.asarray(sol.controls)
+    assert u.dtype == jnp.float32 and sol.controls.shape == (system.n_steps, system.n_u)
+    eager = S.rollout(system, params, u)
+    jitted = jax.jit(lambda c: S.rollout(system, params, c))(u)
+    assert float(eager.cost) == sol.cost
+    np.testing.assert_allclose(float(jitted.cost), sol.cost, rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(eager.modes), sol.modes)
+    np.testing.assert_array_equal(np.asarray(jitted.modes), sol.modes)
+    np.testing.assert_allclose(sol.cost, sol.cost64, rtol=2e-6)
+    with jax.enable_x64(True):
+        s64, p64 = S.make(name)
+        tr64 = S.rollout(s64, p64, jnp.asarray(sol.controls, jnp.float64))
+        np.testing.assert_array_equal(np.asarray(tr64.modes), sol.modes)
+
+
+@pytest.mark.parametrize("name", ["fo", "ex1"])
+def test_continuous_limit_matches_paper(solved, fine, name):
+    tau, c_paper = PAPER[name]
+    coarse, sol = solved(name)[2], fine(name)
+    assert sol.dt == 0.001 and len(sol.switch_times) == 1
+    assert abs(sol.switch_times[0][0] - tau) <= 2e-3             # within two steps
+    assert abs(sol.cost - c_paper) / c_paper < 2e-3
+    err_coarse, err_fine = coarse.cost - c_paper, sol.cost - c_paper
+    assert err_coarse > 0 and 0.05 < err_fine / err_coarse < 0.2  # first order in dt
+    richardson = (10 * sol.cost - coarse.cost) / 9                # Euler: C(dt) = C + a dt + ...
+    assert abs(richardson - c_paper) / c_paper < 5e-4
+    # the controls, upsampled, are still a valid discrete solution in float32
+    system, params, _ = solved(name)
+    replay = S.rollout(system.replace(dt=0.001), params, jnp.asarray(sol.controls))
+    assert float(replay.cost) == sol.cost
+
+
+def test_mr_beats_constant_controls_with_consistent_modes(solved):
+    system, params, sol = solved("mr")
+    levels = jnp.linspace(-10.0, 10.0, 201)
+    const = jax.vmap(lambda c: S.rollout(system, params, jnp.full((system.n_steps, 1), c)).cost)(levels)
+    zero = float(S.rollout(system, params, jnp.zeros((system.n_steps, 1))).cost)
+    assert abs(zero - 44.169) < 1e-3
+    assert sol.cost < float(jnp.min(const)) and sol.cost < zero
+    assert sol.cost < 21.15                      # the prototype's C* ~ 21.1
+    modes_of_states = jax.vmap(lambda x: system.mode(params, x))(jnp.asarray(sol.states[:-1]))
+    np.testing.assert_array_equal(np.asarray(modes_of_states), sol.modes)
+    assert sol.switch_times == S.switch_times(sol.modes, system.dt)
+    assert [(a, b) for _, a, b in sol.switch_times] == [(0, 1), (1, 2), (2, 3)]  # R1 R2 R3 R4
+
+
+def _lq(dt=0.01):
+    """One region: dx/dt = a x + b u, L = (q x^2 + r u^2)/2, psi = s x^2 / 2, wide bounds."""
+    system = S.HybridSystem(
+        name="lq", n_x=1, n_u=1, t_f=1.0, dt=dt, guards=(),
+        vector_fields=(lambda p, x, u: p.consts["a"] * x + p.consts["b"] * u,),
+        stage_costs=lambda p, x, u: 0.5 * (p.consts["q"] * x @ x + p.consts["r"] * u @ u),
+        terminal_cost=lambda p, x: 0.5 * p.consts["s"] * x @ x)
+    params = S.make_params([1.5], -100.0, 100.0, consts=dict(a=0.5, b=1.0, q=1.0, r=0.5, s=2.0))
+    return system, params
+
+
+def test_lq_solver_equals_discrete_lqr():
+    system, params = _lq()
+    dt, (a, b, q, r, s) = system.dt, (0.5, 1.0, 1.0, 0.5, 2.0)
+    A, B, Q, R = 1 + a * dt, b * dt, q * dt, r * dt
+    P = s
+    for _ in range(system.n_steps):  # discrete Riccati recursion, by hand
+        P = Q + A * A * P - (A * B * P) ** 2 / (R + B * B * P)
+    sol = solve(system, params, init=np.zeros((10, 1)), dp=False, constants=False, n_random=0)
+    np.testing.assert_allclose(sol.cost, 0.5 * P * 1.5 ** 2, rtol=1e-5)
+    assert sol.switch_times == [] and set(sol.modes.tolist()) == {0}
+
+
+def test_solution_json_round_trip(solved):
+    _, _, sol = solved("fo")
+    d = json.loads(json.dumps(sol.to_dict()))
+    back = Solution.from_dict(d)
+    assert back.cost == sol.cost and back.method == sol.method and back.n_agree == sol.n_agree
+    np.testing.assert_array_equal(back.controls, sol.controls)
+    np.testing.assert_array_equal(back.modes, sol.modes)
+    assert back.switch_times == sol.switch_times and back.candidates == sol.candidates
+    with pytest.raises(ValueError, match="missing keys"):
+        Solution.from_dict({"cost": 1.0})
+
+
+def test_neighbour_moves():
+    s = np.array([0, 0, 0, 0, 1, 1, 0, 1, 1, 1, 1, 1], np.int32)
+    nb = {tuple(x) for x in _neighbours(s, shifts=(1,))}
+    assert (0, 0, 0, 0, 0, 1, 0, 1, 1, 1, 1, 1) in nb       # switch at 4 one step later
+    assert (0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1) in nb       # the one-step run merged
+    assert (0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1) in nb       # cluster 4..7 -> one switch at 5
+    assert tuple(s) not in nb and all(x[0] == 0 for x in nb)
+
+
+def test_bad_input():
+    system, params = S.make("fo")
+    with pytest.raises(ValueError, match="dp must be"):
+        solve(system, params, dp="yes")
+    with pytest.raises(ValueError, match="margin must be > 0"):
+        solve(system, params, margin=0.0)
+    with pytest.raises(ValueError, match="no starts"):
+        solve(system, params, dp=False, constants=False, n_random=0)
+    with pytest.raises(ValueError, match=r"x0 has shape"):
+        solve(system, params.replace(x0=jnp.zeros(2)))
+
+
+def test_cli_prints_optimum_switches_and_method(solved, monkeypatch, capsys, tmp_path):
+    _, _, sol = solved("fo")
+    monkeypatch.setattr(cli, "solve", lambda *a, **k: sol)
+    out_json = tmp_path / "fo.json"
+    assert cli.main(["fo", "--json", str(out_json)]) == 0
+    out = capsys.readouterr().out
+    assert f"C* = {sol.cost:.6f}" in out and "method: dp" in out
+    assert "0.3200: R1: x>1 -> R2: x<=1" in out and "starts agree" in out
+    assert json.loads(out_json.read_text())["fo"]["cost"] == sol.cost
+    assert cli.main(["no-such-plant"]) == 2
+    assert "unknown plant" in capsys.readouterr().err
