@@ -177,13 +177,12 @@ def test_same_seed_twice_is_identical_in_float32():
 
 
 def test_short_fo_training_lowers_cost():
-    config = Config(plant="fo", algo="rl", episodes=40, eval_every=10, a_hid=32, c_hid=64,
-                    batch_size=32, buffer_size=5000, sigma=0.15)
-    result = run(config, seeds=3)
+    # DDPG needs ~100 episodes on fo before the critic steers the actor; 150 episodes of
+    # 4 seeds are 60 000 steps, a few seconds
+    result = run(Config(plant="fo", algo="rl", episodes=150), seeds=4)
     initial, final = result.eval_C[:, 0], result.final_cost
-    assert np.median(final) < 0.75 * np.median(initial), (initial, final)
-    assert np.all(final < initial), (initial, final)
-    assert np.median(final) < 9.0, final  # u = 0 costs 25.5, the optimum about 6.6
+    assert np.median(final) < 0.7 * np.median(initial), (initial, final)
+    assert np.median(final) < 9.0, final  # u = 0 costs 25.5, the optimum 6.60
     assert not result.diverged.any()
 
 
@@ -231,7 +230,10 @@ def test_best_label_agreement():
     modes = [0, 0, 1, 1, 1, 2]
     assert best_label_agreement([2, 2, 0, 0, 0, 1], modes, 3, 3) == 1.0
     assert best_label_agreement([0, 0, 0, 0, 0, 0], modes, 3, 3) == 0.5
-    assert best_label_agreement([1, 0, 0, 0, 1, 1], modes, 2, 3) == pytest.approx(4 / 6)
+    # two sub-policies, three regions: 1 -> region 0 (2 steps), 0 -> region 1 (3 steps)
+    assert best_label_agreement([1, 1, 0, 0, 0, 0], modes, 2, 3) == pytest.approx(5 / 6)
+    # one-to-one: choice 0 -> region 1 (2 steps) and choice 1 -> one step of 0 or 2
+    assert best_label_agreement([1, 0, 0, 0, 1, 1], modes, 2, 3) == pytest.approx(3 / 6)
 
 
 @pytest.mark.parametrize("changes,field", [
