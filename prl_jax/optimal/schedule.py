@@ -16,9 +16,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from ..systems.core import HybridSystem, PlantParams
+from . import lbfgs
 
 Array = jax.Array
 
@@ -138,20 +138,8 @@ def polish(system: HybridSystem, params: PlantParams, controls: Array, schedule:
         pen = lambda l, c: jnp.sum(jnp.maximum(0.0, l + rho * c) ** 2 - l ** 2) / (2 * rho)
         return cost + pen(lam, g) + pen(lamb, gb)
 
-    opt = optax.lbfgs()
-
     def inner(u, lam, lamb, rho):
-        fun = lambda v: lagrangian(v, lam, lamb, rho)
-        vg = optax.value_and_grad_from_state(fun)
-
-        def step(_, carry):
-            v, st = carry
-            val, grad = vg(v, state=st)
-            upd, st = opt.update(grad, st, v, value=val, grad=grad, value_fn=fun)
-            return optax.apply_updates(v, upd), st
-
-        v, _ = jax.lax.fori_loop(0, n_inner, step, (u, opt.init(u)))
-        return v
+        return lbfgs.minimize(lambda v: lagrangian(v, lam, lamb, rho), u, n_inner)
 
     def outer(_, carry):
         u, lam, lamb, rho, viol_prev = carry

@@ -29,11 +29,11 @@ from functools import partial
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ..systems import rollout, switch_times, validate_params
 from ..systems.core import HybridSystem, PlantParams
 from . import dp as dp_mod
+from . import lbfgs
 from .schedule import forced_rollout, polish, probe_planes
 from .solution import Solution
 
@@ -85,17 +85,8 @@ def _descend(system, params, u, n_iter):
     u = mid + half tanh(z) to stay in the box. Returns (controls, cost)."""
     mid, half = (params.u_high + params.u_low) / 2, (params.u_high - params.u_low) / 2
     fun = lambda z: rollout(system, params, mid + half * jnp.tanh(z)).cost
-    opt = optax.lbfgs()
-    vg = optax.value_and_grad_from_state(fun)
     z = jnp.arctanh(jnp.clip((u - mid) / half, -0.995, 0.995))
-
-    def step(_, carry):
-        z, st = carry
-        val, g = vg(z, state=st)
-        upd, st = opt.update(g, st, z, value=val, grad=g, value_fn=fun)
-        return optax.apply_updates(z, upd), st
-
-    z, _ = jax.lax.fori_loop(0, n_iter, step, (z, opt.init(z)))
+    z = lbfgs.minimize(fun, z, n_iter)
     return mid + half * jnp.tanh(z), fun(z)
 
 

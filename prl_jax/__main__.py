@@ -1,5 +1,0 @@
-import sys
-
-from .sweep import main
-
-sys.exit(main())
