@@ -1,7 +1,8 @@
 """Training speed of prl_jax, measured, with the ratios taken inside one run.
 
     python benchmarks/speed.py            # full tables (several minutes on 2 CPU cores)
-    python benchmarks/speed.py --quick    # the same tables, small sizes (< 1 min)
+    python benchmarks/speed.py --quick    # headline and flops at small sizes (< 1 min);
+                                          # --quick --only SECTIONS for others
     python benchmarks/speed.py --json out.json
 
 Sections:
@@ -217,7 +218,8 @@ def memory(q):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--quick", action="store_true", help="small sizes, under a minute")
+    p.add_argument("--quick", action="store_true",
+                   help="small sizes; by default only the headline and flops sections (under a minute)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument("--only", help="comma-separated sections (headline,seeds,n_envs,grid,baseline,flops,memory)")
     args = p.parse_args()
@@ -225,8 +227,8 @@ def main():
     REPEAT = 1 if args.quick else REPEAT
     print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} JAX devices "
           f"({jax.devices()[0].platform}), jax {jax.__version__}", flush=True)
-    sections = args.only.split(",") if args.only else \
-        ["headline", "progress", "seeds", "n_envs", "grid", "baseline", "flops", "memory"]
+    sections = (args.only.split(",") if args.only else ["headline", "flops"] if args.quick else
+                ["headline", "progress", "seeds", "n_envs", "grid", "baseline", "flops", "memory"])
     res, t0 = {}, time.perf_counter()
     for s in sections:
         print(f"\n== {s} ==", flush=True)

@@ -8,8 +8,9 @@ sigma = 0.05, gamma = 1) and one-at-a-time changes of sigma, gamma, T (PRL), the
 perturbation, time normalisation and the episode count. The traced options (sigma,
 gamma, T) of one plant x algorithm are one compiled program. Prints, per option set,
 the final deterministic cost C per seed, the median gap (C - C*)/C* against the discrete
-optimum, and on fo how many seeds end near the local optimum C = 6.94 that never
-crosses x = 1. No option uses knowledge of the optimal trajectory.
+optimum, and on fo how many seeds' final policies never cross x = 1 (the basin of the
+local optimum C = 6.94) and how many end within 0.05 of 6.94. No option uses knowledge
+of the optimal trajectory.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ import json
 import time
 
 import prl_jax  # noqa: F401  -- one host device per core
+import jax
 import numpy as np
 
 from prl_jax import optimal, systems
@@ -30,6 +32,14 @@ TRACED = [("paper defaults", {}), ("sigma 0.15", {"sigma": 0.15}), ("sigma 0.3",
 SHAPED = [("x0 noise 0.2", {"x0_noise": 0.2}), ("t / t_f", {"normalize_time": True}),
           ("2x episodes", {"episodes": 2})]
 LOCAL_FO = 6.94
+
+
+def never_crosses(result) -> np.ndarray:
+    """Per run: does the final deterministic trajectory stay in the first region?"""
+    evaluate = jax.jit(jax.vmap(result.trainer.evaluate))
+    flat = jax.tree.map(lambda a: a.reshape((-1,) + a.shape[result.final_cost.ndim:]), result.actor_params)
+    modes = np.asarray(evaluate(flat).modes)
+    return np.all(modes == 0, axis=-1).reshape(result.final_cost.shape)
 
 
 def main():
@@ -49,20 +59,24 @@ def main():
             traced = [(n, o) for n, o in TRACED if algo == "prl" or "temperature" not in o]
             t0 = time.perf_counter()
             res = run(base, seeds=args.seeds, grid=stack_hparams([base.replace(**o) for _, o in traced]))
-            sets = [(n, res.final_cost[i]) for i, (n, _) in enumerate(traced)]
+            crossing = never_crosses(res)
+            sets = [(n, res.final_cost[i], crossing[i]) for i, (n, _) in enumerate(traced)]
             for name, o in SHAPED:
                 o = {k: (v * episodes if k == "episodes" else v) for k, v in o.items()}
-                sets.append((name, run(base.replace(**o), seeds=args.seeds).final_cost))
-            for name, costs in sets:
+                r = run(base.replace(**o), seeds=args.seeds)
+                sets.append((name, r.final_cost, never_crosses(r)))
+            for name, costs, stays in sets:
                 gaps = (np.asarray(costs) - c_star) / c_star
                 row = {"plant": plant, "algo": algo, "options": name, "costs": [float(c) for c in costs],
                        "median_gap": float(np.median(gaps)), "best_gap": float(np.min(gaps)),
                        "near_local_6.94": int(np.sum(np.abs(np.asarray(costs) - LOCAL_FO) < 0.05))
-                       if plant == "fo" else None}
+                       if plant == "fo" else None,
+                       "never_cross": int(np.sum(stays)) if plant == "fo" else None}
                 rows.append(row)
                 print(f"  {algo.upper():3s} {name:15s} C = {np.round(np.sort(costs), 3)}  median gap "
                       f"{100 * row['median_gap']:6.1f} %  best {100 * row['best_gap']:5.1f} %"
-                      + (f"  near 6.94: {row['near_local_6.94']}" if plant == "fo" else ""), flush=True)
+                      + (f"  never cross x=1: {row['never_cross']}, near 6.94: {row['near_local_6.94']}"
+                         if plant == "fo" else ""), flush=True)
             print(f"  ({algo.upper()} on {plant}: {time.perf_counter() - t0:.0f} s)", flush=True)
     if args.json:
         with open(args.json, "w") as f:

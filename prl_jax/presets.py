@@ -22,7 +22,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "quick": {
         "plants": ["fo"], "algos": ["rl", "prl"], "seeds": 5,
         "temperatures": [0.01], "settings": [[2, 64, 64]],
-        "episodes": {"default": 300}, "config": {},
+        "episodes": {"default": 500}, "config": {},
     },
     # SPEC §5: the paper's Fig. 3, panels (a)-(f).
     "fig3": {
