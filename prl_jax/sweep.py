@@ -177,7 +177,12 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, log=print) -> dict[str
             out[plant] = json.loads(path.read_text())
             continue
         t0 = time.perf_counter()
-        solution = optimal.solve(system, params)
+        try:
+            solution = optimal.solve(system, params)
+        except Exception as e:  # no optimum: the sweep still runs, without gaps
+            log(f"reference optimum of {plant}: failed ({type(e).__name__}: {str(e).splitlines()[0]})")
+            out[plant] = None
+            continue
         out[plant] = solution.to_dict()
         results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
         log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
