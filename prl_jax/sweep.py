@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import hashlib
 import json
 import sys
@@ -32,17 +33,18 @@ TRACED = set(HParams._fields)
 
 @dataclasses.dataclass
 class Group:
-    """Shape-compatible configs (differing only in traced hyperparameters) x seeds."""
+    """Shape-compatible configs (differing only in traced hyperparameters) x seeds.
+    Complete once built by ``group_runs``; ``id`` and ``work`` are computed once."""
 
     configs: list[Config]
     seeds: list[int]
 
-    @property
+    @functools.cached_property
     def id(self) -> str:
         blob = json.dumps([[c.to_dict() for c in self.configs], self.seeds], sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
-    @property
+    @functools.cached_property
     def work(self) -> int:
         """Environment steps of the whole group (for progress and ETA)."""
         c = self.configs[0]
