@@ -63,7 +63,11 @@ def load_sweep_file(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"config file {str(path)!r}: use a .toml or .json file")
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"config file {str(path)!r} is malformed: {e}") from None
-    base = dict(PRESETS[data.pop("preset")]) if "preset" in data else dict(PRESETS["quick"])
+    preset = data.pop("preset", "quick")
+    if preset not in PRESETS:
+        raise ValueError(f"config file {str(path)!r}: unknown preset {preset!r}; "
+                         f"choose from {', '.join(PRESETS)}")
+    base = json.loads(json.dumps(PRESETS[preset]))
     unknown = set(data) - SWEEP_KEYS
     if unknown:
         raise ValueError(f"config file {str(path)!r}: unknown keys {sorted(unknown)}; "

@@ -106,11 +106,10 @@ def write_curves(out_dir: Path, runs: list[dict]) -> None:
     for i, r in enumerate(runs):
         eval_at = dict(zip(r["eval"]["episodes"], r["eval"]["J"]))
         s = r["setting"]
+        cell = lambda v: "" if v is None else repr(v)  # empty: non-finite (a diverged run)
         for ep, j in enumerate(r["train_J"], start=1):
-            ej = eval_at.get(ep)
             w.writerow([i, r["plant"], r["algo"], s["a_l"], s["a_hid"], s["bs"],
-                        "" if r["temperature"] is None else r["temperature"], r["seed"], ep,
-                        repr(j), "" if ej is None else repr(ej)])
+                        cell(r["temperature"]), r["seed"], ep, cell(j), cell(eval_at.get(ep))])
     atomic_write(out_dir / "curves.csv", buf.getvalue())
 
 
@@ -140,20 +139,22 @@ def episodes_to_within(curve: np.ndarray, frac: float = 0.05, window: int = 10) 
 
 
 def summary_rows(runs: list[dict]) -> list[dict]:
+    """Statistics over the seeds of each curve group; diverged seeds are counted, not averaged."""
     rows = []
-    for (plant, T, algo, a_l, a_hid, bs), rs in curve_groups(runs).items():
-        final_J = np.array([r["final_J"] for r in rs])
-        curve = np.mean([r["train_J"] for r in rs], axis=0)
+    for (plant, T, algo, a_l, a_hid, bs), all_rs in curve_groups(runs).items():
+        rs = [r for r in all_rs if not r["diverged"]]
+        final_J = np.array([r["final_J"] for r in rs], float)
+        curve = np.mean([r["train_J"] for r in rs], axis=0) if rs else None
         gaps = [r["gap"] for r in rs if r["gap"] is not None]
         rows.append({
             "plant": plant, "temperature": T, "algo": algo, "setting": (a_l, a_hid, bs),
-            "seeds": len(rs), "final_J_mean": float(np.mean(final_J)),
-            "final_J_std": float(np.std(final_J)),
-            "episodes_to_5pct": episodes_to_within(curve),
+            "seeds": len(all_rs), "final_J_mean": float(np.mean(final_J)) if rs else float("nan"),
+            "final_J_std": float(np.std(final_J)) if rs else float("nan"),
+            "episodes_to_5pct": episodes_to_within(curve) if rs else None,
             "J_star": None if rs[0]["optimal_cost"] is None else -rs[0]["optimal_cost"],
             "gap_mean": float(np.mean(gaps)) if gaps else None,
             "gap_median": float(np.median(gaps)) if gaps else None,
-            "diverged": int(sum(r["diverged"] for r in rs)),
+            "diverged": int(sum(r["diverged"] for r in all_rs)),
         })
     return rows
 
@@ -164,7 +165,8 @@ def write_summary(out_dir: Path, runs: list[dict], title: str) -> None:
              "last episode, mean ± std over seeds. *episodes to 5 %*: first episode at which "
              "the 10-episode moving average of the seed-mean training J stays within 5 % of its "
              "final value. *gap*: (C - C*)/C* of the final policy against the discrete optimum "
-             "(`prl_jax.optimal`), mean (median) over seeds.", ""]
+             "(`prl_jax.optimal`), mean (median) over seeds. Diverged seeds are counted in "
+             "their column and left out of the other statistics.", ""]
     rows = summary_rows(runs)
     for plant in dict.fromkeys(r["plant"] for r in rows):
         for T in dict.fromkeys(r["temperature"] for r in rows if r["plant"] == plant):
@@ -176,8 +178,9 @@ def write_summary(out_dir: Path, runs: list[dict], title: str) -> None:
             for r in sel:
                 gap = "n/a" if r["gap_mean"] is None else \
                     f"{100 * r['gap_mean']:.1f} % ({100 * r['gap_median']:.1f} %)"
-                lines.append(f"| {r['algo'].upper()} | {r['setting']} | {r['seeds']} | "
-                             f"{r['final_J_mean']:.4f} ± {r['final_J_std']:.4f} | "
-                             f"{r['episodes_to_5pct']} | {gap} | {r['diverged']} |")
+                final = ("n/a" if r["episodes_to_5pct"] is None
+                         else f"{r['final_J_mean']:.4f} ± {r['final_J_std']:.4f}")
+                lines.append(f"| {r['algo'].upper()} | {r['setting']} | {r['seeds']} | {final} | "
+                             f"{r['episodes_to_5pct'] or 'n/a'} | {gap} | {r['diverged']} |")
             lines.append("")
     atomic_write(out_dir / "summary.md", "\n".join(lines))

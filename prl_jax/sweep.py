@@ -26,7 +26,7 @@ import numpy as np
 from . import presets, results, systems
 from .ddpg import HParams
 from .presets import RunSpec
-from .train import Config, RunResult, run, stack_hparams
+from .train import Config, RunResult, load_plant, run, stack_hparams
 
 TRACED = set(HParams._fields)
 
@@ -48,8 +48,7 @@ class Group:
     def work(self) -> int:
         """Environment steps of the whole group (for progress and ETA)."""
         c = self.configs[0]
-        system, _ = systems.make(c.plant)
-        n = round(system.t_f / (c.dt or system.dt))
+        n = load_plant(c)[0].n_steps
         return len(self.configs) * len(self.seeds) * c.episodes * n * c.n_envs
 
     def label(self) -> str:
@@ -81,21 +80,22 @@ def group_runs(specs: list[RunSpec]) -> list[Group]:
 
 def group_record(group: Group, result: RunResult) -> dict[str, Any]:
     """JSON record of a finished group: one entry per (config, seed)."""
+    num = lambda v: float(v) if np.isfinite(v) else None  # JSON has no NaN
     runs = []
     for g, config in enumerate(group.configs):
         for s, seed in enumerate(group.seeds):
             spec = RunSpec(config, seed)
-            fc = float(result.final_cost[g, s])
+            fc = num(result.final_cost[g, s])
             runs.append({
                 "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
                 "plant": config.plant, "algo": config.algo, "seed": seed,
                 "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
                 "temperature": spec.temperature, "config": config.to_dict(),
-                "train_J": [float(v) for v in result.train_J[g, s]],
+                "train_J": [num(v) for v in result.train_J[g, s]],
                 "eval": {"episodes": [int(e) for e in result.eval_episodes],
-                         "J": [float(-c) for c in result.eval_C[g, s]],
-                         "C": [float(c) for c in result.eval_C[g, s]]},
-                "final_cost": fc, "final_J": -fc,
+                         "J": [num(-c) for c in result.eval_C[g, s]],
+                         "C": [num(c) for c in result.eval_C[g, s]]},
+                "final_cost": fc, "final_J": None if fc is None else -fc,
                 "diverged": bool(result.diverged_at[g, s] >= 0),
                 "diverged_at": int(result.diverged_at[g, s]) if result.diverged_at[g, s] >= 0 else None,
                 "compile_s": result.compile_s, "run_s": result.run_s,
@@ -339,7 +339,8 @@ def main(argv: list[str] | None = None) -> int:
             results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
             progress.finish_group(g)
             n_div = sum(r["diverged"] for r in record["runs"])
-            log(f"done {g.label()}: final C median {np.median([r['final_cost'] for r in record['runs']]):.4f}"
+            costs = [r["final_cost"] for r in record["runs"] if r["final_cost"] is not None]
+            log(f"done {g.label()}: final C median {np.median(costs) if costs else float('nan'):.4f}"
                 f", compile {result.compile_s:.1f} s, run {result.run_s:.1f} s"
                 + (f", {n_div} seed(s) DIVERGED" if n_div else ""))
             assemble(out_dir, specs, title, references, figures=False)

@@ -73,6 +73,8 @@ class Config:
              "must be an integer >= 1 (or None for the number of regions)")
         need(self.batch_size <= self.buffer_size, "batch_size",
              f"must not exceed buffer_size={self.buffer_size}")
+        need(self.n_envs <= self.buffer_size, "n_envs",
+             f"must not exceed buffer_size={self.buffer_size} (one step's transitions must fit)")
         need(self.episodes % self.eval_every == 0, "episodes",
              f"must be a multiple of eval_every={self.eval_every}")
         for f in ("actor_lr", "critic_lr", "temperature"):
@@ -152,6 +154,9 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None) -> Trai
     (they must follow the protocols of ``prl_jax.networks``); ``plant`` replaces
     ``config.plant`` by a ``(system, params)`` pair."""
     system, params = load_plant(config, plant)
+    if config.episodes * system.n_steps * config.n_envs >= 2 ** 31:
+        raise ValueError(f"Config: episodes x steps x n_envs = {config.episodes} x {system.n_steps}"
+                         f" x {config.n_envs} transitions overflow the int32 buffer counter")
     actor = default_actor(config, system) if actor is None else actor
     critic = Critic(c_l=config.c_l, c_hid=config.c_hid) if critic is None else critic
     n_steps, n_envs, bs = system.n_steps, config.n_envs, config.batch_size
@@ -343,8 +348,9 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     ``progress(episodes_done, episodes)`` after each.
     """
     seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
-    if not seed_list:
-        raise ValueError("run: need at least one seed")
+    if not seed_list or min(seed_list) < 0 or max(seed_list) >= 2 ** 32:
+        raise ValueError(f"run: seeds must be a count >= 1 or a non-empty list of integers in "
+                         f"[0, 2**32), got {seeds!r}")
     trainer = make_trainer(config, actor=actor, critic=critic, plant=plant)
     n_blocks = trainer.n_blocks
     if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
@@ -430,8 +436,11 @@ def evaluate(trainer: Trainer, actor_params) -> dict:
     traj = jax.jit(trainer.evaluate)(actor_params)
     states = np.asarray(traj.states)
     system = trainer.system
-    obs = np.concatenate([states[:-1], (np.arange(system.n_steps) * system.dt)[:, None]], axis=1)
-    _, choices = jax.jit(jax.vmap(trainer.policy, (None, 0)))(actor_params, jnp.asarray(obs, states.dtype))
+
+    def choice(x, k):  # the observation exactly as the rollout built it
+        return trainer.policy(actor_params, systems.observe(system, systems.EnvState(x=x, k=k)))[1]
+
+    choices = jax.jit(jax.vmap(choice))(traj.states[:-1], jnp.arange(system.n_steps, dtype=jnp.int32))
     choices, modes = np.asarray(choices), np.asarray(traj.modes)
     n_choices = getattr(trainer.actor, "n_d", 1)
     return {

@@ -182,12 +182,37 @@ def test_bad_input_exits_2_with_one_line(args, message, capsys):
     assert message in err[-1] and "Traceback" not in "\n".join(err)
 
 
-def test_malformed_config_file(tmp_path, capsys):
+def test_diverged_runs_give_valid_json_and_are_left_out_of_statistics(tmp_path):
+    from prl_jax import results
+
+    runs = [{"plant": "fo", "algo": "rl", "temperature": None, "seed": s,
+             "setting": {"a_l": 1, "a_hid": 8, "bs": 16}, "diverged": s == 1,
+             "train_J": [-9.0, -8.0] if s != 1 else [-9.0, None],
+             "eval": {"episodes": [0, 2], "J": [-10.0, -8.0 - s], "C": [10.0, 8.0 + s]},
+             "final_cost": None if s == 1 else 8.0 + s, "final_J": None if s == 1 else -8.0 - s,
+             "gap": None, "optimal_cost": None} for s in range(3)]
+    results.write_results(tmp_path, runs)
+    json.loads((tmp_path / "results.json").read_text())  # strict JSON: no NaN
+    assert "NaN" not in (tmp_path / "results.json").read_text()
+    results.write_curves(tmp_path, runs)
+    assert "NaN" not in (tmp_path / "curves.csv").read_text()
+    row, = results.summary_rows(runs)
+    assert row["seeds"] == 3 and row["diverged"] == 1
+    assert row["final_J_mean"] == pytest.approx(-9.0) and row["final_J_std"] == pytest.approx(1.0)
+
+
+
+@pytest.mark.parametrize("text,message", [
+    ("plants = [fo\n", "is malformed"),
+    ('preset = "fig4"\n', "unknown preset 'fig4'"),
+    ("warp = 3\n", "unknown keys ['warp']"),
+])
+def test_bad_config_file(tmp_path, capsys, text, message):
     bad = tmp_path / "bad.toml"
-    bad.write_text("plants = [fo\n")
+    bad.write_text(text)
     with pytest.raises(SystemExit) as e:
         sweep.main(["--config", str(bad)])
-    assert e.value.code == 2 and "is malformed" in capsys.readouterr().err
+    assert e.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_cli_process_gives_no_traceback():

@@ -83,6 +83,12 @@ def test_first_matching_guard_wins():
     assert modes == [0, 1, 1, 2, 2]
 
 
+def test_masks_are_one_hot_of_mode():
+    system, params = S.make("mr")
+    masks = system.masks(params, jnp.array([-3.0, -1.0]))  # region R2
+    np.testing.assert_array_equal(masks, [False, True, False, False])
+
+
 def test_mode_fn_masks_equal_guards():
     fo, params = S.make("fo")
     masked = fo.replace(guards=(), mode_fn=lambda p, x: jnp.stack([x[0] > 1.0, x[0] <= 1.0]))

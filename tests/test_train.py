@@ -241,6 +241,7 @@ def test_best_label_agreement():
     ({"n_d": 0}, "n_d"), ({"batch_size": 100, "buffer_size": 50}, "batch_size"),
     ({"plant": "hopper"}, "plant"), ({"actor_lr": 0.0}, "actor_lr"),
     ({"critic_lr": -1e-3}, "critic_lr"), ({"episodes": 25}, "episodes"),
+    ({"n_envs": 64, "buffer_size": 32, "batch_size": 16}, "n_envs"),
 ])
 def test_config_validation_names_the_field(changes, field):
     with pytest.raises(ValueError, match=f"Config.{field}"):
@@ -283,3 +284,21 @@ def test_chunked_run_equals_one_program():
     np.testing.assert_array_equal(chunked.eval_C, whole.eval_C)
     with pytest.raises(ValueError, match="chunks=3 must divide the 2 evaluation blocks"):
         run(config, seeds=1, chunks=3)
+
+
+def test_bad_seeds_and_counter_overflow():
+    with pytest.raises(ValueError, match="seeds must be"):
+        run(Config(algo="rl", **SMALL), seeds=[-1])
+    with pytest.raises(ValueError, match="overflow the int32 buffer counter"):
+        make_train(Config(algo="rl", episodes=100_000, n_envs=512))
+
+
+def test_evaluate_choices_use_the_rollout_observations():
+    result = run(Config(algo="prl", **SMALL), seeds=1)
+    actor = jax.tree.map(lambda a: a[0], result.actor_params)
+    ev = evaluate(result.trainer, actor)
+    system = result.trainer.system
+    for k in (0, 37, 99):  # the observation of step k is (x_k, k * dt) as env.observe builds it
+        obs = systems.observe(system, systems.EnvState(x=jnp.asarray(ev["states"][k]), k=jnp.int32(k)))
+        assert int(result.trainer.policy(actor, obs)[1]) == ev["choices"][k]
+        np.testing.assert_allclose(result.trainer.policy(actor, obs)[0], ev["controls"][k], rtol=1e-5)

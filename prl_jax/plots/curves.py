@@ -27,7 +27,9 @@ def fig3(runs: list[dict], path: Path, smooth: int = 5) -> Path:
             ax = axes[ti, pi]
             keys = [k for k in groups if k[0] == plant and k[1] == T]
             for k in keys:
-                J = np.array([r["train_J"] for r in groups[k]])
+                J = np.array([r["train_J"] for r in groups[k] if not r["diverged"]], float)
+                if len(J) == 0:
+                    continue
                 if smooth > 1 and J.shape[1] >= smooth:
                     kernel = np.ones(smooth) / smooth
                     J = np.array([np.convolve(j, kernel, mode="valid") for j in J])
