@@ -33,17 +33,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from prl_jax import buffer as replay
-from prl_jax import systems
 from prl_jax.ddpg import make_nets, init_learner, update
-from prl_jax.train import Config, make_trainer, run, stack_hparams
+from prl_jax.train import Config, env_steps, make_trainer, run, stack_hparams
 
 NET = dict(a_l=2, a_hid=64, c_l=2, c_hid=64, batch_size=64)
 
 
 def steps_of(config: Config, seeds: int) -> int:
-    """Environment steps of a run: seeds x episodes x N x n_envs."""
-    system, _ = systems.make(config.plant)
-    return seeds * config.episodes * system.n_steps * config.n_envs
+    """Environment steps of ``seeds`` runs."""
+    return seeds * env_steps(config)
 
 
 REPEAT = 2  # run times are the best of REPEAT runs (1 with --quick)

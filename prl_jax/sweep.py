@@ -26,7 +26,7 @@ import numpy as np
 from . import presets, results, systems
 from .ddpg import HParams
 from .presets import RunSpec
-from .train import Config, RunResult, load_plant, run, stack_hparams
+from .train import Config, RunResult, env_steps, run, stack_hparams
 
 TRACED = set(HParams._fields)
 
@@ -47,9 +47,7 @@ class Group:
     @functools.cached_property
     def work(self) -> int:
         """Environment steps of the whole group (for progress and ETA)."""
-        c = self.configs[0]
-        n = load_plant(c)[0].n_steps
-        return len(self.configs) * len(self.seeds) * c.episodes * n * c.n_envs
+        return len(self.configs) * len(self.seeds) * env_steps(self.configs[0])
 
     def label(self) -> str:
         c = self.configs[0]

@@ -112,6 +112,12 @@ def load_plant(config: Config, plant=None):
     return system, params
 
 
+def env_steps(config: Config, system=None) -> int:
+    """Environment transitions of one run: episodes x N x n_envs."""
+    system = load_plant(config)[0] if system is None else system
+    return config.episodes * system.n_steps * config.n_envs
+
+
 def default_actor(config: Config, system) -> Any:
     if config.algo == "rl":
         return RLActor(n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid)
@@ -133,6 +139,7 @@ class Trainer(NamedTuple):
     """The pieces of ``train``, for callers that run it in chunks (e.g. the sweep)."""
 
     init: Callable      # (key, hp) -> RunnerState
+    start: Callable     # (key, hp) -> (RunnerState, deterministic cost of the initial policy)
     blocks: Callable    # (state, hp, first_block, n_blocks) -> (state, block metrics)
     evaluate: Callable  # (actor_params) -> Trajectory of the deterministic policy
     policy: Callable    # (actor_params, obs) -> (u in plant units, choice)
@@ -154,7 +161,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None) -> Trai
     (they must follow the protocols of ``prl_jax.networks``); ``plant`` replaces
     ``config.plant`` by a ``(system, params)`` pair."""
     system, params = load_plant(config, plant)
-    if config.episodes * system.n_steps * config.n_envs >= 2 ** 31:
+    if env_steps(config, system) >= 2 ** 31:
         raise ValueError(f"Config: episodes x steps x n_envs = {config.episodes} x {system.n_steps}"
                          f" x {config.n_envs} transitions overflow the int32 buffer counter")
     actor = default_actor(config, system) if actor is None else actor
@@ -190,6 +197,10 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None) -> Trai
         learner = init_learner(nets, k_net, obs_dim, n_u)
         buf = replay.init(config.buffer_size, obs_dim, n_u, params.x0.dtype)
         return RunnerState(learner, buf, key, jnp.int32(-1))
+
+    def start(key, hp: HParams):
+        state = init(key, hp)
+        return state, evaluate(state.learner.actor).cost
 
     def episode(hp, nets, carry: RunnerState, ep):
         learner, buf, key, diverged_at = carry
@@ -239,7 +250,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None) -> Trai
         return jax.lax.scan(lambda c, b: block(hp, c, b), state,
                             first_block + jnp.arange(n_blocks))
 
-    return Trainer(init, blocks, evaluate, policy, q_value, config.episodes // per_block,
+    return Trainer(init, start, blocks, evaluate, policy, q_value, config.episodes // per_block,
                    system, params, actor, critic)
 
 
@@ -260,8 +271,7 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None):
 
     def train(key, hp: HParams | None = None):
         hp = config.hparams() if hp is None else hp
-        state = trainer.init(key, hp)
-        eval0 = trainer.evaluate(state.learner.actor).cost
+        state, eval0 = trainer.start(key, hp)
         state, metrics = trainer.blocks(state, hp, 0, trainer.n_blocks)
         metrics = flatten_block_metrics(metrics)
         metrics["eval_C"] = jnp.concatenate([eval0[None], metrics["eval_C"]])
@@ -369,24 +379,21 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
                                                 n_seeds)[take], hp)
     keys, hp_flat = jax.tree.map(lambda a: _global_array(a, sharding), (keys, hp_flat))
 
-    def start(key, hp):
-        state = trainer.init(key, hp)
-        return state, trainer.evaluate(state.learner.actor).cost
-
     chunk = lambda s, h, b: trainer.blocks(s, h, b, per_chunk)
     # every array carries the run axis first: one sharding for all of them, in and out,
     # so each chunk's carry is already where the next chunk wants it
     replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
-    start_c = jax.jit(jax.vmap(start), in_shardings=sharding, out_shardings=sharding
+    start_c = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
                       ).lower(keys, hp_flat).compile()
-    state0, eval0 = start_c(keys, hp_flat)
+    state_shapes = start_c.out_info[0]  # lower the chunk before running anything
     chunk_c = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
                       in_shardings=(sharding, sharding, replicated), out_shardings=sharding
-                      ).lower(state0, hp_flat, jnp.int32(0)).compile()
+                      ).lower(state_shapes, hp_flat, jnp.int32(0)).compile()
     compile_s = time.perf_counter() - t0
     t0 = time.perf_counter()
-    state, parts = state0, []
+    state, eval0 = start_c(keys, hp_flat)
+    parts = []
     for c in range(chunks):
         state, metrics = chunk_c(state, hp_flat, jnp.int32(c * per_chunk))
         parts.append(metrics)
