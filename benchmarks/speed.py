@@ -1,13 +1,19 @@
 """Training speed of prl_jax, measured, with the ratios taken inside one run.
 
-    python benchmarks/speed.py            # full tables (several minutes on 2 CPU cores)
-    python benchmarks/speed.py --quick    # headline and flops at small sizes (< 1 min);
+    python benchmarks/speed.py            # full tables (about 15 minutes on 2 CPU cores)
+    python benchmarks/speed.py --quick    # headline, cache and flops at small sizes (< 2 min);
                                           # --quick --only SECTIONS for others
     python benchmarks/speed.py --json out.json
 
 Sections:
   headline   fo, 5 seeds x 200 episodes x 100 steps, (2, 64) networks, batch 64,
-             RL and PRL, on all devices and on one; compile and run time apart
+             RL and PRL, on all devices and on one; compile and run time apart; the
+             PRL / RL run-time ratio
+  options    the tuned option set against the paper's, per run (fo and mr, RL and PRL)
+  cache      a second identical run in the process; fresh processes with a cold and a
+             warm persistent compilation cache, end to end
+  torch      a sequential PyTorch DDPG of the same shape (benchmarks/torch_ddpg.py; skipped
+             when torch is not installed) against prl_jax end to end, fresh process
   progress   the sweep's chunked execution (10 chunks + progress line) vs one call
   seeds      1, 5, 20, 100 seeds vmapped in one program: throughput and time per seed
   n_envs     parallel rollouts per seed
@@ -27,14 +33,21 @@ import subprocess
 import sys
 import time
 
-import prl_jax  # noqa: F401  -- before jax: one host device per core
-import jax
-import jax.numpy as jnp
-import numpy as np
+import os
+import tempfile
+from pathlib import Path
 
-from prl_jax import buffer as replay
-from prl_jax.ddpg import make_nets, init_learner, update
-from prl_jax.train import Config, env_steps, make_trainer, run, stack_hparams
+from prl_jax.devices import use_host_devices
+
+use_host_devices()  # one host device per core, as train.run and the sweep get them
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from prl_jax import buffer as replay  # noqa: E402
+from prl_jax.config import stack_hparams  # noqa: E402
+from prl_jax.rules import nstep  # noqa: E402
+from prl_jax.train import Config, env_steps, make_trainer, run  # noqa: E402
 
 NET = dict(a_l=2, a_hid=64, c_l=2, c_hid=64, batch_size=64)
 
@@ -48,10 +61,11 @@ REPEAT = 2  # run times are the best of REPEAT runs (1 with --quick)
 
 
 def timed_run(config, seeds, **kw):
+    """Best run time of REPEAT calls; compile time of the first (later calls reuse it)."""
     rs = [run(config, seeds=seeds, **kw) for _ in range(REPEAT)]
     r = min(rs, key=lambda x: x.run_s)
     n = steps_of(config, seeds)
-    return {"compile_s": min(x.compile_s for x in rs), "run_s": r.run_s, "env_steps_per_s": n / r.run_s,
+    return {"compile_s": rs[0].compile_s, "run_s": r.run_s, "env_steps_per_s": n / r.run_s,
             "updates_per_s": n / config.n_envs / r.run_s, "final_cost_median": float(np.median(r.final_cost))}
 
 
@@ -63,17 +77,99 @@ def row(label, d):
 def headline(q):
     out = {}
     for algo in ("rl", "prl"):
-        cfg = Config(plant="fo", algo=algo, episodes=40 if q else 200, **NET)
+        cfg = Config(plant="fo", actor=algo, episodes=40 if q else 200, **NET)
         for name, devs in (("all devices", None), ("1 device", jax.devices()[:1])):
             d = timed_run(cfg, 5, devices=devs)
             out[f"{algo} {name}"] = d
             print(row(f"fo {algo.upper()} 5 seeds x {cfg.episodes} ep, {name}", d), flush=True)
+    ratio = out["prl all devices"]["run_s"] / out["rl all devices"]["run_s"]
+    out["prl_over_rl_run"] = ratio
+    print(f"  PRL / RL run time (all devices): {ratio:.2f}x", flush=True)
+    return out
+
+
+def options(q):
+    """The tuned option set against the paper's, same plant, actor, shapes and seeds."""
+    out = {}
+    for plant in ("fo",) if q else ("fo", "mr"):
+        for algo in ("rl", "prl"):
+            eps = (40 if q else 200) if plant == "fo" else (20 if q else 100)
+            paper = Config(plant=plant, actor=algo, episodes=eps, **NET)
+            dp, dt = timed_run(paper, 5), timed_run(paper.with_options("tuned"), 5)
+            out[f"{plant} {algo}"] = {"paper": dp, "tuned": dt, "ratio": dt["run_s"] / dp["run_s"]}
+            print(row(f"{plant} {algo.upper()} paper, 5 seeds x {eps} ep", dp))
+            print(row(f"{plant} {algo.upper()} tuned, 5 seeds x {eps} ep", dt))
+            print(f"  tuned / paper run time: {dt['run_s'] / dp['run_s']:.2f}x", flush=True)
+    return out
+
+
+FRESH = """
+import time; t0 = time.perf_counter()
+from prl_jax.train import Config, run
+r = run(Config(plant="fo", actor="rl", episodes={episodes}), seeds=5)
+print(r.compile_s, r.run_s, time.perf_counter() - t0)
+"""
+
+
+def fresh_process(episodes: int, cache_dir: str) -> dict:
+    """A fresh Python process that trains fo RL, 5 seeds: wall time end to end (imports,
+    tracing, compilation or cache loads, the run)."""
+    env = {**os.environ, "PRL_JAX_CACHE": cache_dir}
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", FRESH.format(episodes=episodes)], capture_output=True,
+                          text=True, check=True, env=env)
+    wall = time.perf_counter() - t0
+    compile_s, run_s, inside = (float(v) for v in proc.stdout.split())
+    return {"wall_s": wall, "compile_s": compile_s, "run_s": run_s, "in_process_s": inside}
+
+
+def cache(q):
+    """Compiled programs are reused: the same run twice in a process, and fresh processes
+    with an empty and a warm persistent compilation cache."""
+    cfg = Config(plant="fo", actor="prl", episodes=40 if q else 200, **NET)
+    first, second = run(cfg, seeds=5), run(cfg, seeds=5)
+    same = bool(np.array_equal(first.train_J, second.train_J) and np.array_equal(first.eval_C, second.eval_C))
+    print(f"fo PRL 5 seeds in one process: first call compile {first.compile_s:.2f} s, second {second.compile_s:.3f} s;"
+          f" identical results: {same}")
+    episodes = 40 if q else 200
+    with tempfile.TemporaryDirectory() as d:
+        cold, warm = fresh_process(episodes, d), fresh_process(episodes, d)
+        n_files = len(list(Path(d).iterdir()))
+    for name, r in (("cold cache", cold), ("warm cache", warm)):
+        print(f"fresh process, fo RL 5 seeds x {episodes} ep, {name}: wall {r['wall_s']:.1f} s "
+              f"(compile {r['compile_s']:.1f} s, run {r['run_s']:.2f} s)", flush=True)
+    return {"in_process": {"first_compile_s": first.compile_s, "second_compile_s": second.compile_s,
+                           "identical": same},
+            "fresh_cold": cold, "fresh_warm": warm, "cache_files": n_files}
+
+
+def torch_baseline(q):
+    """A sequential PyTorch DDPG of the same shape, against prl_jax in a fresh process."""
+    try:
+        sys.path.insert(0, str(Path(__file__).parent))
+        import torch_ddpg
+    except ImportError:
+        print("torch is not installed: skipped (pip install torch to compare)")
+        return {"skipped": "torch not installed"}
+    episodes = 40 if q else 200
+    t = torch_ddpg.run(5, episodes)
+    with tempfile.TemporaryDirectory() as d:
+        fresh_process(episodes, d)            # fill the cache
+        warm = fresh_process(episodes, d)
+    vec = timed_run(Config(plant="fo", actor="rl", episodes=episodes, **NET), 5)
+    out = {"torch": t, "prl_jax_fresh_warm": warm, "prl_jax_run": vec,
+           "end_to_end_speedup": t["run_s"] / warm["wall_s"], "run_speedup": t["run_s"] / vec["run_s"]}
+    print(f"PyTorch {t['torch']} sequential DDPG, fo, 5 seeds x {episodes} ep: {t['run_s']:.1f} s "
+          f"(final C median {t['final_cost_median']:.3f})")
+    print(f"prl_jax, fresh process, warm cache: {warm['wall_s']:.1f} s end to end -> "
+          f"{out['end_to_end_speedup']:.1f}x; run time alone {vec['run_s']:.2f} s -> {out['run_speedup']:.1f}x",
+          flush=True)
     return out
 
 
 def progress_overhead(q):
     """The sweep runs its programs in 10 chunks to print progress: what does that cost?"""
-    cfg = Config(plant="fo", algo="prl", episodes=40 if q else 200, **NET)
+    cfg = Config(plant="fo", actor="prl", episodes=40 if q else 200, **NET)
     one = timed_run(cfg, 5)
     n = min(10, cfg.episodes // cfg.eval_every)
     ten = timed_run(cfg, 5, chunks=n, progress=lambda done, total: None)
@@ -87,7 +183,7 @@ def seeds_scaling(q):
     out = {}
     for plant in ("fo",) if q else ("fo", "mr"):
         for algo in ("rl", "prl"):
-            cfg = Config(plant=plant, algo=algo, episodes=10 if q else 20, eval_every=10, **NET)
+            cfg = Config(plant=plant, actor=algo, episodes=10 if q else 20, eval_every=10, **NET)
             for n in ((1, 5) if q else (1, 5, 20, 100)):
                 d = timed_run(cfg, n)
                 d["seconds_per_seed"] = d["run_s"] / n
@@ -101,7 +197,7 @@ def n_envs_scaling(q):
     out = {}
     for algo in ("rl", "prl"):
         for n_envs in ((1, 4) if q else (1, 4, 16)):
-            cfg = Config(plant="fo", algo=algo, episodes=10 if q else 40, n_envs=n_envs, **NET)
+            cfg = Config(plant="fo", actor=algo, episodes=10 if q else 40, n_envs=n_envs, **NET)
             d = timed_run(cfg, 5)
             out[f"{algo} {n_envs}"] = d
             print(row(f"fo {algo.upper()} 5 seeds, n_envs = {n_envs}", d), flush=True)
@@ -109,7 +205,7 @@ def n_envs_scaling(q):
 
 
 def grid_scaling(q):
-    base = Config(plant="fo", algo="prl", episodes=10 if q else 40, **NET)
+    base = Config(plant="fo", actor="prl", episodes=10 if q else 40, **NET)
     configs = [base.replace(temperature=T) for T in (1.0, 0.1, 0.01, 0.001)]
     t0 = time.perf_counter()
     one = timed_run(base, 5, grid=stack_hparams(configs))
@@ -135,10 +231,10 @@ def sequential_baseline(q):
     out = {}
     episodes = 10 if q else 40
     for algo in ("rl", "prl"):
-        cfg = Config(plant="fo", algo=algo, episodes=episodes, eval_every=1, **NET)
+        cfg = Config(plant="fo", actor=algo, episodes=episodes, eval_every=1, **NET)
         trainer = make_trainer(cfg)
         hp = cfg.hparams()
-        init = jax.jit(trainer.init)
+        init = jax.jit(lambda k, h: trainer.start(k, h)[0])
         one_episode = jax.jit(lambda s, h, b: trainer.blocks(s, h, b, 1))
         t0 = time.perf_counter()
         state = init(jax.random.PRNGKey(0), hp)
@@ -165,15 +261,15 @@ def flops(q, headline_rates):
     out = {}
     system_obs, n_u, bs = 2, 1, 64
     for algo in ("rl", "prl"):
-        cfg = Config(plant="fo", algo=algo, **NET)
+        cfg = Config(plant="fo", actor=algo, **NET)
         trainer = make_trainer(cfg)
         hp = cfg.hparams()
-        nets = make_nets(trainer.actor, trainer.critic, hp)
-        learner = init_learner(nets, jax.random.PRNGKey(0), system_obs, n_u)
-        batch = replay.Transition(jnp.zeros((bs, system_obs)), jnp.zeros((bs, n_u)), jnp.zeros(bs),
-                                  jnp.zeros((bs, system_obs)), jnp.zeros(bs))
-        compiled = jax.jit(lambda l, b, k: update(nets, l, b, k, hp)).lower(
-            learner, batch, jax.random.PRNGKey(1)).compile()
+        rule = trainer.rule
+        state = rule.init(jax.random.PRNGKey(0), hp)
+        batch = nstep.NStepBatch(jnp.zeros((bs, system_obs)), jnp.zeros((bs, n_u)), jnp.zeros((bs, 1)),
+                                 jnp.zeros((bs, system_obs)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
+        compiled = jax.jit(lambda s, b, k: rule.update(s, b, k, hp)).lower(
+            state, batch, jax.random.PRNGKey(1)).compile()
         ca = compiled.cost_analysis()
         ca = ca[0] if isinstance(ca, (list, tuple)) else ca
         f = float(ca.get("flops", float("nan")))
@@ -203,9 +299,9 @@ def flops(q, headline_rates):
 def memory(q):
     seeds, episodes = (20, 2) if q else (100, 10)
     code = (
-        "import prl_jax, resource, sys\n"
+        "import resource, sys\n"
         "from prl_jax.train import Config, run\n"
-        f"r = run(Config(plant='mr', algo='prl', episodes={episodes}, eval_every={episodes}), seeds={seeds})\n"
+        f"r = run(Config(plant='mr', actor='prl', episodes={episodes}, eval_every={episodes}), seeds={seeds})\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     kib = int(proc.stdout.strip().splitlines()[-1])
@@ -219,21 +315,24 @@ def main():
     p.add_argument("--quick", action="store_true",
                    help="small sizes; by default only the headline and flops sections (under a minute)")
     p.add_argument("--json", help="also write the figures to this JSON file")
-    p.add_argument("--only", help="comma-separated sections (headline,seeds,n_envs,grid,baseline,flops,memory)")
+    p.add_argument("--only", help="comma-separated sections (headline,options,cache,torch,progress,seeds,"
+                                  "n_envs,grid,baseline,flops,memory)")
     args = p.parse_args()
     global REPEAT
     REPEAT = 1 if args.quick else REPEAT
     print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} JAX devices "
           f"({jax.devices()[0].platform}), jax {jax.__version__}", flush=True)
-    sections = (args.only.split(",") if args.only else ["headline", "flops"] if args.quick else
-                ["headline", "progress", "seeds", "n_envs", "grid", "baseline", "flops", "memory"])
+    sections = (args.only.split(",") if args.only else ["headline", "cache", "flops"] if args.quick else
+                ["headline", "options", "cache", "torch", "progress", "seeds", "n_envs", "grid", "baseline",
+                 "flops", "memory"])
     res, t0 = {}, time.perf_counter()
     for s in sections:
         print(f"\n== {s} ==", flush=True)
         if s == "flops":
             res[s] = flops(args.quick, res.get("headline", {}))
         else:
-            res[s] = {"headline": headline, "progress": progress_overhead, "seeds": seeds_scaling, "n_envs": n_envs_scaling,
+            res[s] = {"headline": headline, "options": options, "cache": cache, "torch": torch_baseline,
+                      "progress": progress_overhead, "seeds": seeds_scaling, "n_envs": n_envs_scaling,
                       "grid": grid_scaling, "baseline": sequential_baseline, "memory": memory}[s](args.quick)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json:

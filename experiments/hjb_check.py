@@ -16,12 +16,12 @@ import json
 from functools import partial
 from pathlib import Path
 
-import prl_jax  # noqa: F401
 import jax.numpy as jnp
 import numpy as np
 
 from prl_jax import hjb
-from prl_jax.results import load_policy
+from prl_jax.plots.trajectories import best_runs
+from prl_jax.train import load_policy
 from prl_jax.train import evaluate
 
 
@@ -35,11 +35,7 @@ def main():
             if r["plant"] == args.plant and not r["diverged"]]
     ref_path = next((out / "reference").glob(f"{args.plant}_dt*.json"))
     reference = json.loads(ref_path.read_text())
-    best = {}
-    for r in runs:
-        if r["algo"] not in best or r["final_cost"] < best[r["algo"]]["final_cost"]:
-            best[r["algo"]] = r
-    for algo, r in best.items():
+    for algo, r in best_runs(runs).items():
         trainer, actor, critic = load_policy(out, r)
         system, params = trainer.system, trainer.params
         policy = lambda obs, a=actor: trainer.policy(a, obs)[0]

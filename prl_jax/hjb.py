@@ -1,7 +1,7 @@
 """Gradient-based checks of a value function against the HJB equation (paper eq. 5-6).
 
 A value function here is ``value_fn(x, t) -> cost-to-go`` (x of shape (n_x,), t a
-scalar; lower is better, the convention of SPEC §1). The checks, all vectorised over
+scalar; lower is better: C = sum L dt + psi). The checks, all vectorised over
 points with ``vmap`` and differentiated with ``jax.grad`` / ``jax.jvp``:
 
 * ``residual``: the continuous HJB residual
@@ -308,7 +308,7 @@ def interface_points(system: HybridSystem, params: PlantParams, a, b, n_bisect: 
 def value_from_critic(q_fn: Callable[[Array, Array], Array], policy_fn: Policy) -> ValueFn:
     """``V(x, t) = -Q(obs, mu(obs))`` with obs = (x, t), t in seconds, u in plant units.
 
-    SPEC §1: rewards are -L dt (and -psi at the last step), so Q is the return-to-go in
+    The rewards are -L dt (and -psi at the last step), so Q is the return-to-go in
     cost units and its negative is the cost-to-go V of the HJB equation.
     """
     def value_fn(x, t):

@@ -1,10 +1,13 @@
-"""Actors and critic (SPEC §3, paper Fig. 2).
+"""Actors and critic (paper Fig. 2).
 
 Actor protocol (what the trainer needs from any actor module, so research variants can
 be passed in): ``actor.apply(params, obs, key=None, temperature=1.0) -> (u, choice)``
 with ``u`` in normalised units [-1, 1]^n_u (the trainer scales it to the plant's bounds)
 and ``choice`` the integer index of the acting sub-policy (0 for a single policy).
 ``key=None`` means deterministic evaluation. ``obs`` may carry leading batch axes.
+An actor may ``sow`` into the ``"intermediates"`` collection: ``"pre_tanh"`` (the
+saturation guard penalises it) and ``"selector_probs"`` (the load-balancing loss reads
+it); an actor that sows nothing simply gets neither term.
 
 Critic protocol: ``critic.apply(params, obs, u) -> Q`` with ``u`` normalised, one scalar
 per leading index.
@@ -14,28 +17,35 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import importlib
+
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+ACTORS = ("rl", "prl")
+
 
 class MLP(nn.Module):
     """ReLU hidden layers and a linear output layer; parameters in JAX's default float
-    (float32, or float64 under ``jax.enable_x64``)."""
+    (float32, or float64 under ``jax.enable_x64``). ``out_scale`` scales the output
+    layer's (LeCun-normal) initial weights: 1 is Flax's default."""
 
     hidden: Sequence[int]
     out: int
+    out_scale: float = 1.0
 
     @nn.compact
     def __call__(self, x):
         dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width, param_dtype=dtype)(x))
-        return nn.Dense(self.out, param_dtype=dtype)(x)
+        init = nn.initializers.variance_scaling(self.out_scale ** 2, "fan_in", "truncated_normal")
+        return nn.Dense(self.out, param_dtype=dtype, kernel_init=init)(x)
 
 
 def gumbel_softmax_st(logits: jax.Array, key: jax.Array, temperature) -> jax.Array:
-    """Hard straight-through Gumbel-softmax (SPEC §3).
+    """Hard straight-through Gumbel-softmax.
 
     Forward: the exact one-hot of argmax((logits + g) / T); backward: the gradient of
     y_soft = softmax((logits + g) / T).
@@ -53,11 +63,13 @@ class RLActor(nn.Module):
     n_u: int
     a_l: int = 2
     a_hid: int = 64
+    head_scale: float = 1.0  # initial scale of the output layer (small: u ~ 0 at the start)
 
     @nn.compact
     def __call__(self, obs, key=None, temperature=1.0):
-        u = jnp.tanh(MLP((self.a_hid,) * self.a_l, self.n_u)(obs))
-        return u, jnp.zeros(obs.shape[:-1], jnp.int32)
+        z = MLP((self.a_hid,) * self.a_l, self.n_u, self.head_scale)(obs)
+        self.sow("intermediates", "pre_tanh", z)
+        return jnp.tanh(z), jnp.zeros(obs.shape[:-1], jnp.int32)
 
 
 class PiecewiseActor(nn.Module):
@@ -72,14 +84,18 @@ class PiecewiseActor(nn.Module):
     n_d: int
     a_l: int = 2
     a_hid: int = 64
+    head_scale: float = 1.0  # initial scale of the sub-policies' output layers
 
     @nn.compact
     def __call__(self, obs, key=None, temperature=1.0):
         hidden = (self.a_hid,) * self.a_l
         stacked = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True},
                           in_axes=None, out_axes=-2, axis_size=self.n_d)
-        mus = jnp.tanh(stacked(hidden, self.n_u, name="policies")(obs))  # (..., n_d, n_u)
-        logits = MLP(hidden, self.n_d, name="selector")(obs)             # (..., n_d)
+        z = stacked(hidden, self.n_u, self.head_scale, name="policies")(obs)   # (..., n_d, n_u)
+        self.sow("intermediates", "pre_tanh", z)
+        mus = jnp.tanh(z)
+        logits = MLP(hidden, self.n_d, name="selector")(obs)  # (..., n_d)
+        self.sow("intermediates", "selector_probs", jax.nn.softmax(logits, axis=-1))
         if key is None:
             w = jax.nn.one_hot(jnp.argmax(logits, axis=-1), self.n_d, dtype=mus.dtype)
         else:
@@ -89,7 +105,8 @@ class PiecewiseActor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Q(obs, u): MLP on concat(obs, u), c_l hidden ReLU layers, linear head (SPEC §3)."""
+    """Q(obs, u): MLP on concat(obs, u), c_l hidden ReLU layers, linear head (the paper's
+    "ReLU output" would force Q >= 0 while every reward is <= 0)."""
 
     c_l: int = 2
     c_hid: int = 64
@@ -98,3 +115,38 @@ class Critic(nn.Module):
     def __call__(self, obs, u):
         q = MLP((self.c_hid,) * self.c_l, 1)(jnp.concatenate([obs, u], axis=-1))
         return q[..., 0]
+
+
+def load_attribute(path: str, what: str):
+    """The object named by ``package.module:attribute``, or a ValueError that says why not."""
+    mod_name, _, attr = path.partition(":")
+    if not mod_name or not attr:
+        raise ValueError(f"{what} {path!r}: expected 'package.module:attribute'")
+    try:
+        module = importlib.import_module(mod_name)
+    except Exception as e:  # ImportError, SyntaxError, ... in a user's module: one line
+        raise ValueError(f"{what} {path!r}: cannot import module {mod_name!r} "
+                         f"({type(e).__name__}: {e})") from None
+    if not hasattr(module, attr):
+        raise ValueError(f"{what} {path!r}: module {mod_name!r} has no attribute {attr!r}")
+    return getattr(module, attr)
+
+
+def make_actor(config, system) -> nn.Module:
+    """The actor a config names: 'rl', 'prl', or ``package.module:attribute`` giving a Flax
+    module or a function ``(config, system) -> module``."""
+    if config.actor == "rl":
+        return RLActor(n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid,
+                       head_scale=config.actor_head_scale)
+    if config.actor == "prl":
+        return PiecewiseActor(n_u=system.n_u, n_d=config.n_d or system.n_regions,
+                              a_l=config.a_l, a_hid=config.a_hid, head_scale=config.actor_head_scale)
+    if ":" not in config.actor:
+        raise ValueError(f"Config.actor: unknown actor {config.actor!r}; choose one of "
+                         f"{', '.join(ACTORS)}, give 'package.module:attribute', or pass actor=")
+    obj = load_attribute(config.actor, "actor")
+    module = obj if isinstance(obj, nn.Module) else obj(config, system)
+    if not isinstance(module, nn.Module):
+        raise ValueError(f"actor {config.actor!r}: expected a Flax module or a function "
+                         f"(config, system) -> module, got {type(module).__name__}")
+    return module

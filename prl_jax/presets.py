@@ -1,8 +1,10 @@
 """Sweep descriptions: presets, TOML/JSON sweep files, and their expansion into runs.
 
-A sweep is a product: plants x algorithms x settings (a_l, a_hid, bs) x temperatures,
-each with ``seeds`` seeds, episodes per plant, and ``config`` overrides for every run.
-RL does not depend on T, so its runs are expanded once per setting (temperature null).
+A sweep is a product: plants x actors x settings (a_l, a_hid, bs) x temperatures, each
+with ``seeds`` seeds and an episode count per plant, trained with one option set
+(``prl_jax.options``) and ``config`` overrides of any other ``Config`` field. The plain
+MLP actor does not depend on T, so its runs are expanded once per setting (temperature
+null).
 """
 
 from __future__ import annotations
@@ -13,27 +15,33 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from .train import ALGOS, Config
+from . import options as option_sets
+from .config import Config
 
 FIG3_SETTINGS = [[2, 64, 64], [2, 128, 128], [1, 64, 64]]
 
 PRESETS: dict[str, dict[str, Any]] = {
     # The README's first command: fo, RL vs PRL, 5 seeds, about a minute on 2 CPU cores.
     "quick": {
-        "plants": ["fo"], "algos": ["rl", "prl"], "seeds": 5,
+        "plants": ["fo"], "actors": ["rl", "prl"], "seeds": 5,
         "temperatures": [0.01], "settings": [[2, 64, 64]],
-        "episodes": {"default": 500}, "config": {},
+        "episodes": {"default": 500}, "options": "paper", "config": {},
     },
-    # SPEC §5: the paper's Fig. 3, panels (a)-(f).
+    # The paper's Fig. 3, panels (a)-(f): three settings per actor, T = 0.01 and 0.001.
     "fig3": {
-        "plants": ["fo", "mr", "spring"], "algos": ["rl", "prl"], "seeds": 5,
+        "plants": ["fo", "mr", "spring"], "actors": ["rl", "prl"], "seeds": 5,
         "temperatures": [0.01, 0.001], "settings": FIG3_SETTINGS,
-        "episodes": {"fo": 500, "mr": 300, "spring": 500, "default": 300}, "config": {},
+        "episodes": {"fo": 500, "mr": 300, "spring": 500, "default": 300}, "options": "paper",
+        "config": {},
     },
 }
 
-SWEEP_KEYS = {"plants", "algos", "seeds", "temperatures", "settings", "episodes", "config"}
-CONFIG_FIELDS = {f.name for f in dataclasses.fields(Config)}
+SWEEP_KEYS = {"plants", "actors", "seeds", "temperatures", "settings", "episodes", "options", "config"}
+ALIASES = {"algos": "actors"}  # the paper's word for the actor
+#: Config fields a sweep sets itself (its axes); the ``config`` table may not set them
+AXIS_FIELDS = {"plant": "plants", "actor": "actors", "a_l": "settings", "a_hid": "settings",
+               "batch_size": "settings", "temperature": "temperatures", "episodes": "episodes"}
+CONFIG_FIELDS = {f.name for f in Config.fields_of()}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,7 +53,7 @@ class RunSpec:
 
     @property
     def temperature(self):
-        return None if self.config.algo == "rl" else self.config.temperature
+        return None if self.config.actor == "rl" else self.config.temperature
 
 
 def load_sweep_file(path: str | Path) -> dict[str, Any]:
@@ -61,13 +69,19 @@ def load_sweep_file(path: str | Path) -> dict[str, Any]:
             data = json.loads(text)
         else:
             raise ValueError(f"config file {str(path)!r}: use a .toml or .json file")
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"config file {str(path)!r} is malformed: {e}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {str(path)!r}: expected a table of sweep keys at the top, "
+                         f"got a {type(data).__name__}")
     preset = data.pop("preset", "quick")
-    if preset not in PRESETS:
+    if not isinstance(preset, str) or preset not in PRESETS:
         raise ValueError(f"config file {str(path)!r}: unknown preset {preset!r}; "
                          f"choose from {', '.join(PRESETS)}")
     base = json.loads(json.dumps(PRESETS[preset]))
+    for old, new in ALIASES.items():
+        if old in data:
+            data[new] = data.pop(old)
     unknown = set(data) - SWEEP_KEYS
     if unknown:
         raise ValueError(f"config file {str(path)!r}: unknown keys {sorted(unknown)}; "
@@ -82,24 +96,47 @@ def validate_sweep(sweep: dict[str, Any]) -> dict[str, Any]:
         if not cond:
             raise ValueError(msg)
 
-    need(isinstance(sweep.get("plants"), list) and sweep["plants"], "plants: need a non-empty list")
-    need(isinstance(sweep.get("algos"), list) and sweep["algos"], "algos: need a non-empty list")
-    for a in sweep["algos"]:
-        need(a in ALGOS, f"algos: unknown algorithm {a!r}; choose from {', '.join(ALGOS)}")
-    need(isinstance(sweep.get("seeds"), int) and sweep["seeds"] >= 1, "seeds: need an integer >= 1")
+    def names(key):
+        v = sweep.get(key)
+        need(isinstance(v, list) and v and all(isinstance(x, str) and x for x in v),
+             f"{key}: need a non-empty list of names, got {v!r}")
+
+    names("plants")
+    names("actors")
+    from .networks import ACTORS
+    for a in sweep["actors"]:
+        need(a in ACTORS or ":" in a, f"actors: unknown actor {a!r}; choose from {', '.join(ACTORS)} "
+             f"or give 'package.module:attribute'")
+    need(isinstance(sweep.get("seeds"), int) and not isinstance(sweep["seeds"], bool)
+         and sweep["seeds"] >= 1, f"seeds: need an integer >= 1, got {sweep.get('seeds')!r}")
     temps = sweep.get("temperatures")
-    need(isinstance(temps, list) and temps and all(isinstance(t, (int, float)) and t > 0 for t in temps),
-         f"temperatures: need a non-empty list of numbers > 0, got {temps!r}")
+    need(isinstance(temps, list) and temps and all(
+        isinstance(t, (int, float)) and not isinstance(t, bool) and t > 0 for t in temps),
+        f"temperatures: need a non-empty list of numbers > 0, got {temps!r}")
     settings = sweep.get("settings")
     need(isinstance(settings, list) and settings and all(
-        isinstance(s, (list, tuple)) and len(s) == 3 and all(isinstance(v, int) and v >= 1 for v in s)
+        isinstance(s, (list, tuple)) and len(s) == 3
+        and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in s)
         for s in settings), f"settings: need a list of [a_l, a_hid, bs] positive integers, got {settings!r}")
     eps = sweep.get("episodes")
-    need(isinstance(eps, (int, dict)), "episodes: need an integer or a table plant -> episodes")
+    ok_int = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1
+    need(ok_int(eps) or (isinstance(eps, dict) and eps and all(ok_int(v) for v in eps.values())),
+         f"episodes: need an integer >= 1 or a table plant -> episodes, got {eps!r}")
+    opts = sweep.setdefault("options", "paper")
+    need(isinstance(opts, str) and opts in option_sets.OPTION_SETS,
+         f"options: unknown option set {opts!r}; choose from {', '.join(option_sets.OPTION_SETS)}")
     cfg = sweep.get("config", {})
     need(isinstance(cfg, dict), "config: need a table of Config fields")
     unknown = set(cfg) - CONFIG_FIELDS
     need(not unknown, f"config: unknown Config fields {sorted(unknown)}")
+    from .rules import RULES
+    rule = cfg.get("rule", option_sets.values(opts)["rule"])
+    need(isinstance(rule, str) and (rule in RULES or ":" in rule),
+         f"config.rule: unknown learning rule {rule!r}; choose from {', '.join(RULES)} or give "
+         f"'package.module:attribute'")
+    for field in sorted(set(cfg) & set(AXIS_FIELDS)):
+        raise ValueError(f"config.{field}: set by the sweep's own '{AXIS_FIELDS[field]}' "
+                         f"(give it there, or with its flag)")
     return sweep
 
 
@@ -115,15 +152,17 @@ def episodes_for(sweep: dict[str, Any], plant: str) -> int:
 
 
 def expand(sweep: dict[str, Any]) -> list[RunSpec]:
-    """Every run of a sweep, in a fixed order (plant, algo, setting, T, seed)."""
+    """Every run of a sweep, in a fixed order (plant, actor, setting, T, seed): the option
+    set first, then the ``config`` table, then the sweep's own axes."""
     sweep = validate_sweep(sweep)
+    base = option_sets.values(sweep["options"])
     runs: list[RunSpec] = []
     for plant in sweep["plants"]:
-        for algo in sweep["algos"]:
+        for actor in sweep["actors"]:
             for a_l, a_hid, bs in sweep["settings"]:
-                temps = [Config.temperature] if algo == "rl" else sweep["temperatures"]
+                temps = [Config.temperature] if actor == "rl" else sweep["temperatures"]
                 for T in temps:
-                    fields = {**sweep.get("config", {}), "plant": plant, "algo": algo,
+                    fields = {**base, **sweep.get("config", {}), "plant": plant, "actor": actor,
                               "a_l": a_l, "a_hid": a_hid, "batch_size": bs,
                               "temperature": float(T), "episodes": episodes_for(sweep, plant)}
                     config = Config(**fields)

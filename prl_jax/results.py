@@ -1,12 +1,11 @@
-"""Sweep result files: per-group records, params, and the assembled outputs.
+"""Sweep result files: per-group records, params, and the assembled outputs (I/O only).
 
 Layout of a sweep directory:
-  groups/<id>.json      one finished group (its runs), written atomically
+  groups/<id>.json      one finished group (its runs, with the final trajectories), atomic
   params/<id>.npz       its trained actor/critic parameters, stacked [grid, seed]
   reference/<plant>_dt<dt>.json  the cached reference optimum (prl_jax.optimal)
   results.json, curves.csv, summary.md, fig3.png, trajectories_<plant>.png
-Everything but the figures is assembled from groups/ alone, so a resumed sweep writes
-byte-identical files.
+Everything is assembled from groups/ alone, so a resumed sweep writes identical files.
 """
 
 from __future__ import annotations
@@ -14,15 +13,22 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
 
 import flax.traverse_util as tu
-import jax
 import numpy as np
 
-from .train import Config, Trainer, make_trainer
+TRAJECTORY_KEYS = ("states", "controls", "modes", "choices")
+
+
+def num(v) -> float | None:
+    """A JSON number with float32's 7 significant digits, or None for a non-finite value
+    (strict JSON has no NaN)."""
+    v = float(v)
+    return float(f"{v:.7g}") if math.isfinite(v) else None
 
 
 def atomic_write(path: Path, data: bytes | str) -> None:
@@ -55,18 +61,6 @@ def load_params(path: Path) -> tuple[dict, dict]:
     return tu.unflatten_dict(nets["actor"]), tu.unflatten_dict(nets["critic"])
 
 
-def load_policy(out_dir: str | Path, run: dict) -> tuple[Trainer, Any, Any]:
-    """Rebuild the trainer of a run from ``results.json`` and load its trained
-    (actor_params, critic_params): ``prl_jax.train.evaluate(trainer, actor)`` then
-    replays the policy."""
-    out_dir = Path(out_dir)
-    actor, critic = load_params(out_dir / "params" / f"{run['group']}.npz")
-    g, s = run["index_in_group"]
-    pick = lambda tree: jax.tree.map(lambda a: a[g, s], tree)
-    trainer = make_trainer(Config(**run["config"]))
-    return trainer, pick(actor), pick(critic)
-
-
 def read_groups(out_dir: Path) -> dict[str, dict]:
     groups = {}
     for path in sorted((out_dir / "groups").glob("*.json")):
@@ -84,44 +78,58 @@ def ordered_runs(groups: dict[str, dict], order: list[tuple]) -> list[dict]:
 
 
 def with_gaps(runs: list[dict], optima: dict[str, float | None]) -> list[dict]:
+    """Each run with ``optimal_cost`` C*, ``gap`` (final policy) and ``best_gap``
+    (the best-evaluated policy), (C - C*)/C*; None without C* or for a diverged run."""
     out = []
     for r in runs:
         c_star = optima.get(r["plant"])
-        gap = None if c_star is None or r["diverged"] else (r["final_cost"] - c_star) / c_star
-        out.append({**r, "gap": gap, "optimal_cost": c_star})
+        gap = lambda c: None if c_star is None or c is None or r["diverged"] else num((c - c_star) / c_star)
+        extra = {}
+        if "refined" in r:
+            extra["refined"] = {**r["refined"], "gap": gap(r["refined"]["cost"])}
+        out.append({**r, "gap": gap(r["final_cost"]), "best_gap": gap(r.get("best_cost")),
+                    "optimal_cost": c_star, **extra})
     return out
 
 
 def write_results(out_dir: Path, runs: list[dict]) -> None:
-    public = [{k: v for k, v in r.items() if k != "key"} for r in runs]
+    public = [{k: v for k, v in r.items() if k not in ("key", "trajectory")} for r in runs]
     atomic_write(out_dir / "results.json", json.dumps({"runs": public}, indent=1, sort_keys=True))
 
 
 def write_curves(out_dir: Path, runs: list[dict]) -> None:
-    """Long format, one row per run x episode (pandas.read_csv reads it directly)."""
+    """Long format, one row per run x episode (``pandas.read_csv`` reads it directly):
+    the training J of every episode and, on evaluation episodes, every evaluation metric
+    (deterministic C and J, the critic's V(x0, 0), the rule's losses over the block)."""
+    eval_keys = sorted({k for r in runs for k in r["eval"] if k != "episodes"})
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["run", "plant", "algo", "a_l", "a_hid", "bs", "temperature", "seed",
-                "episode", "train_J", "eval_J"])
+    w.writerow(["run", "plant", "actor", "rule", "options", "a_l", "a_hid", "bs", "temperature",
+                "seed", "episode", "train_J"] + [f"eval_{k}" for k in eval_keys])
+    cell = lambda v: "" if v is None else repr(v)  # empty: not evaluated, or non-finite
     for i, r in enumerate(runs):
-        eval_at = dict(zip(r["eval"]["episodes"], r["eval"]["J"]))
+        at = {ep: j for j, ep in enumerate(r["eval"]["episodes"])}
         s = r["setting"]
-        cell = lambda v: "" if v is None else repr(v)  # empty: non-finite (a diverged run)
+        head = [i, r["plant"], r["actor"], r["rule"], r["options"], s["a_l"], s["a_hid"], s["bs"],
+                cell(r["temperature"]), r["seed"]]
         for ep, j in enumerate(r["train_J"], start=1):
-            w.writerow([i, r["plant"], r["algo"], s["a_l"], s["a_hid"], s["bs"],
-                        cell(r["temperature"]), r["seed"], ep, cell(j), cell(eval_at.get(ep))])
+            k = at.get(ep)
+            w.writerow(head + [ep, cell(j)] + [cell(None if k is None else r["eval"][name][k])
+                                               for name in eval_keys])
     atomic_write(out_dir / "curves.csv", buf.getvalue())
 
 
 def curve_groups(runs: list[dict]) -> dict[tuple, list[dict]]:
-    """Runs grouped by (plant, temperature panel, algo, setting); RL joins every T panel."""
-    temps = sorted({r["temperature"] for r in runs if r["temperature"] is not None}, reverse=True)
-    temps = temps or [None]
+    """Runs grouped by (plant, temperature panel, actor, setting); a T-independent actor
+    (temperature None) joins every T panel of its plant."""
     out: dict[tuple, list[dict]] = {}
-    for r in runs:
-        s = r["setting"]
-        for T in ([r["temperature"]] if r["temperature"] is not None else temps):
-            out.setdefault((r["plant"], T, r["algo"], s["a_l"], s["a_hid"], s["bs"]), []).append(r)
+    for plant in dict.fromkeys(r["plant"] for r in runs):
+        mine = [r for r in runs if r["plant"] == plant]
+        temps = sorted({r["temperature"] for r in mine if r["temperature"] is not None}, reverse=True)
+        for r in mine:
+            s = r["setting"]
+            for T in ([r["temperature"]] if r["temperature"] is not None else temps or [None]):
+                out.setdefault((plant, T, r["actor"], s["a_l"], s["a_hid"], s["bs"]), []).append(r)
     return out
 
 
@@ -138,49 +146,87 @@ def episodes_to_within(curve: np.ndarray, frac: float = 0.05, window: int = 10) 
     return first + w  # episode number (1-based) at the end of that window
 
 
+def _median(values):
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
 def summary_rows(runs: list[dict]) -> list[dict]:
     """Statistics over the seeds of each curve group; diverged seeds are counted, not averaged."""
     rows = []
-    for (plant, T, algo, a_l, a_hid, bs), all_rs in curve_groups(runs).items():
+    for (plant, T, actor, a_l, a_hid, bs), all_rs in curve_groups(runs).items():
         rs = [r for r in all_rs if not r["diverged"]]
         final_J = np.array([r["final_J"] for r in rs], float)
         curve = np.mean([r["train_J"] for r in rs], axis=0) if rs else None
         gaps = [r["gap"] for r in rs if r["gap"] is not None]
         rows.append({
-            "plant": plant, "temperature": T, "algo": algo, "setting": (a_l, a_hid, bs),
-            "seeds": len(all_rs), "final_J_mean": float(np.mean(final_J)) if rs else float("nan"),
-            "final_J_std": float(np.std(final_J)) if rs else float("nan"),
+            "plant": plant, "temperature": T, "actor": actor, "setting": (a_l, a_hid, bs),
+            "seeds": len(all_rs), "n_ok": len(rs),
+            "final_J_mean": float(np.mean(final_J)) if rs else None,
+            "final_J_std": float(np.std(final_J)) if rs else None,
             "episodes_to_5pct": episodes_to_within(curve) if rs else None,
-            "J_star": None if rs[0]["optimal_cost"] is None else -rs[0]["optimal_cost"],
-            "gap_mean": float(np.mean(gaps)) if gaps else None,
-            "gap_median": float(np.median(gaps)) if gaps else None,
+            "J_star": None if all_rs[0]["optimal_cost"] is None else -all_rs[0]["optimal_cost"],
+            "gap_median": _median(gaps), "gap_worst": max(gaps) if gaps else None,
+            "best_gap_median": _median([r["best_gap"] for r in rs]),
+            "multi_region": sum(len(r["selector"]["regions_visited"]) >= 2 for r in rs),
+            "critic_bias": _median([r["critic_bias"] for r in rs]),
+            "agreement": _median([r["selector"]["agreement"] for r in rs]),
             "diverged": int(sum(r["diverged"] for r in all_rs)),
+            "refined_gap_median": _median([r["refined"]["gap"] for r in rs if "refined" in r]),
+            "refined_gap_worst": max([r["refined"]["gap"] for r in rs if "refined" in r
+                                      and r["refined"]["gap"] is not None], default=None),
+            "refined_multi_region": sum(len(r["refined"]["regions_visited"]) >= 2
+                                        for r in rs if "refined" in r),
+            "refined": sum("refined" in r for r in rs),
         })
     return rows
 
 
+def _pct(v) -> str:
+    return "n/a" if v is None else f"{100 * v:.1f} %"
+
+
 def write_summary(out_dir: Path, runs: list[dict], title: str) -> None:
-    lines = [f"# Sweep `{title}`", "",
-             "J = -C (higher is better). *final J*: deterministic (noise-free) policy after the "
-             "last episode, mean ± std over seeds. *episodes to 5 %*: first episode at which "
-             "the 10-episode moving average of the seed-mean training J stays within 5 % of its "
-             "final value. *gap*: (C - C*)/C* of the final policy against the discrete optimum "
-             "(`prl_jax.optimal`), mean (median) over seeds. Diverged seeds are counted in "
-             "their column and left out of the other statistics.", ""]
+    options = sorted({r["options"] for r in runs})
+    lines = [f"# Sweep `{title}` (option set: {', '.join(options) or 'n/a'})", "",
+             "J = -C (higher is better). *final J*: the deterministic (noise-free) policy after the "
+             "last episode, mean ± std over seeds. *gap*: (C - C*)/C* of the final policy against "
+             "the discrete optimum (`prl_jax.optimal`), median and worst seed; *kept-best gap*: the "
+             "policy with the best deterministic evaluation during training (median). *≥ 2 regions*: "
+             "seeds whose final trajectory visits at least two regions. *critic bias*: the critic's "
+             "V(x0, 0) minus the policy's actual C at the end (median; < 0 is optimistic). "
+             "*agreement*: how often PRL's acting sub-policy matches the plant's region (best "
+             "relabelling), median over the seeds that visit ≥ 2 regions. *episodes to 5 %*: first "
+             "episode from which the 10-episode moving average of the seed-mean training J stays "
+             "within 5 % of its final value. Diverged seeds are counted and left out of the rest.", ""]
     rows = summary_rows(runs)
     for plant in dict.fromkeys(r["plant"] for r in rows):
         for T in dict.fromkeys(r["temperature"] for r in rows if r["plant"] == plant):
             sel = [r for r in rows if r["plant"] == plant and r["temperature"] == T]
             j_star = sel[0]["J_star"]
-            lines += [f"## {plant}, T = {T}" + ("" if j_star is None else f" (J* = {j_star:.4f})"), "",
-                      "| algo | (a_l, a_hid, bs) | seeds | final J | episodes to 5 % | gap to J* | diverged |",
-                      "|---|---|---|---|---|---|---|"]
+            head = f"## {plant}" + ("" if T is None else f", T = {T:g}")
+            lines += [head + ("" if j_star is None else f" (J* = {j_star:.4f})"), "",
+                      "| actor | (a_l, a_hid, bs) | seeds | final J | gap median | gap worst | "
+                      "kept-best gap | ≥ 2 regions | critic bias | agreement | episodes to 5 % | diverged |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for r in sel:
-                gap = "n/a" if r["gap_mean"] is None else \
-                    f"{100 * r['gap_mean']:.1f} % ({100 * r['gap_median']:.1f} %)"
-                final = ("n/a" if r["episodes_to_5pct"] is None
+                final = ("n/a" if r["final_J_mean"] is None
                          else f"{r['final_J_mean']:.4f} ± {r['final_J_std']:.4f}")
-                lines.append(f"| {r['algo'].upper()} | {r['setting']} | {r['seeds']} | {final} | "
-                             f"{r['episodes_to_5pct'] or 'n/a'} | {gap} | {r['diverged']} |")
+                bias = "n/a" if r["critic_bias"] is None else f"{r['critic_bias']:+.3f}"
+                lines.append(
+                    f"| {r['actor'].upper()} | {r['setting']} | {r['seeds']} | {final} | "
+                    f"{_pct(r['gap_median'])} | {_pct(r['gap_worst'])} | {_pct(r['best_gap_median'])} | "
+                    f"{r['multi_region']}/{r['n_ok']} | {bias} | {_pct(r['agreement'])} | "
+                    f"{r['episodes_to_5pct'] or 'n/a'} | {r['diverged']} |")
             lines.append("")
+            if any(r["refined"] for r in sel):
+                lines += ["**Model-based** refinement of the final policies (`prl_jax.refine`: gradient "
+                          "on the rollout cost through the plant, switching smoothed then sharpened; "
+                          "never worse than its input) -- not a model-free result:", "",
+                          "| actor | (a_l, a_hid, bs) | refined gap median | refined gap worst | ≥ 2 regions |",
+                          "|---|---|---|---|---|"]
+                lines += [f"| {r['actor'].upper()} + refine | {r['setting']} | {_pct(r['refined_gap_median'])} | "
+                          f"{_pct(r['refined_gap_worst'])} | {r['refined_multi_region']}/{r['refined']} |"
+                          for r in sel if r["refined"]]
+                lines.append("")
     atomic_write(out_dir / "summary.md", "\n".join(lines))

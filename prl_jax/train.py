@@ -1,114 +1,48 @@
-"""PureJaxRL-style DDPG trainer: ``make_train(config)`` returns a pure ``train(key, hp)``.
+"""PureJaxRL-style trainer: ``make_train(config)`` returns a pure ``train(key, hp)``.
 
 One run is one program: ``lax.scan`` over blocks of ``eval_every`` episodes, each a scan
 over episodes, each a scan over the N environment steps (act with exploration noise,
-store, one DDPG update once the buffer holds a batch), and a deterministic evaluation
-after every block. ``jax.jit(jax.vmap(train))(keys)`` trains all seeds at once; the
-hyperparameters that change no shape (``HParams``) are traced, so
-``vmap(vmap(train, (0, None)), (None, 0))`` trains a grid of them x seeds in one program.
+store, one update of the learning rule once the buffer holds a batch), and a
+deterministic evaluation after every block. ``jax.jit(jax.vmap(train, (0, None)))`` trains
+all seeds at once; the traced hyperparameters (``Config.hparams()``) are arguments, so a
+grid of them x seeds is one program too.
 
-The replay buffer lives in the carry; its write position comes from the scan indices
-(see buffer.py), so it is shared by all seeds and never copied.
+The trainer owns the loop; what is learned and how is the learning rule's
+(``prl_jax.rules``). The replay buffer lives in the carry; its write position comes from
+the scan indices (see buffer.py), so it is shared by all seeds and never copied.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import itertools
-import math
+import os
 import time
+from collections import OrderedDict
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from . import buffer as replay
 from . import systems
-from .ddpg import HParams, Learner, init_learner, make_nets, update
-from .networks import Critic, PiecewiseActor, RLActor
+from .config import Config, HParams, stack_hparams
+from .devices import use_host_devices
+from .metrics import best_label_agreement, selector_report
+from .networks import Critic, make_actor
+from .rules import LearningRule, RuleContext, make_rule
 
-ALGOS = ("rl", "prl")
-
-
-@dataclasses.dataclass(frozen=True)
-class Config:
-    """Everything a run needs. Defaults follow SPEC §3 (authors' code where marked)."""
-
-    plant: str = "fo"
-    algo: str = "prl"            # "rl" | "prl" (any label when a custom actor is passed)
-    episodes: int = 200
-    # shapes (one compile per distinct combination)
-    a_l: int = 2
-    a_hid: int = 64
-    batch_size: int = 64
-    c_l: int = 2
-    c_hid: int = 64
-    n_d: int | None = None       # PRL sub-policies; None = number of plant regions
-    buffer_size: int = 50_000
-    n_envs: int = 1              # parallel rollouts per seed (each step adds n_envs transitions)
-    eval_every: int = 10
-    # traced hyperparameters (vmapped together with the seeds)
-    actor_lr: float = 1e-3
-    critic_lr: float = 2e-3
-    tau: float = 0.005
-    sigma: float = 0.05          # exploration std in normalised action units
-    temperature: float = 0.01    # Gumbel-softmax T
-    gamma: float = 1.0
-    # environment options
-    x0_noise: float = 0.0        # std of a Gaussian perturbation of x0 at every reset
-    normalize_time: bool = False  # feed t / t_f instead of t to the networks
-    dt: float | None = None      # override the plant's dt (None = plant default, 0.01)
-
-    def __post_init__(self):
-        def need(cond, field, msg):
-            if not cond:
-                raise ValueError(f"Config.{field}: {msg}, got {getattr(self, field)!r}")
-
-        for f in ("episodes", "a_l", "a_hid", "batch_size", "c_l", "c_hid", "buffer_size",
-                  "n_envs", "eval_every"):
-            need(isinstance(getattr(self, f), int) and getattr(self, f) >= 1, f,
-                 "must be a positive integer")
-        need(self.n_d is None or (isinstance(self.n_d, int) and self.n_d >= 1), "n_d",
-             "must be an integer >= 1 (or None for the number of regions)")
-        need(self.batch_size <= self.buffer_size, "batch_size",
-             f"must not exceed buffer_size={self.buffer_size}")
-        need(self.n_envs <= self.buffer_size, "n_envs",
-             f"must not exceed buffer_size={self.buffer_size} (one step's transitions must fit)")
-        need(self.episodes % self.eval_every == 0, "episodes",
-             f"must be a multiple of eval_every={self.eval_every}")
-        for f in ("actor_lr", "critic_lr", "temperature"):
-            v = getattr(self, f)
-            need(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, f, "must be > 0")
-        need(0 < self.tau <= 1, "tau", "must be in (0, 1]")
-        need(self.sigma >= 0 and math.isfinite(self.sigma), "sigma", "must be >= 0")
-        need(0 <= self.gamma <= 1, "gamma", "must be in [0, 1]")
-        need(self.x0_noise >= 0, "x0_noise", "must be >= 0")
-        need(self.dt is None or (math.isfinite(self.dt) and self.dt > 0), "dt", "must be > 0")
-        need(isinstance(self.plant, str) and bool(self.plant), "plant", "must be a plant name")
-        need(":" in self.plant or self.plant in systems.names(), "plant",
-             f"unknown plant; known plants: {', '.join(systems.names())} "
-             f"(or give 'package.module:attribute')")
-        need(isinstance(self.algo, str) and bool(self.algo), "algo", "must be a string")
-
-    def hparams(self) -> HParams:
-        """The traced hyperparameters of this config, as scalars of JAX's default float."""
-        return HParams(*(jnp.asarray(float(getattr(self, f))) for f in HParams._fields))
-
-    def replace(self, **changes) -> "Config":
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+__all__ = ["Config", "HParams", "stack_hparams", "make_trainer", "make_train", "run", "launch", "evaluate",
+           "load_policy",
+           "RunResult", "Trainer", "best_label_agreement", "selector_report", "env_steps"]
 
 
 def load_plant(config: Config, plant=None):
-    """(system, params) for the config: the plant's dt/x0_noise overrides applied."""
+    """(system, params) for the config, with its dt override applied."""
     system, params = plant if plant is not None else systems.make(config.plant)
     if config.dt is not None and config.dt != system.dt:
         system = system.replace(dt=config.dt)
-    if config.x0_noise:
-        params = params.replace(x0_noise=jnp.asarray(config.x0_noise, params.x0.dtype))
     return system, params
 
 
@@ -118,59 +52,63 @@ def env_steps(config: Config, system=None) -> int:
     return config.episodes * system.n_steps * config.n_envs
 
 
-def default_actor(config: Config, system) -> Any:
-    if config.algo == "rl":
-        return RLActor(n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid)
-    if config.algo == "prl":
-        return PiecewiseActor(n_u=system.n_u, n_d=config.n_d or system.n_regions,
-                              a_l=config.a_l, a_hid=config.a_hid)
-    raise ValueError(f"Config.algo: unknown algorithm {config.algo!r}; choose one of "
-                     f"{', '.join(ALGOS)} or pass actor=")
-
-
 class RunnerState(NamedTuple):
-    learner: Learner
-    buffer: replay.Transition
+    learner: Any            # the learning rule's state
+    average: Any            # moving average of the actor's parameters (policy_average > 0)
+    buffer: Any
     key: jax.Array
-    diverged_at: jax.Array  # first episode with a non-finite loss or parameter, -1 if none
+    diverged_at: jax.Array  # first episode with a non-finite metric or parameter, -1 if none
+    best_cost: jax.Array    # lowest deterministic cost seen at an evaluation after training began
+    best_episode: jax.Array
+    best_actor: Any         # the actor parameters that had it
 
 
 class Trainer(NamedTuple):
     """The pieces of ``train``, for callers that run it in chunks (e.g. the sweep)."""
 
-    init: Callable      # (key, hp) -> RunnerState
-    start: Callable     # (key, hp) -> (RunnerState, deterministic cost of the initial policy)
+    start: Callable     # (key, hp) -> (RunnerState, evaluation metrics of the initial policy)
     blocks: Callable    # (state, hp, first_block, n_blocks) -> (state, block metrics)
+    finish: Callable    # (state, hp) -> {"final", "best": trajectory dicts, "actor": evaluated params}
+    evaluated: Callable  # (state, hp) -> the actor parameters that are evaluated and returned
     evaluate: Callable  # (actor_params) -> Trajectory of the deterministic policy
+    trajectory: Callable  # (actor_params) -> dict: cost, states, controls, modes, choices
     policy: Callable    # (actor_params, obs) -> (u in plant units, choice)
     q_value: Callable   # (critic_params, obs, u in plant units) -> Q
+    rule: LearningRule
     n_blocks: int
     system: Any
     params: Any
     actor: Any
     critic: Any
+    config: Config
 
 
 def _tree_finite(tree) -> jax.Array:
-    leaves = jax.tree.leaves(tree)
-    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
+    return jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves])) if leaves else jnp.bool_(True)
 
 
-def make_trainer(config: Config, *, actor=None, critic=None, plant=None) -> Trainer:
-    """Build the pure pieces of a run. ``actor``/``critic`` replace the default modules
-    (they must follow the protocols of ``prl_jax.networks``); ``plant`` replaces
-    ``config.plant`` by a ``(system, params)`` pair."""
+def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=None) -> Trainer:
+    """Build the pure pieces of a run. ``actor``/``critic`` replace the modules the config
+    names (they must follow the protocols of ``prl_jax.networks``); ``plant`` replaces
+    ``config.plant`` by a ``(system, params)`` pair; ``rule`` replaces ``config.rule`` by a
+    factory ``RuleContext -> LearningRule``."""
     system, params = load_plant(config, plant)
+    systems.require_ok(system, params, cache_dir())
     if env_steps(config, system) >= 2 ** 31:
         raise ValueError(f"Config: episodes x steps x n_envs = {config.episodes} x {system.n_steps}"
                          f" x {config.n_envs} transitions overflow the int32 buffer counter")
-    actor = default_actor(config, system) if actor is None else actor
+    actor = make_actor(config, system) if actor is None else actor
     critic = Critic(c_l=config.c_l, c_hid=config.c_hid) if critic is None else critic
     n_steps, n_envs, bs = system.n_steps, config.n_envs, config.batch_size
     obs_dim, n_u = system.obs_dim, system.n_u
-    per_block = config.eval_every
+    per_block, episodes = config.eval_every, config.episodes
+    n_updates = max(env_steps(config, system) // n_envs - -(-bs // n_envs) + 1, 1)
+    ctx = RuleContext(config, actor, critic, obs_dim, n_u, n_updates)
+    learning = make_rule(ctx) if rule is None else rule(ctx)
     lo, hi = params.u_low, params.u_high
     t_scale = 1.0 / system.t_f if config.normalize_time else 1.0
+    obs0 = systems.observe(system, systems.EnvState(x=params.x0, k=jnp.int32(0)))
 
     def net_obs(obs):
         return obs.at[..., -1].multiply(t_scale)
@@ -191,91 +129,139 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None) -> Trai
     def evaluate(actor_params):
         return systems.rollout_policy(system, params, lambda o: policy(actor_params, o)[0])
 
-    def init(key, hp: HParams) -> RunnerState:
-        k_net, key = jax.random.split(key)
-        nets = make_nets(actor, critic, hp)
-        learner = init_learner(nets, k_net, obs_dim, n_u)
-        buf = replay.init(config.buffer_size, obs_dim, n_u, params.x0.dtype)
-        return RunnerState(learner, buf, key, jnp.int32(-1))
+    def evaluated(state: RunnerState, hp):
+        """The policy that is evaluated and returned: the online actor, or its moving
+        average when ``policy_average`` > 0 (Polyak-Ruppert averaging of the iterates)."""
+        online = learning.actor_params(state.learner)
+        return jax.tree.map(lambda a, o: jnp.where(hp["policy_average"] > 0, a, o), state.average, online)
+
+    def eval_metrics(state: RunnerState, hp):
+        """Deterministic cost C of the evaluated policy and the critic's V(x0, 0) for it."""
+        a = evaluated(state, hp)
+        u0 = policy(a, obs0)[0]
+        return {"C": evaluate(a).cost, "V_pred": -q_value(learning.critic_params(state.learner), obs0, u0)}
+
+    def trajectory(actor_params):
+        traj = evaluate(actor_params)
+        ks = jnp.arange(n_steps, dtype=jnp.int32)
+        obs = jax.vmap(lambda x, k: systems.observe(system, systems.EnvState(x=x, k=k)))(traj.states[:-1], ks)
+        return {"cost": traj.cost, "states": traj.states, "controls": traj.controls,
+                "modes": traj.modes, "choices": policy(actor_params, obs)[1]}
 
     def start(key, hp: HParams):
-        state = init(key, hp)
-        return state, evaluate(state.learner.actor).cost
+        k_net, key = jax.random.split(key)
+        learner = learning.init(k_net, hp)
+        record = learning.record(jnp.zeros(obs_dim, params.x0.dtype), jnp.zeros(n_u, params.x0.dtype),
+                                 jnp.zeros((), params.x0.dtype), jnp.zeros(obs_dim, params.x0.dtype),
+                                 jnp.zeros((), params.x0.dtype))
+        buf = replay.init(config.buffer_size, record)
+        a = learning.actor_params(learner)
+        state = RunnerState(learner, a, buf, key, jnp.int32(-1), jnp.asarray(jnp.inf, params.x0.dtype),
+                            jnp.int32(-1), a)
+        return state, eval_metrics(state, hp)
 
-    def episode(hp, nets, carry: RunnerState, ep):
-        learner, buf, key, diverged_at = carry
+    def episode(hp, carry: RunnerState, ep):
+        learner, average, buf, key = carry.learner, carry.average, carry.buffer, carry.key
         key, k_reset = jax.random.split(key)
-        obs, env_state = jax.vmap(system.reset, (0, None))(jax.random.split(k_reset, n_envs), params)
+        plant_params = params.replace(x0_noise=jnp.where(hp["x0_noise"] > 0, hp["x0_noise"], params.x0_noise))
+        obs, env_state = jax.vmap(system.reset, (0, None))(jax.random.split(k_reset, n_envs), plant_params)
+        sigma = hp["sigma"] * (1.0 - hp["sigma_decay"] * ep / max(episodes - 1, 1))
+        rho = hp["noise_correlation"]
 
         def env_step(c, k):
-            learner, buf, env_state, obs, key = c
+            learner, average, buf, env_state, obs, noise, key = c
             key, k_act, k_noise, k_upd, k_sample = jax.random.split(key, 5)
-            u, _ = actor.apply(learner.actor, net_obs(obs), k_act, hp.temperature)
-            a = jnp.clip(u + hp.sigma * jax.random.normal(k_noise, u.shape, u.dtype), -1.0, 1.0)
+            u, _ = actor.apply(learning.actor_params(learner), net_obs(obs), k_act, hp["temperature"])
+            # AR(1) exploration noise of unit stationary variance, started stationary
+            # (rho = 0: the white noise of the paper, bit for bit)
+            xi = jax.random.normal(k_noise, u.shape, u.dtype)
+            noise = jnp.where(k > 0, rho * noise + jnp.sqrt(1.0 - rho ** 2) * xi, xi)
+            a = jnp.clip(u + sigma * noise, -1.0, 1.0)
             next_obs, env_state, r, done, _ = jax.vmap(system.step, (None, 0, 0, None))(
                 None, env_state, to_plant(a), params)
             count = (ep * n_steps + k) * n_envs  # transitions stored before this step
-            buf = replay.add(buf, count, replay.Transition(
+            buf = replay.add(buf, count, jax.vmap(learning.record)(
                 net_obs(obs), a, r, net_obs(next_obs), done.astype(r.dtype)))
 
             def learn(learner):
-                batch = replay.sample(buf, k_sample, count + n_envs, bs)
-                return update(nets, learner, batch, k_upd, hp)
+                batch = learning.sample(buf, k_sample, count + n_envs)
+                return learning.update(learner, batch, k_upd, hp)
+
+            shapes = jax.eval_shape(learn, learner)[1]
 
             def wait(learner):
-                zero = jnp.zeros((), r.dtype)
-                return learner, {"critic_loss": zero, "actor_loss": zero}
+                return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-            learner, losses = jax.lax.cond(count + n_envs >= bs, learn, wait, learner)
-            return (learner, buf, env_state, next_obs, key), (r, losses)
+            ready = count + n_envs >= bs
+            learner, m = jax.lax.cond(ready, learn, wait, learner)
+            rate = jnp.where(ready, hp["policy_average"], 0.0)
+            average = optax.incremental_update(learning.actor_params(learner), average, rate)
+            return (learner, average, buf, env_state, next_obs, noise, key), (r, m, ready)
 
-        (learner, buf, _, _, key), (rewards, losses) = jax.lax.scan(
-            env_step, (learner, buf, env_state, obs, key), jnp.arange(n_steps))
-        finite = (jnp.isfinite(losses["critic_loss"]).all() & jnp.isfinite(losses["actor_loss"]).all()
-                  & _tree_finite((learner.actor, learner.critic)))
-        diverged_at = jnp.where((diverged_at < 0) & ~finite, ep, diverged_at).astype(jnp.int32)
-        metrics = {"train_J": jnp.mean(jnp.sum(rewards, axis=0)),
-                   "critic_loss": jnp.mean(losses["critic_loss"]),
-                   "actor_loss": jnp.mean(losses["actor_loss"])}
-        return RunnerState(learner, buf, key, diverged_at), metrics
+        (learner, average, buf, _, _, _, key), (rewards, m, ready) = jax.lax.scan(
+            env_step, (learner, average, buf, env_state, obs, jnp.zeros((n_envs, n_u), params.x0.dtype), key),
+            jnp.arange(n_steps))
+        n_ready = jnp.maximum(jnp.sum(ready), 1)
+        metrics = {name: jnp.sum(v) / n_ready for name, v in m.items()}  # mean over the updates
+        finite = _tree_finite((metrics, learner))
+        diverged_at = jnp.where((carry.diverged_at < 0) & ~finite, ep, carry.diverged_at).astype(jnp.int32)
+        metrics = {"train_J": jnp.mean(jnp.sum(rewards, axis=0)), **metrics}
+        return carry._replace(learner=learner, average=average, buffer=buf, key=key,
+                              diverged_at=diverged_at), metrics
 
     def block(hp, state: RunnerState, b):
-        nets = make_nets(actor, critic, hp)
-        state, metrics = jax.lax.scan(lambda c, ep: episode(hp, nets, c, ep), state,
+        state, metrics = jax.lax.scan(lambda c, ep: episode(hp, c, ep), state,
                                       b * per_block + jnp.arange(per_block))
-        metrics["eval_C"] = evaluate(state.learner.actor).cost
-        return state, metrics
+        ev = eval_metrics(state, hp)
+        better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
+        pick = lambda new, old: jax.tree.map(lambda a, o: jnp.where(better, a, o), new, old)
+        state = state._replace(best_cost=jnp.where(better, ev["C"], state.best_cost),
+                               best_episode=jnp.where(better, (b + 1) * per_block, state.best_episode).astype(jnp.int32),
+                               best_actor=pick(evaluated(state, hp), state.best_actor))
+        return state, (metrics, ev)
 
     def blocks(state: RunnerState, hp: HParams, first_block, n_blocks: int):
-        return jax.lax.scan(lambda c, b: block(hp, c, b), state,
-                            first_block + jnp.arange(n_blocks))
+        return jax.lax.scan(lambda c, b: block(hp, c, b), state, first_block + jnp.arange(n_blocks))
 
-    return Trainer(init, start, blocks, evaluate, policy, q_value, config.episodes // per_block,
-                   system, params, actor, critic)
+    def finish(state: RunnerState, hp: HParams):
+        actor_params = evaluated(state, hp)
+        return {"final": trajectory(actor_params), "best": trajectory(state.best_actor),
+                "actor": actor_params}
 
-
-def flatten_block_metrics(metrics: dict) -> dict:
-    """(n_blocks, per_block) episode metrics -> (episodes,); eval_C stays per block."""
-    out = {k: v.reshape(v.shape[:-2] + (-1,)) if k != "eval_C" else v for k, v in metrics.items()}
-    return out
+    return Trainer(start, blocks, finish, evaluated, evaluate, trajectory, policy, q_value, learning,
+                   episodes // per_block, system, params, actor, critic, config)
 
 
-def make_train(config: Config, *, actor=None, critic=None, plant=None):
+def _join_blocks(parts: list, eval0) -> tuple[dict, dict]:
+    """Block outputs ((n_runs, n_blocks, per_block) episode metrics, (n_runs, n_blocks)
+    evaluations) of one or more chunks -> episode metrics (n_runs, episodes) and
+    evaluations (n_runs, n_evals) with the initial evaluation first."""
+    ep = {k: jnp.concatenate([p[0][k] for p in parts], axis=1) for k in parts[0][0]}
+    ep = {k: v.reshape(v.shape[:1] + (-1,)) for k, v in ep.items()}
+    ev = {k: jnp.concatenate([eval0[k][:, None]] + [p[1][k] for p in parts], axis=1) for k in eval0}
+    return ep, ev
+
+
+def make_train(config: Config, *, actor=None, critic=None, plant=None, rule=None):
     """``train(key, hp=None) -> (RunnerState, metrics)``, pure and jit-/vmap-able.
 
-    metrics: ``train_J``, ``critic_loss``, ``actor_loss`` per episode (episodes,);
-    ``eval_C`` (n_evals,) the deterministic cost at episodes 0, eval_every, ..., episodes;
-    ``diverged_at`` (first episode with a non-finite loss/parameter, -1 if none).
+    metrics: ``episode`` (each rule metric and ``train_J``, shape (episodes,)), ``eval``
+    (``C`` and ``V_pred`` at episodes 0, eval_every, ..., episodes), ``final`` and ``best``
+    (trajectory, modes, choices and cost of the final and the best-evaluated policy),
+    ``diverged_at``, ``best_episode``.
     """
-    trainer = make_trainer(config, actor=actor, critic=critic, plant=plant)
+    trainer = make_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
 
     def train(key, hp: HParams | None = None):
         hp = config.hparams() if hp is None else hp
         state, eval0 = trainer.start(key, hp)
-        state, metrics = trainer.blocks(state, hp, 0, trainer.n_blocks)
-        metrics = flatten_block_metrics(metrics)
-        metrics["eval_C"] = jnp.concatenate([eval0[None], metrics["eval_C"]])
-        metrics["diverged_at"] = state.diverged_at
+        state, out = trainer.blocks(state, hp, 0, trainer.n_blocks)
+        add_axis = lambda t: jax.tree.map(lambda a: a[None], t)
+        ep, ev = _join_blocks([add_axis(out)], add_axis(eval0))
+        metrics = {"episode": jax.tree.map(lambda a: a[0], ep), "eval": jax.tree.map(lambda a: a[0], ev),
+                   **{k: v for k, v in trainer.finish(state, hp).items() if k != "actor"},
+                   "diverged_at": state.diverged_at,
+                   "best_episode": state.best_episode}
         return state, metrics
 
     train.trainer = trainer
@@ -288,36 +274,139 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None):
 
 @dataclasses.dataclass
 class RunResult:
-    """Per-seed results of ``run`` as numpy arrays (leading axes: [grid,] seeds)."""
+    """Per-run results of ``run`` as numpy arrays (leading axes: [grid,] seeds)."""
 
     config: Config
     seeds: list[int]
-    train_J: np.ndarray        # (..., episodes) training return, with exploration noise
+    episode_metrics: dict      # name -> (..., episodes): train_J (with exploration noise) and
+                               # the rule's metrics (critic_loss, actor_loss, ...), per episode
     eval_episodes: np.ndarray  # (n_evals,)
-    eval_C: np.ndarray         # (..., n_evals) deterministic cost
-    final_cost: np.ndarray     # (...,) deterministic cost of the final policy
+    eval_metrics: dict         # "C" (deterministic cost), "V_pred" (critic's V(x0, 0)): (..., n_evals)
+    final: dict                # final policy: cost, states, controls, modes, choices
+    best: dict                 # the best-evaluated policy (keep-best), same keys
+    best_episode: np.ndarray   # (...,) episode whose evaluation was best
     diverged_at: np.ndarray    # (...,) first non-finite episode, -1 if none
-    critic_loss: np.ndarray
-    actor_loss: np.ndarray
     actor_params: Any          # pytree, leaves stacked over the leading axes
     critic_params: Any
+    best_actor_params: Any
     compile_s: float
     run_s: float
+    n_devices: int = 1         # devices the run axis was sharded over (see prl_jax.devices)
     trainer: Trainer = dataclasses.field(repr=False, default=None)
+
+    @property
+    def train_J(self) -> np.ndarray:
+        return self.episode_metrics["train_J"]
+
+    @property
+    def eval_C(self) -> np.ndarray:
+        return self.eval_metrics["C"]
 
     @property
     def eval_J(self) -> np.ndarray:
         return -self.eval_C
 
     @property
+    def final_cost(self) -> np.ndarray:
+        return self.final["cost"]
+
+    @property
+    def best_cost(self) -> np.ndarray:
+        return self.best["cost"]
+
+    @property
     def diverged(self) -> np.ndarray:
         return self.diverged_at >= 0
 
 
-def stack_hparams(configs: list[Config]) -> HParams:
-    """Stack the traced hyperparameters of shape-compatible configs along a new axis."""
-    return HParams(*(jnp.asarray([float(getattr(c, f)) for c in configs])
-                     for f in HParams._fields))
+# ---------------------------------------------------------------------------------------
+# compiled programs are reused: in the process by the static part of the configuration,
+# across processes by JAX's persistent compilation cache
+
+_TRAINERS: "OrderedDict[tuple, tuple]" = OrderedDict()
+_PROGRAMS: "OrderedDict[tuple, tuple]" = OrderedDict()
+_MAX_CACHED = 32
+
+
+def _remember(cache: OrderedDict, key, build: Callable):
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = cache[key] = build()
+    if len(cache) > _MAX_CACHED:
+        cache.popitem(last=False)
+    return value
+
+
+def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=None) -> Trainer:
+    """``make_trainer``, built once per distinct static configuration in this process:
+    the config's static fields, the plant's fingerprint (``systems.fingerprint``: its
+    functions and parameters), and the identity of any actor, critic or rule passed in.
+    The traced hyperparameters are arguments of the programs, so they never miss."""
+    system, params = load_plant(config, plant)
+    key = (type(config), config.static_key(), systems.fingerprint(system, params),
+           *(None if obj is None else id(obj) for obj in (actor, critic, rule)))
+    entry = _remember(_TRAINERS, key, lambda: (
+        make_trainer(config, actor=actor, critic=critic, plant=(system, params), rule=rule),
+        (actor, critic, rule)))  # holding the objects keeps their ids from being reused
+    return entry[0]
+
+
+def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int):
+    """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
+    this device layout, lowered and compiled before anything runs (so compile time is
+    measured apart from run time)."""
+    shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
+    key = (id(trainer), per_chunk, tuple(d.id for d in sharding.mesh.devices.flat),
+           str(shape_of(keys)), str(shape_of(hp)))
+
+    def build():
+        chunk = lambda s, h, b: trainer.blocks(s, h, b, per_chunk)
+        # every array carries the run axis first: one sharding for all of them, in and
+        # out, so each chunk's carry is already where the next chunk wants it
+        replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
+        start_c = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
+                          ).lower(keys, hp).compile()
+        state_shapes = start_c.out_info[0]
+        chunk_c = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
+                          in_shardings=(sharding, sharding, replicated), out_shardings=sharding
+                          ).lower(state_shapes, hp, jnp.int32(0)).compile()
+        finish_c = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
+                           ).lower(state_shapes, hp).compile()
+        return start_c, chunk_c, finish_c, trainer
+
+    return _remember(_PROGRAMS, key, build)[:3]
+
+
+def cache_dir() -> str | None:
+    """prl_jax's cache directory (compiled programs, plants that passed their check):
+    ``PRL_JAX_CACHE`` (a directory, or ``off``), default ``$XDG_CACHE_HOME/prl_jax``
+    (``~/.cache/prl_jax``); None when off or not writable."""
+    choice = os.environ.get("PRL_JAX_CACHE", "").strip()
+    if choice.lower() == "off":
+        return None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    path = choice or os.path.join(base, "prl_jax")
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError:
+        return None
+    return path if os.access(path, os.W_OK) else None
+
+
+def use_compilation_cache() -> str | None:
+    """Turn on JAX's persistent compilation cache (compiled programs on disk, reused by
+    later processes) in ``cache_dir()/jax``, unless it is off or the user already set
+    ``jax_compilation_cache_dir``. Returns the directory in use."""
+    current = jax.config.jax_compilation_cache_dir
+    root = cache_dir()
+    if current or root is None:
+        return current
+    path = os.path.join(root, "jax")
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return path
 
 
 def run_sharding(n_runs: int, devices=None):
@@ -344,30 +433,80 @@ def _to_host(a) -> np.ndarray:
     return np.asarray(a)
 
 
-def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-        actor=None, critic=None, plant=None, chunks: int = 1, devices=None,
-        progress: Callable[[int, int], None] | None = None) -> RunResult:
-    """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
+def check_seeds(seeds) -> list[int]:
+    """``seeds`` as a list of ints: a count n >= 1 (0..n-1) or a non-empty list of integers
+    in [0, 2**32); TypeError for another type, ValueError for a bad value."""
+    is_int = lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+    if is_int(seeds):
+        if seeds < 1:
+            raise ValueError(f"run: seeds must be a count >= 1 or a list of seeds, got {seeds!r}")
+        return list(range(int(seeds)))
+    if not isinstance(seeds, (list, tuple, np.ndarray)) or not all(is_int(s) for s in seeds):
+        raise TypeError(f"run: seeds must be an int count or a list of ints, got {seeds!r}")
+    if not len(seeds) or min(seeds) < 0 or max(seeds) >= 2 ** 32:
+        raise ValueError(f"run: seeds must be a non-empty list of integers in [0, 2**32), got {seeds!r}")
+    return [int(s) for s in seeds]
 
-    With ``grid`` (an ``HParams`` of 1-D arrays, e.g. from ``stack_hparams``) the grid x
-    seeds is one program and every array gets a leading grid axis. Internally all runs
-    (grid x seeds) form one vmapped run axis, sharded across ``devices`` (default: every
-    device JAX sees; on a CPU, ``import prl_jax`` makes one host device per core), padded
-    to a multiple of the device count. ``chunks`` > 1 runs the episodes in that many calls
-    of the same compiled program (carry passed along, results identical) and calls
-    ``progress(episodes_done, episodes)`` after each.
-    """
-    seed_list = list(range(seeds)) if isinstance(seeds, int) else [int(s) for s in seeds]
-    if not seed_list or min(seed_list) < 0 or max(seed_list) >= 2 ** 32:
-        raise ValueError(f"run: seeds must be a count >= 1 or a non-empty list of integers in "
-                         f"[0, 2**32), got {seeds!r}")
-    trainer = make_trainer(config, actor=actor, critic=critic, plant=plant)
+
+@dataclasses.dataclass
+class Launched:
+    """A run whose programs are compiled and whose every chunk is dispatched: JAX
+    executes them asynchronously, so the caller may compile and launch other runs (on
+    other devices) meanwhile. ``chunks_done()`` polls progress; ``result()`` blocks."""
+
+    config: Config
+    seeds: list[int]
+    trainer: Trainer
+    lead: tuple
+    n_runs: int
+    n_devices: int
+    compile_s: float
+    t_launch: float
+    eval0: Any
+    parts: list
+    state: Any
+    ends: Any
+
+    def chunks_done(self) -> int:
+        """How many of the dispatched chunks have finished (without blocking)."""
+        return sum(all(leaf.is_ready() for leaf in jax.tree.leaves(p)) for p in self.parts)
+
+    def wait_chunk(self, c: int) -> None:
+        jax.block_until_ready(self.parts[c])
+
+    def result(self) -> RunResult:
+        jax.block_until_ready((self.state, self.ends))
+        run_s = time.perf_counter() - self.t_launch
+        unflat = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
+        ep, ev = _join_blocks(self.parts, self.eval0)
+        state, ends, config = self.state, self.ends, self.config
+        return RunResult(
+            config=config, seeds=self.seeds, episode_metrics=jax.tree.map(unflat, ep),
+            eval_episodes=np.arange(0, config.episodes + 1, config.eval_every),
+            eval_metrics=jax.tree.map(unflat, ev), final=jax.tree.map(unflat, ends["final"]),
+            best=jax.tree.map(unflat, ends["best"]), best_episode=unflat(state.best_episode),
+            diverged_at=unflat(state.diverged_at),
+            actor_params=jax.tree.map(unflat, ends["actor"]),
+            critic_params=jax.tree.map(unflat, self.trainer.rule.critic_params(state.learner)),
+            best_actor_params=jax.tree.map(unflat, state.best_actor),
+            compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer)
+
+
+def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
+           actor=None, critic=None, plant=None, rule=None, chunks: int = 1,
+           devices=None) -> Launched:
+    """Compile the programs of a run (or take them from the cache) and dispatch all of it
+    -- the start, every chunk, the finish -- without waiting; see ``run``."""
+    seed_list = check_seeds(seeds)
+    n_devices = use_host_devices() if devices is None else len(devices)
+    use_compilation_cache()
+    trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
     n_blocks = trainer.n_blocks
     if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
         raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
     per_chunk = n_blocks // chunks
     hp = config.hparams() if grid is None else grid
-    n_grid = 1 if grid is None else int(np.shape(grid.actor_lr)[0])
+    n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
     n_seeds = len(seed_list)
     n_runs = n_grid * n_seeds
     sharding, padded = run_sharding(n_runs, devices)
@@ -379,83 +518,79 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
                                                 n_seeds)[take], hp)
     keys, hp_flat = jax.tree.map(lambda a: _global_array(a, sharding), (keys, hp_flat))
 
-    chunk = lambda s, h, b: trainer.blocks(s, h, b, per_chunk)
-    # every array carries the run axis first: one sharding for all of them, in and out,
-    # so each chunk's carry is already where the next chunk wants it
-    replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
     t0 = time.perf_counter()
-    start_c = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
-                      ).lower(keys, hp_flat).compile()
-    state_shapes = start_c.out_info[0]  # lower the chunk before running anything
-    chunk_c = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
-                      in_shardings=(sharding, sharding, replicated), out_shardings=sharding
-                      ).lower(state_shapes, hp_flat, jnp.int32(0)).compile()
+    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk)
     compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)
     parts = []
     for c in range(chunks):
-        state, metrics = chunk_c(state, hp_flat, jnp.int32(c * per_chunk))
-        parts.append(metrics)
-        if progress is not None:
-            jax.block_until_ready(metrics)
-            progress((c + 1) * per_chunk * config.eval_every, config.episodes)
-    jax.block_until_ready(state)
-    run_s = time.perf_counter() - t0
-
+        state, out = chunk_c(state, hp_flat, jnp.int32(c * per_chunk))
+        parts.append(out)
+    ends = finish_c(state, hp_flat)
     lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
-    unflat = lambda a: _to_host(a)[:n_runs].reshape(lead + np.shape(a)[1:])
-    m = {k: np.concatenate([_to_host(p[k]) for p in parts], axis=1) for k in parts[0]}
-    m = jax.tree.map(unflat, flatten_block_metrics(m))
-    eval_C = np.concatenate([unflat(eval0)[..., None], m["eval_C"]], axis=-1)
-    return RunResult(
-        config=config, seeds=seed_list, train_J=m["train_J"],
-        eval_episodes=np.arange(0, config.episodes + 1, config.eval_every),
-        eval_C=eval_C, final_cost=eval_C[..., -1], diverged_at=unflat(state.diverged_at),
-        critic_loss=m["critic_loss"], actor_loss=m["actor_loss"],
-        actor_params=jax.tree.map(unflat, state.learner.actor),
-        critic_params=jax.tree.map(unflat, state.learner.critic),
-        compile_s=compile_s, run_s=run_s, trainer=trainer)
+    return Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
+                    eval0, parts, state, ends)
 
 
-def best_label_agreement(choices, modes, n_choices: int, n_regions: int) -> float:
-    """Fraction of steps where the acting sub-policy matches the plant's region, under
-    the best one-to-one relabelling of sub-policies (their numbering is arbitrary).
-    Exhaustive over relabellings up to 7 labels, greedy beyond."""
-    choices, modes = np.asarray(choices), np.asarray(modes)
-    n = max(n_choices, n_regions)
-    confusion = np.zeros((n, n))
-    np.add.at(confusion, (choices, modes), 1)
-    if n <= 7:
-        best = max(confusion[np.arange(n), list(p)].sum() for p in itertools.permutations(range(n)))
-    else:
-        best, c = 0.0, confusion.copy()
-        for _ in range(n):
-            i, j = np.unravel_index(np.argmax(c), c.shape)
-            best += c[i, j]
-            c[i, :], c[:, j] = -1, -1
-    return float(best / max(len(modes), 1))
+def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
+        actor=None, critic=None, plant=None, rule=None, chunks: int = 1, devices=None,
+        progress: Callable[[int, int], None] | None = None) -> RunResult:
+    """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
+
+    With ``grid`` (traced hyperparameters as 1-D arrays, e.g. from ``stack_hparams``) the
+    grid x seeds is one program and every array gets a leading grid axis. Internally all
+    runs (grid x seeds) form one vmapped run axis, sharded across ``devices`` (default:
+    every device JAX sees), padded to a multiple of the device count. ``chunks`` > 1 runs
+    the episodes in that many calls of the same compiled program (carry passed along,
+    results identical) and calls ``progress(episodes_done, episodes)`` after each.
+    Programs are compiled once per static configuration and reused (``cached_trainer``).
+    """
+    launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
+                      chunks=chunks, devices=devices)
+    if progress is not None:
+        per_chunk = launched.trainer.n_blocks // chunks
+        for c in range(chunks):
+            launched.wait_chunk(c)
+            progress((c + 1) * per_chunk * config.eval_every, config.episodes)
+    return launched.result()
+
+
+def load_policy(out_dir, run: dict) -> tuple[Trainer, Any, Any]:
+    """The trainer of a sweep's run (a record of its ``results.json``) and its trained
+    (actor_params, critic_params): ``evaluate(trainer, actor_params)`` replays it."""
+    from pathlib import Path
+
+    from .results import load_params
+    out_dir = Path(out_dir)
+    missing = [k for k in ("group", "index_in_group", "config") if k not in run]
+    if missing:
+        raise ValueError(f"load_policy: the run record has no {missing} (pass a run of "
+                         f"{out_dir / 'results.json'})")
+    if not out_dir.is_dir():
+        raise ValueError(f"load_policy: {out_dir} is not a directory (a sweep's --out)")
+    path = out_dir / "params" / f"{run['group']}.npz"
+    if not path.is_file():
+        raise ValueError(f"load_policy: {path} is missing: {out_dir} does not hold this run's trained "
+                         f"parameters (another sweep's run, or params/ was not kept)")
+    actor, critic = load_params(path)
+    g, s = run["index_in_group"]
+    pick = lambda tree: jax.tree.map(lambda a: a[g, s], tree)
+    return cached_trainer(Config.from_dict(run["config"])), pick(actor), pick(critic)
 
 
 def evaluate(trainer: Trainer, actor_params) -> dict:
-    """Deterministic evaluation of one policy (SPEC §4): trajectory, modes, switching
-    times, the acting sub-policy per step and its agreement with the plant's region."""
-    traj = jax.jit(trainer.evaluate)(actor_params)
-    states = np.asarray(traj.states)
+    """Deterministic evaluation of one policy: trajectory, modes, switching times, the
+    acting sub-policy per step, and the selector report (regions visited; agreement with
+    the plant's region when at least two are visited)."""
+    t = jax.jit(trainer.trajectory)(actor_params)
     system = trainer.system
-
-    def choice(x, k):  # the observation exactly as the rollout built it
-        return trainer.policy(actor_params, systems.observe(system, systems.EnvState(x=x, k=k)))[1]
-
-    choices = jax.jit(jax.vmap(choice))(traj.states[:-1], jnp.arange(system.n_steps, dtype=jnp.int32))
-    choices, modes = np.asarray(choices), np.asarray(traj.modes)
+    choices, modes = np.asarray(t["choices"]), np.asarray(t["modes"])
     n_choices = getattr(trainer.actor, "n_d", 1)
     return {
-        "cost": float(traj.cost), "J": -float(traj.cost),
+        "cost": float(t["cost"]), "J": -float(t["cost"]),
         "times": np.arange(system.n_steps + 1) * system.dt,
-        "states": states, "controls": np.asarray(traj.controls), "modes": modes,
-        "switch_times": systems.switch_times(modes, system.dt),
-        "choices": choices,
-        "agreement": best_label_agreement(choices, modes, max(n_choices, int(choices.max()) + 1),
-                                          system.n_regions),
+        "states": np.asarray(t["states"]), "controls": np.asarray(t["controls"]), "modes": modes,
+        "switch_times": systems.switch_times(modes, system.dt), "choices": choices,
+        **selector_report(choices, modes, n_choices, system.n_regions),
     }

@@ -7,6 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import helpers
 from prl_jax import hjb
 from prl_jax import systems as S
 from prl_jax.plots.hjb import interfaces_1d, residual_map
@@ -15,15 +16,9 @@ A, B, Q, R, S_T, X0 = 0.5, 1.0, 1.0, 0.5, 2.0, 1.5
 
 
 def lq_plant(dt=0.01):
-    """One region: dx/dt = a x + b u, L = (q x^2 + r u^2)/2, psi = s x^2/2; bounds wide
-    enough never to bind on the points used here."""
-    system = S.HybridSystem(
-        name="lq", n_x=1, n_u=1, t_f=1.0, dt=dt, guards=(),
-        vector_fields=(lambda p, x, u: p.consts["a"] * x + p.consts["b"] * u,),
-        stage_costs=lambda p, x, u: 0.5 * (p.consts["q"] * x @ x + p.consts["r"] * u @ u),
-        terminal_cost=lambda p, x: 0.5 * p.consts["s"] * x @ x)
-    params = S.make_params([X0], -100.0, 100.0, consts=dict(a=A, b=B, q=Q, r=R, s=S_T))
-    return system, params
+    """dx/dt = a x + b u, L = (q x^2 + r u^2)/2, psi = s x^2/2; bounds wide enough never to
+    bind on the points used here."""
+    return helpers.lq_plant(a=A, b=B, q=Q, r=R, s=S_T, x0=X0, bound=100.0, dt=dt)
 
 
 def riccati_p(t):

@@ -11,7 +11,7 @@ from prl_jax.train import Config, run
 
 
 def test_value_from_trained_critic():
-    config = Config(plant="fo", algo="prl", episodes=20, eval_every=10, a_hid=16, c_hid=32,
+    config = Config(plant="fo", actor="prl", episodes=20, eval_every=10, a_hid=16, c_hid=32,
                     batch_size=16, buffer_size=2000)
     result = run(config, seeds=1)
     trainer = result.trainer

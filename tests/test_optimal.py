@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import lq_plant
 from prl_jax import systems as S
 from prl_jax.optimal import Solution, solve
 from prl_jax.optimal import __main__ as cli
@@ -147,13 +148,7 @@ def test_mr_beats_constant_controls_with_consistent_modes(solved):
 
 def _lq(dt=0.01):
     """One region: dx/dt = a x + b u, L = (q x^2 + r u^2)/2, psi = s x^2 / 2, wide bounds."""
-    system = S.HybridSystem(
-        name="lq", n_x=1, n_u=1, t_f=1.0, dt=dt, guards=(),
-        vector_fields=(lambda p, x, u: p.consts["a"] * x + p.consts["b"] * u,),
-        stage_costs=lambda p, x, u: 0.5 * (p.consts["q"] * x @ x + p.consts["r"] * u @ u),
-        terminal_cost=lambda p, x: 0.5 * p.consts["s"] * x @ x)
-    params = S.make_params([1.5], -100.0, 100.0, consts=dict(a=0.5, b=1.0, q=1.0, r=0.5, s=2.0))
-    return system, params
+    return lq_plant(a=0.5, b=1.0, q=1.0, r=0.5, s=2.0, x0=1.5, bound=100.0, dt=dt)
 
 
 def test_lq_solver_equals_discrete_lqr():
@@ -203,12 +198,14 @@ def test_bad_input():
 
 def test_cli_prints_optimum_switches_and_method(solved, monkeypatch, capsys, tmp_path):
     _, _, sol = solved("fo")
-    monkeypatch.setattr(cli, "solve", lambda *a, **k: sol)
+    from prl_jax.optimal import solver
+    monkeypatch.setattr(solver, "solve", lambda *a, **k: sol)
     out_json = tmp_path / "fo.json"
     assert cli.main(["fo", "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
     assert f"C* = {sol.cost:.6f}" in out and "method: dp" in out
     assert "0.3200: R1: x>1 -> R2: x<=1" in out and "starts agree" in out
     assert json.loads(out_json.read_text())["fo"]["cost"] == sol.cost
-    assert cli.main(["no-such-plant"]) == 2
-    assert "unknown plant" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        cli.main(["no-such-plant"])
+    assert e.value.code == 2 and "unknown plant" in capsys.readouterr().err

@@ -9,13 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from prl_jax import presets, sweep
-from prl_jax.results import episodes_to_within, load_policy
-from prl_jax.train import evaluate
+from prl_jax import presets, sweep, systems
+from prl_jax.sweep import runner
+from prl_jax.results import episodes_to_within
+from prl_jax.train import evaluate, load_policy
 
 TINY = """
 plants = ["fo"]
-algos = ["rl", "prl"]
+actors = ["rl", "prl"]
 seeds = 2
 episodes = 10
 temperatures = [0.01, 0.1]
@@ -40,8 +41,10 @@ def tiny_sweep(tmp_path_factory):
     cfg.write_text(TINY)
     out = root / "out"
     (out / "reference").mkdir(parents=True)
-    (out / "reference" / "fo_dt0.01.json").write_text(json.dumps({"cost": C_STAR, "states": [[2.0]] * 101,
-                                                            "controls": [[0.0]] * 100, "modes": [0] * 100}))
+    # a planted optimum for this very plant (its fingerprint), as the sweep caches one
+    (out / "reference" / "fo_dt0.01.json").write_text(json.dumps({
+        "cost": C_STAR, "states": [[2.0]] * 101, "controls": [[0.0]] * 100, "modes": [0] * 100,
+        "fingerprint": systems.fingerprint(*systems.make("fo"))}))
     assert _run(["--config", str(cfg), "--out", str(out)]) == 0
     return cfg, out
 
@@ -52,7 +55,7 @@ def test_outputs_exist_and_agree(tiny_sweep):
         assert (out / name).is_file(), name
     runs = json.loads((out / "results.json").read_text())["runs"]
     # RL once (T-independent), PRL at two temperatures; 2 seeds each
-    assert [(r["algo"], r["temperature"], r["seed"]) for r in runs] == [
+    assert [(r["actor"], r["temperature"], r["seed"]) for r in runs] == [
         ("rl", None, 0), ("rl", None, 1), ("prl", 0.01, 0), ("prl", 0.01, 1), ("prl", 0.1, 0), ("prl", 0.1, 1)]
     for r in runs:
         assert len(r["train_J"]) == 10 and r["eval"]["episodes"] == [0, 5, 10]
@@ -60,8 +63,17 @@ def test_outputs_exist_and_agree(tiny_sweep):
         assert r["final_cost"] == r["eval"]["C"][-1] == -r["final_J"]
         assert r["gap"] == pytest.approx((r["final_cost"] - C_STAR) / C_STAR)
         assert r["config"]["episodes"] == 10 and not r["diverged"]
+        assert r["options"] == "paper" and r["rule"] == "ddpg"
+        # the metrics of every evaluation: C, the critic's V(x0, 0), the rule's losses
+        assert len(r["eval"]["V_pred"]) == len(r["eval"]["critic_loss"]) == 3
+        assert r["eval"]["critic_loss"][0] is None and r["eval"]["critic_loss"][1] > 0
+        assert r["critic_bias"] == pytest.approx(r["eval"]["V_pred"][-1] - r["final_cost"], rel=1e-6, abs=1e-5)
+        assert r["best_cost"] == min(r["eval"]["C"][1:])
+        assert "trajectory" not in r  # kept in the group files
+        sel = r["selector"]
+        assert (sel["agreement"] is None) == (len(sel["regions_visited"]) < 2)
     # both PRL temperatures ran in one compiled group
-    assert len({r["group"] for r in runs if r["algo"] == "prl"}) == 1
+    assert len({r["group"] for r in runs if r["actor"] == "prl"}) == 1
 
     with open(out / "curves.csv") as f:
         rows = list(csv.DictReader(f))
@@ -72,16 +84,21 @@ def test_outputs_exist_and_agree(tiny_sweep):
         assert float(r["train_J"]) == run["train_J"][int(r["episode"]) - 1]
         assert int(r["seed"]) == run["seed"]
 
+    assert [float(r["eval_V_pred"]) for r in rows if r["eval_V_pred"]] == \
+        [v for run in runs for v in run["eval"]["V_pred"][1:]]
+
     summary = (out / "summary.md").read_text()
     for algo, T in (("rl", 0.01), ("prl", 0.01), ("prl", 0.1)):
-        sel = [r for r in runs if r["algo"] == algo and r["temperature"] in (None, T)]
+        sel = [r for r in runs if r["actor"] == algo and r["temperature"] in (None, T)]
         fj = np.array([r["final_J"] for r in sel])
         gaps = [r["gap"] for r in sel]
         curve = np.mean([r["train_J"] for r in sel], axis=0)
         line = (f"| {algo.upper()} | (1, 8, 16) | 2 | {fj.mean():.4f} ± {fj.std():.4f} | "
-                f"{episodes_to_within(curve)} | {100 * np.mean(gaps):.1f} % ({100 * np.median(gaps):.1f} %) | 0 |")
-        section = summary.split(f"## fo, T = {T}")[1].split("##")[0]
+                f"{100 * np.median(gaps):.1f} % | {100 * np.max(gaps):.1f} % | "
+                f"{100 * np.median([r['best_gap'] for r in sel]):.1f} % |")
+        section = summary.split(f"## fo, T = {T:g}")[1].split("##")[0]
         assert line in section, (line, section)
+        assert f"| {episodes_to_within(curve)} | 0 |" in section.split(line)[1].splitlines()[0]
 
 
 def test_saved_params_replay_the_reported_cost(tiny_sweep):
@@ -101,7 +118,7 @@ def test_resume_does_no_training_and_rewrites_identical_files(tiny_sweep, tmp_pa
     def no_training(*a, **k):
         raise AssertionError("a finished group was trained again")
 
-    monkeypatch.setattr(sweep, "run_group", no_training)
+    monkeypatch.setattr(runner, "launch_group", no_training)
     assert _run(["--config", str(cfg), "--out", str(copy)]) == 0
     for n, data in before.items():
         assert (copy / n).read_bytes() == data, n
@@ -109,43 +126,55 @@ def test_resume_does_no_training_and_rewrites_identical_files(tiny_sweep, tmp_pa
 
 def test_kill_after_one_group_keeps_it(tiny_sweep, tmp_path, monkeypatch):
     cfg, out = tiny_sweep
-    real = sweep.run_group
+    real = runner.launch_group
     calls = []
 
-    def interrupted_second(group, progress=None):
+    def interrupted_second(group, devices):
         calls.append(group.id)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(group, progress)
+        return real(group, devices)
 
-    monkeypatch.setattr(sweep, "run_group", interrupted_second)
+    # one group at a time (the sweep's own layout puts each group on a device of its own,
+    # so the numbers are those of the full run): the first finishes, the second is cut
+    monkeypatch.setattr(runner, "launch_group", interrupted_second)
+    slots = runner.device_slots
+    monkeypatch.setattr(runner, "device_slots", lambda n, devices: slots(n, devices)[:1])
     part = tmp_path / "part"
     assert _run(["--config", str(cfg), "--out", str(part), "--no-reference", "--no-figures"]) == 130
     kept = json.loads((part / "results.json").read_text())["runs"]
-    assert [r["algo"] for r in kept] == ["rl", "rl"]
     full = json.loads((out / "results.json").read_text())["runs"]
-    assert [r["train_J"] for r in kept] == [r["train_J"] for r in full[:2]]
+    assert [r["actor"] for r in kept] == ["prl"] * 4  # the largest group goes first
+    assert [r["train_J"] for r in kept] == [r["train_J"] for r in full[2:]]
 
-    monkeypatch.setattr(sweep, "run_group", real)
+    monkeypatch.setattr(runner, "launch_group", real)
+    monkeypatch.setattr(runner, "device_slots", slots)
     assert _run(["--config", str(cfg), "--out", str(part), "--no-reference", "--no-figures"]) == 0
     resumed = json.loads((part / "results.json").read_text())["runs"]
     assert [r["train_J"] for r in resumed] == [r["train_J"] for r in full]
 
 
-def test_group_failure_does_not_stop_the_others(tiny_sweep, tmp_path, monkeypatch):
+def test_group_failure_does_not_stop_the_others(tiny_sweep, tmp_path, monkeypatch, capsys):
     cfg, _ = tiny_sweep
-    real = sweep.run_group
+    real = runner.launch_group
 
-    def rl_breaks(group, progress=None):
-        if group.configs[0].algo == "rl":
+    def rl_breaks(group, devices):
+        if group.configs[0].actor == "rl":
             raise FloatingPointError("boom")
-        return real(group, progress)
+        return real(group, devices)
 
-    monkeypatch.setattr(sweep, "run_group", rl_breaks)
+    monkeypatch.setattr(runner, "launch_group", rl_breaks)
     out = tmp_path / "o"
     assert _run(["--config", str(cfg), "--out", str(out), "--no-reference", "--no-figures"]) == 1
     runs = json.loads((out / "results.json").read_text())["runs"]
-    assert {r["algo"] for r in runs} == {"prl"} and len(runs) == 4
+    assert {r["actor"] for r in runs} == {"prl"} and len(runs) == 4
+    assert "failed: FloatingPointError: boom" in capsys.readouterr().err  # printed with --quiet
+
+
+def test_groups_run_on_devices_of_their_own():
+    devices = ["d0", "d1"]
+    assert runner.device_slots(5, devices) == [["d0"], ["d1"]]
+    assert runner.device_slots(1, devices) == [["d0", "d1"]]   # one group: sharded
 
 
 def test_grouping_by_shape():
@@ -155,7 +184,7 @@ def test_grouping_by_shape():
     assert len(specs) == 3 * (3 + 3 * 2) * 5 and len(groups) == 3 * 6
     for g in groups:
         assert len({sweep.shape_key(c) for c in g.configs}) == 1
-        assert len(g.configs) == (1 if g.configs[0].algo == "rl" else 2)
+        assert len(g.configs) == (1 if g.configs[0].actor == "rl" else 2)
 
 
 def test_fig3_preset_matches_experiments_file():
@@ -167,7 +196,9 @@ def test_fig3_preset_matches_experiments_file():
 @pytest.mark.parametrize("args,message", [
     (["--preset", "nope"], "unknown preset 'nope'"),
     (["--plant", "hopper"], "unknown plant 'hopper'"),
-    (["--algo", "ppo"], "unknown algorithm 'ppo'"),
+    (["--algo", "ppo"], "actors: unknown actor 'ppo'"),
+    (["--actor", "rl", "--rule", "sarsa"], "unknown learning rule"),
+    (["--options", "best"], "unknown option set 'best'"),
     (["--setting", "2,64"], "expected a_l,a_hid,bs"),
     (["--temperature", "0"], "temperatures"),
     (["--seeds", "x"], "invalid int value"),
@@ -185,7 +216,9 @@ def test_bad_input_exits_2_with_one_line(args, message, capsys):
 def test_diverged_runs_give_valid_json_and_are_left_out_of_statistics(tmp_path):
     from prl_jax import results
 
-    runs = [{"plant": "fo", "algo": "rl", "temperature": None, "seed": s,
+    runs = [{"plant": "fo", "actor": "rl", "temperature": None, "seed": s, "best_gap": None,
+             "rule": "ddpg", "options": "paper",
+             "critic_bias": None, "selector": {"regions_visited": [0], "agreement": None},
              "setting": {"a_l": 1, "a_hid": 8, "bs": 16}, "diverged": s == 1,
              "train_J": [-9.0, -8.0] if s != 1 else [-9.0, None],
              "eval": {"episodes": [0, 2], "J": [-10.0, -8.0 - s], "C": [10.0, 8.0 + s]},

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import lq_plant
 from prl_jax import systems as S
 
 DT = 0.01
@@ -308,13 +309,36 @@ def test_register_rejects_duplicates_and_accepts_user_plants():
 
 
 def test_single_region_plant():
-    lq = S.HybridSystem(name="lq", n_x=1, n_u=1, t_f=0.05, guards=(),
-                        vector_fields=(lambda p, x, u: x + u,),
-                        stage_costs=lambda p, x, u: 0.5 * (x @ x + u @ u))
-    params = S.make_params([1.0], -10.0, 10.0)
+    lq, params = lq_plant(t_f=0.05)
     traj = S.rollout(lq, params, jnp.zeros((5, 1)))
     xs = 1.01 ** np.arange(6)
     np.testing.assert_allclose(traj.states[:, 0], xs, rtol=1e-6)
     np.testing.assert_allclose(traj.cost, 0.5 * np.sum(xs[:5] ** 2) * 0.01, rtol=1e-6)
     np.testing.assert_array_equal(traj.modes, 0)
     assert S.check(lq, params).ok
+
+
+def test_check_reaches_regions_far_from_x0():
+    """x0 = 2 and a region below x = -1, 3 units away, whose vector field is NaN: the check
+    samples there and says so."""
+    far = S.HybridSystem(name="far", n_x=1, n_u=1, t_f=1.0, guards=(lambda p, x: x[0] > -1.0,),
+                         vector_fields=(lambda p, x, u: -x + u, lambda p, x, u: jnp.sqrt(x - 10.0)),
+                         stage_costs=lambda p, x, u: x @ x)
+    report = S.check(far, S.make_params([2.0], -1.0, 1.0))
+    assert not report.ok and "vector field 1 (R2): non-finite output" in str(report)
+    assert report.regions_sampled["R2"] > 0
+    for name in S.names():  # every region of the paper's plants is sampled
+        report = S.check(*S.make(name))
+        assert all(v > 0 for v in report.regions_sampled.values()), str(report)
+
+
+def test_check_reports_unreached_regions_and_margin_signs():
+    unreachable = S.HybridSystem(name="u", n_x=1, n_u=1, t_f=0.1, guards=(lambda p, x: x[0] > 1e6,),
+                                 vector_fields=(lambda p, x, u: u, lambda p, x, u: u),
+                                 stage_costs=lambda p, x, u: u @ u)
+    report = S.check(unreachable, S.make_params([0.0], -1.0, 1.0))
+    assert report.ok and "no sampled state fell in region(s) R1" in str(report)
+    system, params = S.make("fo")
+    wrong = system.replace(margins=(lambda p, x: 1.0 - x[0],))  # sign flipped
+    report = S.check(wrong, params)
+    assert not report.ok and "margin 0 (R1: x>1): its sign disagrees" in str(report)

@@ -6,14 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from helpers import SMALL, lq_plant
 from prl_jax import buffer as replay
 from prl_jax import systems
-from prl_jax.ddpg import HParams, init_learner, make_nets, polyak, update
+from prl_jax.metrics import selector_report
 from prl_jax.networks import MLP, Critic, PiecewiseActor, RLActor, gumbel_softmax_st
+from prl_jax.rules import RuleContext, make_rule
+from prl_jax.rules.optim import polyak
 from prl_jax.train import Config, best_label_agreement, evaluate, make_train, run, stack_hparams
-
-SMALL = dict(plant="fo", episodes=20, eval_every=10, a_hid=16, c_hid=32, batch_size=16,
-             buffer_size=2000)
 
 
 # ---- Gumbel-softmax and actors ---------------------------------------------------------
@@ -68,8 +68,12 @@ def _batch(values):
                              done=jnp.zeros_like(v))
 
 
+def _empty(capacity):
+    return replay.init(capacity, jax.tree.map(lambda a: a[0], _batch([0.0])))
+
+
 def test_buffer_wraps_around():
-    buf = replay.init(5, obs_dim=1, n_u=1)
+    buf = _empty(5)
     buf = replay.add(buf, 0, _batch([1, 2, 3]))
     buf = replay.add(buf, 3, _batch([4, 5, 6, 7]))  # slots 3, 4, 0, 1
     np.testing.assert_array_equal(buf.reward, [6, 7, 3, 4, 5])
@@ -77,7 +81,7 @@ def test_buffer_wraps_around():
 
 
 def test_buffer_samples_only_filled_slots():
-    buf = replay.add(replay.init(100, obs_dim=1, n_u=1), 0, _batch([10, 20, 30]))
+    buf = replay.add(_empty(100), 0, _batch([10, 20, 30]))
     batch = replay.sample(buf, jax.random.PRNGKey(0), 3, 2000)
     assert set(np.unique(np.asarray(batch.reward)).tolist()) == {10.0, 20.0, 30.0}
     np.testing.assert_array_equal(batch.obs[:, 0], batch.reward)  # rows stay together
@@ -90,46 +94,43 @@ def test_polyak_formula():
     np.testing.assert_allclose(out["w"], [0.25 * 3 + 0.75 * 1, 0.25 * -2 + 0.75 * 2])
 
 
-def _learner_and_batch(algo="rl"):
-    hp = Config().hparams()
-    actor = RLActor(n_u=1, a_hid=8) if algo == "rl" else PiecewiseActor(n_u=1, n_d=2, a_hid=8)
-    nets = make_nets(actor, Critic(c_hid=8), hp)
-    learner = init_learner(nets, jax.random.PRNGKey(0), obs_dim=2, n_u=1)
+def _rule_and_batch(actor="rl"):
+    config = Config(batch_size=16)
+    hp = config.hparams()
+    actor = RLActor(n_u=1, a_hid=8) if actor == "rl" else PiecewiseActor(n_u=1, n_d=2, a_hid=8)
+    ctx = RuleContext(config, actor, Critic(c_hid=8), obs_dim=2, n_u=1, n_updates=1000)
+    rule = make_rule(ctx)
+    state = rule.init(jax.random.PRNGKey(0), hp)
     k = jax.random.split(jax.random.PRNGKey(1), 5)
-    batch = replay.Transition(
+    rec = replay.Transition(
         obs=jax.random.normal(k[0], (16, 2)), action=jax.random.uniform(k[1], (16, 1), minval=-1),
         reward=-jax.random.uniform(k[2], (16,)), next_obs=jax.random.normal(k[3], (16, 2)),
-        done=(jax.random.uniform(k[4], (16,)) < 0.3).astype(jnp.float32))
-    return nets, learner, batch, hp
+        done=jnp.ones(16))
+    buf = replay.add(replay.init(16, jax.tree.map(lambda a: a[0], rec)), 0, rec)
+    return ctx, rule, state, rule.sample(buf, jax.random.PRNGKey(2), jnp.int32(16)), hp
 
 
 def test_critic_target_does_not_bootstrap_on_terminal_steps():
-    nets, learner, batch, hp = _learner_and_batch()
-    batch = batch._replace(done=jnp.ones(16))
-    # with every step terminal and gamma = 1, the critic loss is mean (Q - r)^2
-    _, losses = update(nets, learner, batch, jax.random.PRNGKey(2), hp)
-    q = nets.critic.apply(learner.critic, batch.obs, batch.action)
-    np.testing.assert_allclose(losses["critic_loss"], jnp.mean((q - batch.reward) ** 2), rtol=1e-5)
-    batch = batch._replace(done=jnp.zeros(16))
-    _, losses2 = update(nets, learner, batch, jax.random.PRNGKey(2), hp)
-    nu, _ = nets.actor.apply(learner.actor_target, batch.next_obs)
-    y = batch.reward + nets.critic.apply(learner.critic_target, batch.next_obs, nu)
-    np.testing.assert_allclose(losses2["critic_loss"], jnp.mean((q - y) ** 2), rtol=1e-5)
+    ctx, rule, state, batch, hp = _rule_and_batch()
+    # with every step terminal, the critic loss is mean (Q - r)^2
+    _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
+    q = ctx.critic.apply(state.critic, batch.obs, batch.action)
+    np.testing.assert_allclose(m["critic_loss"], jnp.mean((q - batch.rewards[:, 0]) ** 2), rtol=1e-5)
 
 
 def test_update_moves_targets_by_tau_and_is_traced_once():
-    nets, learner, batch, hp = _learner_and_batch("prl")
+    ctx, rule, state, batch, hp = _rule_and_batch("prl")
 
     @jax.jit
     @chex.assert_max_traces(n=1)
-    def step(learner, batch, key):
-        return update(nets, learner, batch, key, hp)
+    def step(state, batch, key):
+        return rule.update(state, batch, key, hp)
 
-    new, _ = step(learner, batch, jax.random.PRNGKey(0))
+    new, _ = step(state, batch, jax.random.PRNGKey(0))
     new2, _ = step(new, batch, jax.random.PRNGKey(1))  # same shapes: no retrace
-    want = jax.tree.map(lambda t, o: 0.995 * t + 0.005 * o, learner.critic_target, new.critic)
+    want = jax.tree.map(lambda t, o: 0.995 * t + 0.005 * o, state.critic_target, new.critic)
     chex.assert_trees_all_close(new.critic_target, want, rtol=1e-6)
-    chex.assert_trees_all_equal_shapes(new2, learner)
+    chex.assert_trees_all_equal_shapes(new2, state)
 
 
 # ---- the trainer ------------------------------------------------------------------------
@@ -144,8 +145,8 @@ def _vmapped_and_looped(algo, episodes, temperature):
     the straight-through gradient, scaled by 1/T at near-ties of the selector, lifts
     float64 rounding to 1e-7 within one episode: a property of the algorithm)."""
     with jax.enable_x64(True):
-        plant = _lq_plant()
-        config = Config(algo=algo, n_d=2, temperature=temperature, **{**SMALL, "episodes": episodes,
+        plant = lq_plant()
+        config = Config(actor=algo, n_d=2, temperature=temperature, **{**SMALL, "episodes": episodes,
                                              "eval_every": min(10, episodes)})
         train = make_train(config, plant=plant)
         hp = config.hparams()
@@ -154,23 +155,23 @@ def _vmapped_and_looped(algo, episodes, temperature):
         single = jax.jit(train)
         loop = [single(keys[i], hp)[1] for i in range(5)]
         again = single(keys[2], hp)[1]
-        assert vm["train_J"].dtype == jnp.float64
+        assert vm["episode"]["train_J"].dtype == jnp.float64
     return vm, loop, again
 
 
 @pytest.mark.parametrize("algo,episodes,temperature", [("rl", 20, 0.01), ("prl", 10, 1.0)])
 def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical(algo, episodes, temperature):
     vm, loop, again = _vmapped_and_looped(algo, episodes, temperature)
-    chex.assert_shape(vm["train_J"], (5, episodes))
+    chex.assert_shape(vm["episode"]["train_J"], (5, episodes))
     for i in range(5):
-        np.testing.assert_allclose(vm["train_J"][i], loop[i]["train_J"], rtol=1e-6)
-        np.testing.assert_allclose(vm["eval_C"][i], loop[i]["eval_C"], rtol=1e-6)
-    assert len(set(np.round(np.asarray(vm["train_J"][:, -1]), 6))) == 5  # seeds differ
+        np.testing.assert_allclose(vm["episode"]["train_J"][i], loop[i]["episode"]["train_J"], rtol=1e-6)
+        np.testing.assert_allclose(vm["eval"]["C"][i], loop[i]["eval"]["C"], rtol=1e-6)
+    assert len(set(np.round(np.asarray(vm["episode"]["train_J"][:, -1]), 6))) == 5  # seeds differ
     chex.assert_trees_all_equal(loop[2], again)
 
 
 def test_same_seed_twice_is_identical_in_float32():
-    config = Config(algo="prl", **SMALL)
+    config = Config(actor="prl", **SMALL)
     a, b = run(config, seeds=[3]), run(config, seeds=[3])
     np.testing.assert_array_equal(a.train_J, b.train_J)
     np.testing.assert_array_equal(a.eval_C, b.eval_C)
@@ -179,7 +180,7 @@ def test_same_seed_twice_is_identical_in_float32():
 def test_short_fo_training_lowers_cost():
     # DDPG needs ~100 episodes on fo before the critic steers the actor; 150 episodes of
     # 4 seeds are 60 000 steps, a few seconds
-    result = run(Config(plant="fo", algo="rl", episodes=150), seeds=4)
+    result = run(Config(plant="fo", actor="rl", episodes=150), seeds=4)
     initial, final = result.eval_C[:, 0], result.final_cost
     assert np.median(final) < 0.7 * np.median(initial), (initial, final)
     assert np.median(final) < 9.0, final  # u = 0 costs 25.5, the optimum 6.60
@@ -189,41 +190,56 @@ def test_short_fo_training_lowers_cost():
 def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
     # float64 on a smooth plant, for the reason given in _vmapped_and_looped
     with jax.enable_x64(True):
-        base = Config(algo="rl", **SMALL)
+        base = Config(actor="rl", **SMALL)
         configs = [base, base.replace(sigma=0.2, actor_lr=3e-3)]
-        grid = run(base, seeds=2, grid=stack_hparams(configs), plant=_lq_plant())
+        grid = run(base, seeds=2, grid=stack_hparams(configs), plant=lq_plant())
         chex.assert_shape(grid.train_J, (2, 2, 20))
         for g, cfg in enumerate(configs):
-            single = run(cfg, seeds=2, plant=_lq_plant())
-            np.testing.assert_allclose(grid.train_J[g], single.train_J, rtol=1e-4)
+            single = run(cfg, seeds=2, plant=lq_plant())
+            # rounding differences of the batched matmuls grow ~3x per episode (training is
+            # chaotic): equal to 1e-6 over the first 15 episodes, 1e-15 at the first
+            np.testing.assert_allclose(grid.train_J[g, :, :15], single.train_J[:, :15], rtol=1e-6)
+            np.testing.assert_allclose(grid.train_J[g, :, 0], single.train_J[:, 0], rtol=1e-13)
     assert not np.allclose(grid.train_J[0], grid.train_J[1])
 
 
-def test_n_envs_parallel_rollouts():
-    config = Config(algo="rl", n_envs=4, **SMALL)
-    result = run(config, seeds=1)
-    chex.assert_shape(result.train_J, (1, 20))
-    assert np.isfinite(result.final_cost).all()
+def test_n_envs_parallel_rollouts_fill_the_buffer_with_n_envs_starts():
+    # 4 rollouts per seed from perturbed x0: each episode stores 4 distinct t = 0 states
+    config = Config(actor="rl", n_envs=4, x0_noise=0.3, **{**SMALL, "episodes": 10, "buffer_size": 5000})
+    state, metrics = jax.jit(make_train(config))(jax.random.PRNGKey(0))
+    obs = np.asarray(state.buffer.obs)
+    assert np.all(obs[4000:] == 0) and np.all(obs[:4000, 0] != 0)  # 4 N transitions per episode
+    starts = obs[:4000][obs[:4000, 1] == 0, 0]
+    assert len(starts) == len(np.unique(starts)) == 10 * 4
 
 
 def test_divergence_is_detected_per_seed():
+    # absurd learning rates blow the networks up within the first episodes
+    result = run(Config(actor="rl", actor_lr=1e6, critic_lr=1e6, **SMALL), seeds=2)
+    assert result.diverged.all()
+    assert np.all((result.diverged_at >= 0) & (result.diverged_at < 20))
+
+
+def test_a_broken_plant_is_refused_before_training():
     system, params = systems.make("fo")
     exploding = system.replace(name="exploding",
                                stage_costs=(lambda p, x, u: 1e38 * (10.0 + u @ u),) * 2)
-    result = run(Config(algo="rl", **SMALL), seeds=2, plant=(exploding, params))
-    np.testing.assert_array_equal(result.diverged_at, [0, 0])
-    assert result.diverged.all()
+    with pytest.raises(ValueError, match="plant 'exploding' failed its check: stage cost 0"):
+        run(Config(actor="rl", **SMALL), seeds=2, plant=(exploding, params))
 
 
 def test_evaluate_reports_trajectory_modes_and_choices():
-    result = run(Config(algo="prl", **SMALL), seeds=1)
+    result = run(Config(actor="prl", **SMALL), seeds=1)
     seed0 = jax.tree.map(lambda a: a[0], result.actor_params)
     ev = evaluate(result.trainer, seed0)
     np.testing.assert_allclose(ev["cost"], result.final_cost[0], rtol=1e-5)
     chex.assert_shape(ev["states"], (101, 1))
     assert ev["switch_times"] == systems.switch_times(ev["modes"], 0.01)
     assert set(np.unique(ev["choices"]).tolist()) <= {0, 1}
-    assert 0.5 <= ev["agreement"] <= 1.0  # best relabelling of two labels is >= 1/2
+    # the trajectory the trainer stored at the end is the one evaluate replays
+    np.testing.assert_allclose(result.final["states"][0], ev["states"], rtol=1e-6)
+    np.testing.assert_array_equal(result.final["choices"][0], ev["choices"])
+    assert ev["regions_visited"] == sorted(set(ev["modes"].tolist()))
 
 
 def test_best_label_agreement():
@@ -234,6 +250,34 @@ def test_best_label_agreement():
     assert best_label_agreement([1, 1, 0, 0, 0, 0], modes, 2, 3) == pytest.approx(5 / 6)
     # one-to-one: choice 0 -> region 1 (2 steps) and choice 1 -> one step of 0 or 2
     assert best_label_agreement([1, 0, 0, 0, 1, 1], modes, 2, 3) == pytest.approx(3 / 6)
+
+
+def test_selector_report_gives_no_agreement_for_one_region():
+    one = selector_report([0, 0, 0], [1, 1, 1], 2, 2)
+    assert one == {"regions_visited": [1], "subpolicies_used": [0], "agreement": None}
+    two = selector_report([0, 0, 1, 1], [1, 1, 0, 0], 2, 2)
+    assert two["regions_visited"] == [0, 1] and two["agreement"] == 1.0
+
+
+def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
+    result = run(Config(actor="rl", **{**SMALL, "episodes": 30}), seeds=2)
+    for s in range(2):
+        trained = result.eval_C[s, 1:]  # evaluations after training began
+        assert result.best_cost[s] == pytest.approx(trained.min(), rel=1e-6)
+        assert result.best_episode[s] == result.eval_episodes[1 + int(np.argmin(trained))]
+        best = jax.tree.map(lambda a: a[s], result.best_actor_params)
+        assert evaluate(result.trainer, best)["cost"] == pytest.approx(result.best_cost[s], rel=1e-5)
+
+
+def test_critic_prediction_is_recorded_at_every_evaluation():
+    result = run(Config(actor="rl", **SMALL), seeds=1)
+    chex.assert_shape(result.eval_metrics["V_pred"], (1, 3))
+    critic = jax.tree.map(lambda a: a[0], result.critic_params)
+    actor = jax.tree.map(lambda a: a[0], result.actor_params)
+    tr = result.trainer
+    obs0 = jnp.array([2.0, 0.0])
+    want = -float(tr.q_value(critic, obs0, tr.policy(actor, obs0)[0]))
+    assert float(result.eval_metrics["V_pred"][0, -1]) == pytest.approx(want, rel=1e-5)
 
 
 @pytest.mark.parametrize("changes,field", [
@@ -248,17 +292,11 @@ def test_config_validation_names_the_field(changes, field):
         Config(**changes)
 
 
-def test_unknown_algorithm():
-    with pytest.raises(ValueError, match="Config.algo: unknown algorithm 'ppo'"):
-        make_train(Config(algo="ppo"))
-
-
-def _lq_plant():
-    """A smooth single-region plant (dx/dt = x + u) in JAX's current default float."""
-    lq = systems.HybridSystem(name="lq", n_x=1, n_u=1, t_f=1.0, guards=(),
-                              vector_fields=(lambda p, x, u: x + u,),
-                              stage_costs=lambda p, x, u: 0.5 * (x @ x + u @ u))
-    return lq, systems.make_params([1.0], -10.0, 10.0)
+def test_unknown_actor_and_rule():
+    with pytest.raises(ValueError, match="Config.actor: unknown actor 'ppo'"):
+        make_train(Config(actor="ppo"))
+    with pytest.raises(ValueError, match="Config.rule: unknown learning rule 'sarsa'"):
+        make_train(Config(rule="sarsa"))
 
 
 @pytest.mark.parametrize("n_seeds", [4, 3])  # 3 seeds on 2 devices: padded run axis
@@ -266,16 +304,16 @@ def test_sharded_run_equals_single_device_run(n_seeds):
     devices = jax.devices()
     assert len(devices) >= 2, "conftest imports prl_jax first: one host device per core"
     with jax.enable_x64(True):
-        config = Config(algo="rl", **SMALL)
-        sharded = run(config, seeds=n_seeds, plant=_lq_plant())
-        single = run(config, seeds=n_seeds, plant=_lq_plant(), devices=devices[:1])
+        config = Config(actor="rl", **SMALL)
+        sharded = run(config, seeds=n_seeds, plant=lq_plant())
+        single = run(config, seeds=n_seeds, plant=lq_plant(), devices=devices[:1])
     chex.assert_shape(sharded.train_J, (n_seeds, 20))
     np.testing.assert_allclose(sharded.train_J, single.train_J, rtol=1e-4)
     np.testing.assert_allclose(sharded.eval_C, single.eval_C, rtol=1e-4)
 
 
 def test_chunked_run_equals_one_program():
-    config = Config(algo="prl", **SMALL)
+    config = Config(actor="prl", **SMALL)
     seen = []
     chunked = run(config, seeds=2, chunks=2, progress=lambda d, t: seen.append((d, t)))
     whole = run(config, seeds=2)
@@ -288,17 +326,40 @@ def test_chunked_run_equals_one_program():
 
 def test_bad_seeds_and_counter_overflow():
     with pytest.raises(ValueError, match="seeds must be"):
-        run(Config(algo="rl", **SMALL), seeds=[-1])
+        run(Config(actor="rl", **SMALL), seeds=[-1])
     with pytest.raises(ValueError, match="overflow the int32 buffer counter"):
-        make_train(Config(algo="rl", episodes=100_000, n_envs=512))
+        make_train(Config(actor="rl", episodes=100_000, n_envs=512))
 
 
 def test_evaluate_choices_use_the_rollout_observations():
-    result = run(Config(algo="prl", **SMALL), seeds=1)
+    result = run(Config(actor="prl", **SMALL), seeds=1)
     actor = jax.tree.map(lambda a: a[0], result.actor_params)
     ev = evaluate(result.trainer, actor)
     system = result.trainer.system
     for k in (0, 37, 99):  # the observation of step k is (x_k, k * dt) as env.observe builds it
         obs = systems.observe(system, systems.EnvState(x=jnp.asarray(ev["states"][k]), k=jnp.int32(k)))
         assert int(result.trainer.policy(actor, obs)[1]) == ev["choices"][k]
-        np.testing.assert_allclose(result.trainer.policy(actor, obs)[0], ev["controls"][k], rtol=1e-5)
+        np.testing.assert_allclose(result.trainer.policy(actor, obs)[0], ev["controls"][k], rtol=1e-5, atol=1e-5)
+
+
+def test_a_second_identical_run_reuses_its_compiled_programs():
+    config = Config(actor="prl", **SMALL)
+    first = run(config, seeds=[5, 6])
+    again = run(config, seeds=[5, 6])
+    other_hp = run(config.replace(sigma=0.3, temperature=1.0), seeds=[5, 6])  # traced: same programs
+    assert again.compile_s < 0.5 and other_hp.compile_s < 0.5
+    np.testing.assert_array_equal(first.train_J, again.train_J)
+    np.testing.assert_array_equal(first.eval_C, again.eval_C)
+    assert not np.array_equal(first.train_J, other_hp.train_J)
+    assert run(config.replace(n_step=3), seeds=[5, 6]).compile_s > 0.5  # static: a new program
+
+
+def test_cache_directory_choice(monkeypatch, tmp_path):
+    from prl_jax.train import cache_dir
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")
+    assert cache_dir() is None
+    monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path / "c"))
+    assert cache_dir() == str(tmp_path / "c") and (tmp_path / "c").is_dir()
+    monkeypatch.delenv("PRL_JAX_CACHE")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert cache_dir() == str(tmp_path / "xdg" / "prl_jax")

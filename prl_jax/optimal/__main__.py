@@ -1,19 +1,21 @@
 """``python -m prl_jax.optimal PLANT [PLANT ...] [--dt DT] [--json PATH] [-v]``
 
-Prints the discrete optimum C* (SPEC §1), its switching times, the method that won and
-how many starts agreed, for registered plants or ``package.module:attribute`` paths.
-``--dt`` finer than the plant's own step solves at the plant's step first and continues
-from that solution (``solve_continuation``); a coarser or equal one is solved directly.
+Prints the discrete optimum C* (forward Euler, u held over each step, u in the box), its
+switching times, the method that won and how many starts agreed, for registered plants
+or ``package.module:attribute`` paths. ``--dt`` finer than the plant's own step solves at
+the plant's step first and continues from that solution (``solve_continuation``); a
+coarser or equal one is solved directly. Every argument is checked before the first
+solve (exit code 2 and one line); Ctrl-C ends with exit code 130.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
-
-from ..systems import make
-from .solver import solve, solve_continuation
+from pathlib import Path
 
 
 def _describe(sol, region_names) -> str:
@@ -30,21 +32,65 @@ def _describe(sol, region_names) -> str:
     return "\n".join(lines)
 
 
+def _dt(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {text!r}")
+    return v
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _json_problem(path: Path) -> str | None:
+    if path.is_dir():
+        return f"--json {path}: is a directory"
+    parent = path.parent
+    while not parent.exists() and parent.parent != parent:
+        parent = parent.parent
+    if not parent.is_dir():
+        return f"--json {path}: {parent} is not a directory"
+    if path.parent.exists() and not os.access(path.parent, os.W_OK):
+        return f"--json {path}: {path.parent} is not writable"
+    if not path.parent.exists():
+        return f"--json {path}: the directory {path.parent} does not exist"
+    return None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m prl_jax.optimal", description=__doc__.split("\n\n")[1])
     ap.add_argument("plants", nargs="+", help="registered name (fo, ex1, mr, spring, ...) or module:attr")
-    ap.add_argument("--dt", type=float, default=None, help="Euler step (default: the plant's)")
+    ap.add_argument("--dt", type=_dt, default=None, help="Euler step (default: the plant's)")
     ap.add_argument("--json", default=None, help="write the solutions (Solution.to_dict) here")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=_seed, default=0)
     ap.add_argument("-v", "--verbose", action="store_true")
     args = ap.parse_args(argv)
-    out = {}
-    for name in args.plants:
+    if args.json and (problem := _json_problem(Path(args.json))):
+        ap.error(problem)
+    from ..systems import make
+    from .solver import solve, solve_continuation
+
+    plants = {}
+    for name in args.plants:  # every plant and dt is checked before the first solve
         try:
             system, params = make(name)
+            if args.dt is not None:
+                system.replace(dt=args.dt)  # validates: t_f must be a multiple of dt
         except (ValueError, TypeError) as e:
-            print(f"error: {e}", file=sys.stderr)
-            return 2
+            ap.error(str(e).splitlines()[0])
+        plants[name] = (system, params)
+    out = {}
+    for name, (system, params) in plants.items():
         if args.dt is None or abs(args.dt - system.dt) < 1e-12:
             sol = solve(system, params, seed=args.seed, verbose=args.verbose)
         elif args.dt < system.dt:
@@ -56,10 +102,18 @@ def main(argv=None) -> int:
         out[name] = sol.to_dict()
     if args.json:
         with open(args.json, "w") as fh:
-            json.dump(out, fh)
+            json.dump(out, fh, allow_nan=False)
         print(f"wrote {args.json}")
     return 0
 
 
+def _main() -> int:
+    try:
+        return main()
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(_main())

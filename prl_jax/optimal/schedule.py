@@ -1,4 +1,4 @@
-"""Mode-schedule parameterisation of the discrete problem (SPEC §1) and its polish.
+"""Mode-schedule parameterisation of the discrete problem and its polish.
 
 With the region of every step fixed -- a schedule ``q_0..q_{N-1}`` -- the Euler dynamics
 ``x_{k+1} = x_k + f_{q_k}(x_k, u_k) dt`` and the cost are smooth in u, so the jump of the

@@ -8,7 +8,8 @@ import numpy as np
 
 
 class Solution(NamedTuple):
-    """Optimal open-loop control of the discrete problem (SPEC §1).
+    """Optimal open-loop control of the discrete problem (forward Euler, u_k held over a
+    step, u in the box).
 
     cost: C = sum L dt + psi of ``controls`` replayed with ``systems.rollout`` in the
         precision of the params given to ``solve`` (float32 by default) -- the number a
@@ -41,18 +42,20 @@ class Solution(NamedTuple):
         return -self.cost
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain lists, ints, floats and strings only (``json.dumps``-able)."""
+        """Plain lists, ints, floats and strings only (strict JSON: a non-finite number
+        is written as null)."""
+        fin = lambda v: float(v) if np.isfinite(v) else None
         return {
-            "cost": float(self.cost),
+            "cost": fin(self.cost),
             "controls": np.asarray(self.controls, float).tolist(),
             "states": np.asarray(self.states, float).tolist(),
             "modes": np.asarray(self.modes, int).tolist(),
             "switch_times": [[float(t), int(a), int(b)] for t, a, b in self.switch_times],
             "method": str(self.method), "n_agree": int(self.n_agree),
-            "n_starts": int(self.n_starts), "cost64": float(self.cost64),
+            "n_starts": int(self.n_starts), "cost64": fin(self.cost64),
             "margin": float(self.margin), "plant": str(self.plant), "dt": float(self.dt),
             "seconds": float(self.seconds),
-            "candidates": {str(k): float(v) for k, v in self.candidates.items()},
+            "candidates": {str(k): fin(v) for k, v in self.candidates.items()},
             "dtype": str(np.asarray(self.controls).dtype),
         }
 
@@ -64,17 +67,18 @@ class Solution(NamedTuple):
         if missing:
             raise ValueError(f"Solution.from_dict: missing keys {missing}")
         dtype = np.dtype(d.get("dtype", "float32"))
+        num = lambda v: float("nan") if v is None else float(v)
         return cls(
-            cost=float(d["cost"]),
+            cost=num(d["cost"]),
             controls=np.asarray(d["controls"], dtype),
             states=np.asarray(d["states"], dtype),
             modes=np.asarray(d["modes"], np.int32),
             switch_times=[(float(t), int(a), int(b)) for t, a, b in d.get("switch_times", [])],
             method=str(d["method"]), n_agree=int(d.get("n_agree", 0)),
-            n_starts=int(d.get("n_starts", 0)), cost64=float(d.get("cost64", float("nan"))),
+            n_starts=int(d.get("n_starts", 0)), cost64=num(d.get("cost64")),
             margin=float(d.get("margin", 0.0)), plant=str(d.get("plant", "")),
             dt=float(d.get("dt", 0.0)), seconds=float(d.get("seconds", 0.0)),
-            candidates={str(k): float(v) for k, v in d.get("candidates", {}).items()})
+            candidates={str(k): num(v) for k, v in d.get("candidates", {}).items()})
 
     def __repr__(self):
         sw = ", ".join(f"{t:.4g}: R{a + 1}->R{b + 1}" for t, a, b in self.switch_times[:8])

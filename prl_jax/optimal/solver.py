@@ -1,4 +1,5 @@
-"""``solve``: the optimal open-loop control of the discrete problem (SPEC §1).
+"""``solve``: the optimal open-loop control of the discrete problem (forward Euler,
+the mode decided before each step, u_k held over the step, u in the box).
 
 The cost jumps where a state crosses an interface (the region of a step, and so f and
 L of eq. 3-4, changes), so plain gradient descent stops at the wrong switching
@@ -30,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..systems import rollout, switch_times, validate_params
+from ..systems import require_ok, rollout, switch_times, validate_params
 from ..systems.core import HybridSystem, PlantParams
 from . import dp as dp_mod
 from . import lbfgs
@@ -282,6 +283,7 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if not isinstance(system, HybridSystem):
         raise TypeError(f"system must be a HybridSystem, got {type(system).__name__}")
     validate_params(system, params)
+    require_ok(system, params)  # a broken plant is refused before the solve
     if dp not in ("auto", True, False):
         raise ValueError(f"dp must be 'auto', True or False, got {dp!r}")
     t0 = time.perf_counter()

@@ -9,13 +9,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from .. import hjb  # noqa: E402
+from .. import hjb
 
 
 def interfaces_1d(system, params, lo: float, hi: float, n: int = 2001) -> list[float]:
@@ -47,7 +44,8 @@ def residual_map(value_fn, system, params, path, *, x_range, n_x: int = 121, n_t
     ts, xs = np.asarray(g.ts), np.asarray(g.xs[0, :, 0])
     v, r = np.asarray(g.value).T, np.asarray(g.residual).T   # (n_x, n_t)
     lim = float(np.nanpercentile(np.abs(r), 98)) or 1.0
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharey=True, constrained_layout=True)
+    fig = Figure(figsize=(11, 4.2), constrained_layout=True)
+    axes = fig.subplots(1, 2, sharey=True)
     extent = (ts[0], ts[-1], xs[0], xs[-1])
     im0 = axes[0].imshow(v, origin="lower", aspect="auto", extent=extent, cmap="viridis")
     fig.colorbar(im0, ax=axes[0], label="V(x, t) (cost-to-go)")
@@ -73,5 +71,4 @@ def residual_map(value_fn, system, params, path, *, x_range, n_x: int = 121, n_t
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return str(path)

@@ -1,20 +1,28 @@
-"""Trajectory figure per plant: x(t) and u(t) of the best seed of each algorithm
-against the reference optimum, the active region shaded, PRL's acting sub-policy."""
+"""Trajectory figure per plant, drawn from the arrays a sweep stored: x(t) and u(t) of the
+best seed of each actor against the reference optimum, regions shaded, and PRL's acting
+sub-policy next to the plant's region on the same (region) labelling."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ..results import load_policy  # noqa: E402
-from ..train import evaluate  # noqa: E402
+from ..metrics import best_relabelling
 
 REGION_COLORS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
+
+
+def best_runs(runs: list[dict], key: str = "actor") -> dict[str, dict]:
+    """The non-diverged run with the lowest final cost per value of ``run[key]``."""
+    best: dict[str, dict] = {}
+    for r in runs:
+        if r["diverged"] or r["final_cost"] is None:
+            continue
+        if r[key] not in best or r["final_cost"] < best[r[key]]["final_cost"]:
+            best[r[key]] = r
+    return best
 
 
 def _shade_modes(ax, times, modes, names):
@@ -28,63 +36,69 @@ def _shade_modes(ax, times, modes, names):
         ax.plot([], [], color=REGION_COLORS[q % 6], alpha=0.3, lw=6, label=name)
 
 
-def plant_figure(out_dir: Path, runs: list[dict], reference: dict | None, path: Path) -> Path:
-    best = {}
-    for r in runs:
-        if r["diverged"]:
-            continue
-        if r["algo"] not in best or r["final_cost"] < best[r["algo"]]["final_cost"]:
-            best[r["algo"]] = r
-    evals = {}
-    for algo, r in best.items():
-        trainer, actor, _ = load_policy(out_dir, r)
-        evals[algo] = (r, evaluate(trainer, actor), trainer.system)
-    if not evals:
-        return path
-    system = next(iter(evals.values()))[2]
-    n_x = system.n_x
-    has_prl = "prl" in evals
-    rows = n_x + 1 + int(has_prl)
-    fig, axes = plt.subplots(rows, 1, figsize=(8, 2.1 * rows), sharex=True, squeeze=False)
-    axes = axes[:, 0]
-    names = system.state_names or tuple(f"x{i + 1}" for i in range(n_x))
-    ref_modes = None
-    for algo, (r, ev, _) in evals.items():
-        t = ev["times"]
-        lab = f"{algo.upper()} ({r['setting']['a_l']},{r['setting']['a_hid']},{r['setting']['bs']})" \
-              f" seed {r['seed']}: C = {ev['cost']:.4f}"
+def plant_figure(runs: list[dict], reference: dict | None, path: Path, *, dt: float,
+                 region_names, state_names=None) -> Path | None:
+    """One figure for the runs of one plant (records with a ``trajectory``); None when
+    every run diverged."""
+    best = best_runs([r for r in runs if "trajectory" in r])
+    if not best:
+        return None
+    first = next(iter(best.values()))["trajectory"]
+    n_x = len(first["states"][0])
+    region_names = list(region_names)
+    names = state_names or tuple(f"x{i + 1}" for i in range(n_x))
+    piecewise = {a: r for a, r in best.items() if len(set(r["trajectory"]["choices"])) > 1 or a == "prl"}
+    rows = n_x + 1 + len(piecewise)
+    fig = Figure(figsize=(8, 2.1 * rows))
+    axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
+    for actor, r in best.items():
+        tr = r["trajectory"]
+        states, controls = np.asarray(tr["states"]), np.asarray(tr["controls"])
+        t = np.arange(len(states)) * dt
+        s = r["setting"]
+        lab = f"{actor.upper()} ({s['a_l']},{s['a_hid']},{s['bs']}) seed {r['seed']}: C = {r['final_cost']:.4f}"
+        ls = "-" if actor == "prl" else "--"
         for i in range(n_x):
-            axes[i].plot(t, ev["states"][:, i], label=lab, ls="-" if algo == "prl" else "--")
-        axes[n_x].step(t[:-1], ev["controls"][:, 0], where="post", label=lab,
-                       ls="-" if algo == "prl" else "--")
-        if algo == "prl":
-            axes[n_x + 1].step(t[:-1], ev["choices"], where="post", color="C0",
-                               label=f"acting sub-policy (agreement {100 * ev['agreement']:.0f} %)")
-            axes[n_x + 1].step(t[:-1], ev["modes"], where="post", color="k", ls=":", label="plant region")
+            axes[i].plot(t, states[:, i], label=lab, ls=ls)
+        axes[n_x].step(t[:-1], controls[:, 0], where="post", label=lab, ls=ls)
+    for row, (actor, r) in enumerate(piecewise.items(), start=n_x + 1):
+        tr = r["trajectory"]
+        choices, modes = np.asarray(tr["choices"]), np.asarray(tr["modes"])
+        t = np.arange(len(modes) + 1) * dt
+        agreement, mapping = best_relabelling(choices, modes, int(choices.max()) + 1, len(region_names))
+        shown = np.array([mapping.get(int(c), int(c)) for c in choices])
+        sel = r.get("selector", {})
+        text = ("agreement n/a: one region visited" if sel.get("agreement") is None
+                else f"agreement {100 * agreement:.0f} %")
+        ax = axes[row]
+        ax.step(t[:-1], shown, where="post", color="C0", lw=2,
+                label=f"{actor.upper()} acting sub-policy, as the region it is matched to ({text})")
+        ax.step(t[:-1], modes, where="post", color="k", ls=":", label="plant region")
+        ax.set_yticks(range(len(region_names)), region_names)
+        ax.set_ylim(-0.5, len(region_names) - 0.5)
+        ax.set_ylabel("region")
+    ref_modes = None
     if reference is not None:
         xs, us = np.asarray(reference["states"]), np.asarray(reference["controls"])
-        t = np.arange(len(xs)) * system.dt
+        t = np.arange(len(xs)) * dt
         for i in range(n_x):
             axes[i].plot(t, xs[:, i], color="k", lw=1, label=f"optimal: C* = {reference['cost']:.4f}")
         axes[n_x].step(t[:-1], us[:, 0], where="post", color="k", lw=1, label="optimal")
         ref_modes = np.asarray(reference["modes"])
-    shade = ref_modes if ref_modes is not None else next(iter(evals.values()))[1]["modes"]
-    t = np.arange(len(shade) + 1) * system.dt
+    shade = ref_modes if ref_modes is not None else np.asarray(first["modes"])
+    t = np.arange(len(shade) + 1) * dt
     for ax in axes[: n_x + 1]:
-        _shade_modes(ax, t, shade, system.region_names if ax is axes[0] else ())
+        _shade_modes(ax, t, shade, region_names if ax is axes[0] else ())
     for i in range(n_x):
         axes[i].set_ylabel(names[i])
     axes[n_x].set_ylabel("u")
-    if has_prl:
-        axes[n_x + 1].set_ylabel("index")
     axes[-1].set_xlabel("t" + (" (shading: regions along the optimal trajectory)" if ref_modes is not None
                                else " (shading: regions along the first trajectory)"))
     for ax in axes:
         ax.legend(fontsize=7, loc="best")
         ax.grid(alpha=0.3)
-    axes[0].set_title(f"{system.name}: best seed of each algorithm")
+    axes[0].set_title(f"{runs[0]['plant']}: best seed of each actor")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
-    plt.close(fig)
     return path

@@ -1,10 +1,11 @@
 """Switched (hybrid) plants: structure, environment, rollouts and the plant registry."""
 
 from . import ex1, fo, mr, spring
-from .check import CheckReport, check
+from .check import CheckReport, check, require_ok
 from .core import HybridSystem, PlantParams, make_params, validate_params
 from .env import EnvState, observe, reset, step
 from .registry import make, names, register
+from .fingerprint import fingerprint
 from .rollout import Trajectory, rollout, rollout_policy, switch_times
 
 for _m in (fo, ex1, mr, spring):
@@ -14,5 +15,6 @@ del _m
 __all__ = [
     "HybridSystem", "PlantParams", "EnvState", "Trajectory", "CheckReport",
     "make_params", "validate_params", "observe", "reset", "step", "rollout",
-    "rollout_policy", "switch_times", "make", "names", "register", "check",
+    "rollout_policy", "switch_times", "make", "names", "register", "check", "require_ok",
+    "fingerprint",
 ]

@@ -4,6 +4,7 @@ through jit, vmap and grad on sampled states and controls, and say what breaks."
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -18,6 +19,8 @@ class CheckReport:
     plant: str
     problems: list[str]
     passed: list[str]
+    warnings: list[str] = dataclasses.field(default_factory=list)  # e.g. regions never sampled
+    regions_sampled: dict[str, int] = dataclasses.field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -26,7 +29,11 @@ class CheckReport:
     def __str__(self):
         head = f"plant {self.plant!r}: " + ("all checks passed" if self.ok
                                             else f"{len(self.problems)} problem(s)")
-        return "\n".join([head] + [f"  - {p}" for p in self.problems])
+        if self.regions_sampled:
+            head += " (states sampled per region: " + ", ".join(
+                f"{k} {v}" for k, v in self.regions_sampled.items()) + ")"
+        return "\n".join([head] + [f"  - {p}" for p in self.problems]
+                         + [f"  - warning: {w}" for w in self.warnings])
 
 
 _TRACED_BRANCH = (jax.errors.TracerBoolConversionError, jax.errors.ConcretizationTypeError,
@@ -59,21 +66,60 @@ def _check_output(label, out, shape, problems):
     return True
 
 
-def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 64,
+def _reachable_states(system, params, key, n_rollouts: int) -> np.ndarray:
+    """States along rollouts from x0 under random controls: constant at the bounds and in
+    between, and piecewise constant random ones (what a policy can reach)."""
+    dtype = params.x0.dtype
+    lo, hi = np.asarray(params.u_low), np.asarray(params.u_high)
+    n, N = n_rollouts, system.n_steps
+    const = lo + (hi - lo) * np.linspace(0.0, 1.0, max(n // 2, 2))[:, None]
+    k1, k2 = jax.random.split(key)
+    levels = np.asarray(jax.random.uniform(k1, (n - len(const), 8, system.n_u), dtype, lo, hi))
+    hold = np.repeat(levels, -(-N // 8), axis=1)[:, :N]
+    controls = np.concatenate([np.repeat(const[:, None], N, axis=1), hold]).astype(dtype)
+    states = jax.jit(jax.vmap(lambda c: rollout(system, params, c).states))(controls)
+    states = np.asarray(states).reshape(-1, system.n_x)
+    return states[np.all(np.isfinite(states), axis=1)]
+
+
+def sample_states(system, params, n_samples: int, state_scale: float, seed: int) -> np.ndarray:
+    """States to check the plant at: a third near x0 (std ``state_scale``), a third wide
+    (std 3 and 10 times that), a third along random-control rollouts from x0 -- so that
+    regions away from x0 are reached, not only the one x0 is in."""
+    dtype = params.x0.dtype
+    k = jax.random.split(jax.random.PRNGKey(seed), 4)
+    third = max(n_samples // 3, 1)
+    scales = np.concatenate([np.full(third, 1.0), np.full(third // 2, 3.0),
+                             np.full(n_samples - third - third // 2, 10.0)])[:, None] * state_scale
+    near = np.asarray(params.x0) + scales * np.asarray(jax.random.normal(k[0], (len(scales), system.n_x), dtype))
+    along = _reachable_states(system, params, k[1], 8)
+    pick = np.asarray(jax.random.choice(k[2], len(along), (min(third, len(along)),), replace=False)) \
+        if len(along) else np.zeros(0, int)
+    return np.concatenate([near, along[pick]]).astype(dtype)
+
+
+def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
           state_scale: float = 1.0, seed: int = 0) -> CheckReport:
-    """Sample states around x0 (std ``state_scale``) and controls in the bounds, and check
-    every guard, vector field and cost under jit + vmap, their gradients, and a rollout."""
+    """Sample states (near x0, far from it, and along rollouts; ``sample_states``) and
+    controls in the bounds, and check every guard, vector field and cost under
+    jit + vmap, their gradients, the margins' signs, and a rollout. The report says how
+    many states fell in each region and warns about regions none reached."""
     problems: list[str] = []
     passed: list[str] = []
     try:
         validate_params(system, params)
     except (ValueError, TypeError) as e:
         return CheckReport(system.name, [str(e)], passed)
-    kx, ku = jax.random.split(jax.random.PRNGKey(seed))
-    xs = params.x0 + state_scale * jax.random.normal(kx, (n_samples, system.n_x), params.x0.dtype)
+    vm = lambda fn: jax.jit(jax.vmap(fn))
+    try:
+        xs = jnp.asarray(sample_states(system, params, n_samples, state_scale, seed))
+    except Exception:  # a plant that cannot even roll out: sample near x0 only
+        kx = jax.random.PRNGKey(seed)
+        xs = params.x0 + state_scale * jax.random.normal(kx, (n_samples, system.n_x), params.x0.dtype)
+    n_samples = len(xs)
+    ku = jax.random.PRNGKey(seed + 1)
     us = jax.random.uniform(ku, (n_samples, system.n_u), params.x0.dtype,
                             params.u_low, params.u_high)
-    vm = lambda fn: jax.jit(jax.vmap(fn))
 
     for i, g in enumerate(system.guards):
         label = f"guard {i} ({system.region_names[i]})"
@@ -84,20 +130,29 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 64,
                                 f"dtype {out.dtype}, shape {out.shape[1:]} per point")
             else:
                 passed.append(label)
+    # each region's functions are judged at the sampled states in that region
+    try:
+        regions = np.asarray(vm(lambda x: system.mode(params, x))(xs))
+    except Exception:  # reported by the mode check below
+        regions = None
+    counts = ({} if regions is None else
+              {name: int(np.sum(regions == i)) for i, name in enumerate(system.region_names)})
     for i, (f, L) in enumerate(zip(system.vector_fields, system.stage_costs)):
         r = system.region_names[i]
+        inside = (lambda o: o) if regions is None or system.n_regions == 1 else (lambda o: np.asarray(o)[regions == i])
         out = _try(f"vector field {i} ({r})", lambda: vm(lambda x, u: f(params, x, u))(xs, us), problems)
-        if out is not None and _check_output(f"vector field {i} ({r})", out, (system.n_x,), problems):
+        if out is not None and _check_output(f"vector field {i} ({r})", inside(out), (system.n_x,), problems):
             passed.append(f"vector field {i}")
         out = _try(f"stage cost {i} ({r})", lambda: vm(lambda x, u: L(params, x, u))(xs, us), problems)
-        if out is not None and _check_output(f"stage cost {i} ({r})", out, (), problems):
+        if out is not None and _check_output(f"stage cost {i} ({r})", inside(out), (), problems):
             passed.append(f"stage cost {i}")
     out = _try("terminal cost", lambda: vm(lambda x: system.terminal(params, x))(xs), problems)
     if out is not None and _check_output("terminal cost", out, (), problems):
         passed.append("terminal cost")
     if problems:
-        return CheckReport(system.name, problems, passed)
+        return CheckReport(system.name, problems, passed, [], counts)
 
+    warnings = []
     q = _try("mode", lambda: vm(lambda x: system.mode(params, x))(xs), problems)
     if q is not None:
         q = np.asarray(q)
@@ -105,9 +160,27 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 64,
             problems.append(f"mode: index out of range [0, {system.n_regions}): got {q.min()}..{q.max()}")
         else:
             passed.append(f"mode (regions hit by samples: {sorted(set(q.tolist()))})")
+            missed = [name for name, c in counts.items() if c == 0]
+            if missed:
+                warnings.append(f"no sampled state fell in region(s) {', '.join(missed)}: their "
+                                f"functions were not evaluated there (pass a larger state_scale)")
         looped = np.array([int(system.mode(params, x)) for x in xs[:8]])
         if not np.array_equal(looped, q[:8]):
             problems.append("mode: vmapped result differs from a Python loop over the same states")
+    if system.margins is not None and system.mode_fn is None:
+        for i, (g, m) in enumerate(zip(system.guards, system.margins)):
+            held = _try(f"margin {i}", lambda: np.asarray(vm(lambda x: jnp.asarray(g(params, x)))(xs)), problems)
+            val = _try(f"margin {i}", lambda: np.asarray(vm(lambda x: jnp.asarray(m(params, x)))(xs)), problems)
+            if held is None or val is None:
+                continue
+            clear = np.abs(val) > 1e-6
+            bad = clear & ((val > 0) != held.astype(bool))
+            if bad.any():
+                problems.append(f"margin {i} ({system.region_names[i]}): its sign disagrees with guard {i} "
+                                f"at {int(bad.sum())} of {int(clear.sum())} sampled states (margin > 0 "
+                                f"must mean the guard holds)")
+            else:
+                passed.append(f"margin {i} sign")
 
     def step_cost(x, u):
         x_next, _, c = system.euler(params, x, u)
@@ -130,4 +203,37 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 64,
             passed.append(f"rollout u=0 (C = {float(traj.cost):.6g})")
         else:
             problems.append("rollout with u = 0 from x0: non-finite states or cost")
-    return CheckReport(system.name, problems, passed)
+    return CheckReport(system.name, problems, passed, warnings, counts)
+
+
+_PASSED: set[str] = set()
+
+
+def require_ok(system: HybridSystem, params: PlantParams, cache_dir: str | None = None) -> None:
+    """Run ``check`` once per plant (by fingerprint) and raise a ValueError naming the
+    first problem, before a trainer or solver spends compute on a broken plant. A plant
+    that passed is remembered for the process and, with ``cache_dir``, on disk (a marker
+    file per fingerprint and JAX version), so later processes skip the check."""
+    import jax
+
+    from .fingerprint import fingerprint
+    try:
+        key = f"{fingerprint(system, params)}-jax{jax.__version__}"
+    except Exception:  # cannot even be traced: let check say why
+        key = None
+    marker = None if key is None or cache_dir is None else os.path.join(cache_dir, "checked", key)
+    if key is not None and (key in _PASSED or (marker is not None and os.path.exists(marker))):
+        _PASSED.add(key)
+        return
+    report = check(system, params)
+    if not report.ok:
+        more = f" (and {len(report.problems) - 1} more: systems.check)" if len(report.problems) > 1 else ""
+        raise ValueError(f"plant {system.name!r} failed its check: {report.problems[0]}{more}")
+    if key is not None:
+        _PASSED.add(key)
+        if marker is not None:
+            try:
+                os.makedirs(os.path.dirname(marker), exist_ok=True)
+                open(marker, "w").close()
+            except OSError:
+                pass

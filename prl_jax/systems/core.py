@@ -6,8 +6,8 @@ A plant is split the gymnax way into
   * ``PlantParams`` -- a pytree of traced numbers (x0, bounds, constants) that can be
     changed, batched and ``vmap``-ed without recompiling.
 
-The active region ``q(x)`` is the first guard that holds (SPEC §1: ties on an interface
-go to the region named first); ``f``/``L`` evaluate every region and pick one with
+The active region ``q(x)`` is the first guard that holds (so ties on an interface go
+to the region named first); ``f``/``L`` evaluate every region and pick one with
 ``jnp.select`` (eq. 3-4), so nothing branches in Python on traced values and
 everything stays jit-, vmap- and grad-able.
 """
@@ -62,6 +62,11 @@ class HybridSystem:
     stage_costs: ``L_i(params, x, u) -> scalar`` per region, or one shared function.
     terminal_cost: ``psi(params, x) -> scalar``.
     t_f, dt: horizon and Euler step (static: they fix the number of steps N).
+    margins: optional smooth surrogates of the guards, ``m_i(params, x) -> scalar`` with
+        m_i > 0 where guard i holds (a signed distance-like margin), one per guard (or
+        per region but the last). Only the model-based refinement (``prl_jax.refine``)
+        uses them, to keep states inside a region; the switching itself, ties included,
+        is always the guards'.
     """
 
     name: str
@@ -76,6 +81,7 @@ class HybridSystem:
     region_names: tuple[str, ...] | None = None
     state_names: tuple[str, ...] | None = None
     mode_fn: Callable[["PlantParams", Array], Array] | None = None
+    margins: tuple[Callable[["PlantParams", Array], Array], ...] | None = None
 
     def __post_init__(self):
         fields = tuple(self.vector_fields)
@@ -108,6 +114,11 @@ class HybridSystem:
         if abs(ratio - round(ratio)) > 1e-6 * max(1.0, ratio):
             raise ValueError(f"plant {self.name!r}: t_f={self.t_f} is not a multiple of "
                              f"dt={self.dt} (t_f/dt = {ratio:.6g})")
+        if self.margins is not None:
+            object.__setattr__(self, "margins", tuple(self.margins))
+            if len(self.margins) not in (m, m - 1):
+                raise ValueError(f"plant {self.name!r}: {len(self.margins)} margins for {m} regions; "
+                                 f"give one per guard ({m - 1} or {m})")
         names = self.region_names or tuple(f"R{i + 1}" for i in range(m))
         if len(names) != m:
             raise ValueError(f"plant {self.name!r}: {len(names)} region names for {m} regions")
@@ -206,13 +217,16 @@ class HybridSystem:
 def make_params(x0: Sequence[float], u_low: Sequence[float] | float,
                 u_high: Sequence[float] | float, consts: Any = None,
                 x0_noise: float = 0.0, n_u: int = 1) -> PlantParams:
-    """Build ``PlantParams`` from plain numbers, in JAX's default float dtype."""
-    dtype = jnp.asarray(0.0).dtype
-    as_vec = lambda v, n: jnp.broadcast_to(jnp.asarray(v, dtype), (n,))
-    consts = jax.tree.map(lambda c: jnp.asarray(c, dtype), consts or {})
-    x0 = jnp.atleast_1d(jnp.asarray(x0, dtype))
+    """Build ``PlantParams`` from plain numbers, in JAX's default float dtype.
+
+    The leaves are numpy arrays (JAX takes them as they are): making a plant does not
+    start JAX's backend, so it does not fix the CPU device count (``prl_jax.devices``)."""
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)
+    as_vec = lambda v, n: np.broadcast_to(np.asarray(v, dtype), (n,)).copy()
+    consts = jax.tree.map(lambda c: np.asarray(c, dtype), consts or {})
+    x0 = np.atleast_1d(np.asarray(x0, dtype))
     return PlantParams(x0=x0, u_low=as_vec(u_low, n_u), u_high=as_vec(u_high, n_u),
-                       consts=consts, x0_noise=jnp.asarray(x0_noise, dtype))
+                       consts=consts, x0_noise=np.asarray(x0_noise, dtype))
 
 
 def validate_params(system: HybridSystem, params: PlantParams) -> PlantParams:

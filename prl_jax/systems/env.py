@@ -1,7 +1,7 @@
 """gymnax-style environment over a ``HybridSystem``: ``reset`` and ``step`` are pure.
 
 The observation is (x, t) -- time is part of it because the finite-horizon optimal
-policy is time-varying (paper §III-B, footnote 5). Rewards follow SPEC §1:
+policy is time-varying (paper §III-B, footnote 5). Rewards are in cost units scaled by dt:
 r_k = -L(x_k, u_k) dt, and the last step (k = N-1) also carries -psi(x_N) and is
 ``done``. ``step`` does not auto-reset: every episode has exactly N steps, so the
 trainer resets on its own schedule.

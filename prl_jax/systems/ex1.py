@@ -10,7 +10,7 @@ from .fo import _quadratic
 def make():
     system = HybridSystem(
         name="ex1", n_x=1, n_u=1, t_f=1.0, dt=0.01,
-        guards=(lambda p, x: x[0] > 1.0,),
+        guards=(lambda p, x: x[0] > 1.0,), margins=(lambda p, x: x[0] - 1.0,),
         vector_fields=(lambda p, x, u: 2.0 * u,
                        lambda p, x, u: u),
         stage_costs=_quadratic,

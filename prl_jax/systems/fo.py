@@ -13,7 +13,7 @@ def _quadratic(params, x, u):
 def make():
     system = HybridSystem(
         name="fo", n_x=1, n_u=1, t_f=1.0, dt=0.01,
-        guards=(lambda p, x: x[0] > 1.0,),
+        guards=(lambda p, x: x[0] > 1.0,), margins=(lambda p, x: x[0] - 1.0,),
         vector_fields=(lambda p, x, u: 2.0 * x + u,
                        lambda p, x, u: -x + u),
         stage_costs=_quadratic,

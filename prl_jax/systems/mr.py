@@ -5,6 +5,7 @@ shape (4, 2, 2) and ``consts["B"]`` shape (2,), so both can be changed or vmappe
 """
 
 import jax.numpy as jnp
+import numpy as np
 
 from .core import HybridSystem, make_params
 from .fo import _quadratic
@@ -26,11 +27,17 @@ def make():
         lambda p, x: (x[1] >= -5.0) & (x[0] <= -2.0) & (x[0] - x[1] <= 0.0),
         lambda p, x: (x[0] >= -5.0) & (x[0] - x[1] > 0.0) & (x[1] <= -2.0),
     )
+    # smooth surrogates (for prl_jax.refine): each guard's conditions as one min of margins
+    margins = (
+        lambda p, x: jnp.minimum(-5.0 - x[1], -5.0 - x[0]),
+        lambda p, x: jnp.minimum(jnp.minimum(x[1] + 5.0, -2.0 - x[0]), x[1] - x[0]),
+        lambda p, x: jnp.minimum(jnp.minimum(x[0] + 5.0, x[0] - x[1]), -2.0 - x[1]),
+    )
     system = HybridSystem(
         name="mr", n_x=2, n_u=1, t_f=2.0, dt=0.01,
-        guards=guards, vector_fields=tuple(_linear(i) for i in range(4)),
+        guards=guards, margins=margins, vector_fields=tuple(_linear(i) for i in range(4)),
         stage_costs=_quadratic,
         region_names=("R1", "R2", "R3", "R4"), state_names=("x1", "x2"))
     params = make_params(x0=[-8.0, -6.0], u_low=-10.0, u_high=10.0,
-                         consts={"A": jnp.asarray(A), "B": jnp.asarray(B)})
+                         consts={"A": np.asarray(A), "B": np.asarray(B)})
     return system, params

@@ -45,10 +45,13 @@ def make(name: str) -> Plant:
         raise TypeError(f"plant must be given by name, got {type(name).__name__}")
     if ":" in name:
         mod_name, _, attr = name.partition(":")
+        if not mod_name or not attr:
+            raise ValueError(f"plant {name!r}: expected 'package.module:attribute'")
         try:
             module = importlib.import_module(mod_name)
-        except ImportError as e:
-            raise ValueError(f"plant {name!r}: cannot import module {mod_name!r} ({e})") from None
+        except Exception as e:  # ImportError, SyntaxError, an error at the module's import
+            raise ValueError(f"plant {name!r}: cannot import module {mod_name!r} "
+                             f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
         if not hasattr(module, attr):
             raise ValueError(f"plant {name!r}: module {mod_name!r} has no attribute {attr!r}")
         system, params = _from_object(getattr(module, attr), f"plant {name!r}")

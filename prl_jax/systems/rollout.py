@@ -1,4 +1,5 @@
-"""Open- and closed-loop rollouts of the discretised problem (SPEC §1) with ``lax.scan``.
+"""Open- and closed-loop rollouts of the discretised problem (forward Euler, the mode
+decided before each step) with ``lax.scan``.
 
 Cost C = sum_k L(x_k, u_k) dt + psi(x_N); controls are clipped to the bounds, so
 C is the cost of the control actually applied.
@@ -37,13 +38,26 @@ def _finish(system, params, xs, us, qs, costs):
     return Trajectory(states=states, controls=us, modes=qs, stage_costs=costs, cost=cost)
 
 
+def _concrete(a) -> bool:
+    return not isinstance(a, jax.core.Tracer)
+
+
+def _check_finite(system, what: str, a) -> None:
+    """Raise for non-finite concrete values (traced ones cannot be looked at)."""
+    if _concrete(a) and not np.all(np.isfinite(np.asarray(a))):
+        raise ValueError(f"plant {system.name!r}: {what} is not finite")
+
+
 def rollout(system: HybridSystem, params: PlantParams, controls: jax.Array) -> Trajectory:
-    """Apply a control sequence of shape (N, n_u) from x0."""
+    """Apply a control sequence of shape (N, n_u) from x0. Non-finite x0 or controls
+    (when concrete) raise a ValueError."""
     controls = jnp.asarray(controls)
     want = (system.n_steps, system.n_u)
     if controls.shape != want:
         raise ValueError(f"plant {system.name!r}: controls have shape {controls.shape}, "
                          f"expected (N, n_u) = {want}")
+    _check_finite(system, "x0", params.x0)
+    _check_finite(system, "the control sequence", controls)
 
     def body(x, u):
         u = system.clip(params, u)
@@ -57,6 +71,7 @@ def rollout(system: HybridSystem, params: PlantParams, controls: jax.Array) -> T
 def rollout_policy(system: HybridSystem, params: PlantParams,
                    policy: Callable[[jax.Array], jax.Array]) -> Trajectory:
     """Closed loop from x0: u_k = policy(obs_k) with obs_k = (x_k, t_k)."""
+    _check_finite(system, "x0", params.x0)
 
     def body(x, k):
         obs = observe(system, EnvState(x=x, k=k))
@@ -71,7 +86,7 @@ def rollout_policy(system: HybridSystem, params: PlantParams,
 
 def switch_times(modes, dt: float) -> list[tuple[float, int, int]]:
     """Switches of a mode sequence as (t, from_region, to_region); t = k dt of the first
-    step spent in the new region."""
+    step spent in the new region, rounded to 12 digits (0.82, not 0.8200000000000001)."""
     m = np.asarray(modes)
     idx = np.nonzero(m[1:] != m[:-1])[0] + 1
-    return [(float(k * dt), int(m[k - 1]), int(m[k])) for k in idx]
+    return [(round(float(k * dt), 12), int(m[k - 1]), int(m[k])) for k in idx]

@@ -2,7 +2,9 @@
 
 x = (z, dz, L, dL); flight (z - L > 0): ddz = -g; stance: ddz = F/m - g with
 F = K (L - z) + D (dL - dz); the leg length is driven by dL' = u. Cost
-int u^2 dt + (z(t_f) - z(0))^2 + dz(t_f)^2, t_f = 1.8. Constants K, D, g, m (SPEC §2).
+int u^2 dt + (z(t_f) - z(0))^2 + dz(t_f)^2, t_f = 1.8. Constants K = 10, D = 0.1, g = 9.8
+and m = 0.1 (the paper gives no mass; 0.1 is that of the authors' earlier hopper code and
+gives a physical hop: static compression mg/K ~ 0.1) live in ``params.consts``.
 """
 
 import jax.numpy as jnp
@@ -31,7 +33,7 @@ def _landing_error(p, x):
 def make():
     system = HybridSystem(
         name="spring", n_x=4, n_u=1, t_f=1.8, dt=0.01,
-        guards=(lambda p, x: x[0] - x[2] > 0.0,),
+        guards=(lambda p, x: x[0] - x[2] > 0.0,), margins=(lambda p, x: x[0] - x[2],),
         vector_fields=(_flight, _stance), stage_costs=_effort,
         terminal_cost=_landing_error,
         region_names=("flight", "stance"), state_names=("z", "dz", "L", "dL"))

@@ -1,0 +1,182 @@
+"""The learning-quality study: which model-free options bring the final policy near the
+optimum, chosen on seeds 0-4 and confirmed on fresh seeds 100-109.
+
+    python experiments/learning_quality/study.py confirm            # paper vs tuned (+ refine)
+    python experiments/learning_quality/study.py screen --round F   # one screening round
+    python experiments/learning_quality/study.py table              # rebuild table.md
+
+``screen`` trains the variants of a round (a static base and traced changes, all in one
+program) on seeds 0-4 of fo and mr, PRL; ``confirm`` trains the paper and the tuned option
+set, RL and PRL, on seeds 100-109 of every plant of the study (and refines the final
+policies, model-based), and records wall times measured in the same process. Results go
+to ``screen.jsonl`` / ``confirm.json`` beside this file; ``table`` writes ``table.md``.
+Every gap is (C - C*)/C* of a deterministic policy against ``prl_jax.optimal``'s optimum of
+the same discretisation. No option uses knowledge of the optimal trajectory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+PLANTS = {"fo": 500, "mr": 300, "spring": 500, "experiments.learning_quality.ice:plant": 300}
+SCREEN_SEEDS, CONFIRM_SEEDS = list(range(5)), list(range(100, 110))
+
+# the screening rounds, in the order they ran: (static base, [(name, traced changes)])
+_P0 = dict(x0_noise=0.5, sat_guard=1.0)
+_P1 = dict(_P0, tau=0.01, policy_average=0.002)
+_P2 = dict(_P1, noise_correlation=0.99)
+ROUNDS = {
+    "A": (dict(n_step=10, n_envs=4), [
+        ("n10 e4 x0n.5 guard", _P0), ("+ lr decay .9", dict(_P0, actor_lr_decay=0.9, critic_lr_decay=0.9)),
+        ("+ sigma decay 1", dict(_P0, sigma_decay=1.0)), ("+ tau .02", dict(_P0, tau=0.02)),
+        ("+ critic lr 1e-3", dict(_P0, critic_lr=1e-3)), ("+ x0 noise 1", dict(_P0, x0_noise=1.0))]),
+    "B": (dict(n_step=10, n_envs=4), [
+        ("+ policy avg .002", dict(_P0, policy_average=0.002)), ("+ policy avg .0005", dict(_P0, policy_average=0.0005)),
+        ("+ sigma .03", dict(_P0, sigma=0.03)), ("+ actor lr 5e-4", dict(_P0, actor_lr=5e-4)),
+        ("+ tau .01", dict(_P0, tau=0.01))]),
+    "C": (dict(n_step=10, n_envs=4), [
+        ("tau .01, avg .002", _P1), ("+ x0 noise .25", dict(_P1, x0_noise=0.25)),
+        ("+ critic lr decay .9", dict(_P1, critic_lr_decay=0.9)), ("+ actor lr decay .9", dict(_P1, actor_lr_decay=0.9)),
+        ("+ sigma .02", dict(_P1, sigma=0.02))]),
+    "D": (dict(n_step=10, n_envs=4), [
+        ("tau .01, avg .002 (again)", _P1), ("+ AR(1) rho .9", dict(_P1, noise_correlation=0.9)),
+        ("+ AR(1) rho .97", dict(_P1, noise_correlation=0.97)), ("+ AR(1) rho .99", dict(_P1, noise_correlation=0.99)),
+        ("+ rho .9, sigma .1", dict(_P1, noise_correlation=0.9, sigma=0.1)),
+        ("+ selector balance .1", dict(_P1, selector_balance=0.1)), ("+ selector balance 1", dict(_P1, selector_balance=1.0))]),
+    "F": (dict(n_step=10, n_envs=4), [
+        ("rho .99", _P2), ("+ sigma .1", dict(_P2, sigma=0.1)), ("+ sigma .03", dict(_P2, sigma=0.03)),
+        ("rho .995", dict(_P2, noise_correlation=0.995)), ("+ selector balance .1", dict(_P2, selector_balance=0.1)),
+        ("+ policy avg .0005", dict(_P2, policy_average=0.0005)), ("+ tau .005", dict(_P2, tau=0.005)),
+        ("+ x0 noise .25", dict(_P2, x0_noise=0.25))]),
+}
+
+
+def c_star(plant: str) -> float:
+    from prl_jax import optimal, systems
+    return float(optimal.solve(*systems.make(plant)).cost)
+
+
+def summarise(result, idx: tuple, cstar: float) -> dict:
+    """The seeds of one grid point (``idx``: (g,), or () without a grid) of a RunResult."""
+    from prl_jax.metrics import selector_report
+    fc, bc = result.final_cost[idx], result.best_cost[idx]
+    gap = (fc - cstar) / cstar
+    reports = [selector_report(c, m, int(c.max()) + 1, int(m.max()) + 1)
+               for c, m in zip(result.final["choices"][idx], result.final["modes"][idx])]
+    return {"costs": fc.tolist(), "best_costs": bc.tolist(), "gap_median": float(np.median(gap)),
+            "gap_worst": float(np.max(gap)), "best_gap_median": float(np.median((bc - cstar) / cstar)),
+            "multi_region": int(sum(len(r["regions_visited"]) >= 2 for r in reports)),
+            "agreement": [r["agreement"] for r in reports],
+            "subpolicies_used": [len(r["subpolicies_used"]) for r in reports],
+            "critic_bias": float(np.median(result.eval_metrics["V_pred"][idx][:, -1] - fc)),
+            "diverged": int(result.diverged[idx].sum())}
+
+
+def screen(round_name: str, plants=("fo", "mr")) -> None:
+    from prl_jax.config import stack_hparams
+    from prl_jax.train import Config, run
+    static, variants = ROUNDS[round_name]
+    for plant in plants:
+        cstar = c_star(plant)
+        base = Config(plant=plant, actor="prl", episodes=PLANTS[plant], **static)
+        configs = [base.replace(**changes) for _, changes in variants]
+        t0 = time.perf_counter()
+        result = run(base, seeds=SCREEN_SEEDS, grid=stack_hparams(configs))
+        with open(HERE / "screen.jsonl", "a") as f:
+            for g, (name, changes) in enumerate(variants):
+                row = {"round": round_name, "plant": plant, "actor": "prl", "variant": name,
+                       "static": static, "changes": changes, "seeds": SCREEN_SEEDS,
+                       **summarise(result, (g,), cstar), "wall_s": time.perf_counter() - t0}
+                f.write(json.dumps(row) + "\n")
+                print(f"{round_name} {plant} {name:28s} median {100 * row['gap_median']:6.2f} %  "
+                      f"worst {100 * row['gap_worst']:6.2f} %", flush=True)
+
+
+def confirm(plants=tuple(PLANTS), refine=True) -> None:
+    from prl_jax.refine import make_refiner
+    from prl_jax.train import Config, run
+    out_path = HERE / "confirm.json"
+    rows = json.loads(out_path.read_text()) if out_path.is_file() else []
+    done = {(r["plant"], r["actor"], r["options"]) for r in rows}
+    for plant in plants:
+        cstar = c_star(plant)
+        for actor in ("prl", "rl"):
+            for options in ("paper", "tuned"):
+                if (plant, actor, options) in done:
+                    continue
+                config = Config(plant=plant, actor=actor, episodes=PLANTS[plant]).with_options(options)
+                t0 = time.perf_counter()
+                result = run(config, seeds=CONFIRM_SEEDS)
+                row = {"plant": plant, "actor": actor, "options": options, "seeds": CONFIRM_SEEDS,
+                       "c_star": cstar, "config": config.to_dict(), **summarise(result, (), cstar),
+                       "compile_s": result.compile_s, "run_s": result.run_s,
+                       "wall_s": time.perf_counter() - t0}
+                if refine:
+                    t1 = time.perf_counter()
+                    ref = make_refiner(result.trainer)(result.actor_params)
+                    gaps = (ref.cost - cstar) / cstar
+                    row["refined"] = {"costs": ref.cost.tolist(), "gap_median": float(np.median(gaps)),
+                                      "gap_worst": float(np.max(gaps)),
+                                      "multi_region": int(sum(len(set(s.tolist())) >= 2 for s in ref.schedules)),
+                                      "seconds": time.perf_counter() - t1}
+                rows.append(row)
+                out_path.write_text(json.dumps(rows, indent=1))
+                print(f"{plant} {actor} {options}: median {100 * row['gap_median']:.2f} %, worst "
+                      f"{100 * row['gap_worst']:.2f} %, run {row['run_s']:.1f} s", flush=True)
+
+
+def table() -> None:
+    lines = []
+    confirm_rows = json.loads((HERE / "confirm.json").read_text()) if (HERE / "confirm.json").is_file() else []
+    pct = lambda v: f"{100 * v:.1f} %"
+    if confirm_rows:
+        lines += ["## Confirmation: seeds 100-109 (fresh), final deterministic policy", "",
+                  "| plant | actor | options | gap median | gap worst | kept-best gap | ≥ 2 regions | critic bias "
+                  "| model-based refine: median / worst | run time |", "|---|---|---|---|---|---|---|---|---|---|"]
+        for r in confirm_rows:
+            ref = r.get("refined")
+            plant = r["plant"].split(":")[0].rsplit(".", 1)[-1]
+            lines.append(f"| {plant} | {r['actor'].upper()} | {r['options']} | {pct(r['gap_median'])} | "
+                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {r['multi_region']}/{len(r['seeds'])} | "
+                         f"{r['critic_bias']:+.3f} | "
+                         + (f"{pct(ref['gap_median'])} / {pct(ref['gap_worst'])}" if ref else "n/a")
+                         + f" | {r['run_s']:.1f} s |")
+        lines.append("")
+    screen_path = HERE / "screen.jsonl"
+    if screen_path.is_file():
+        lines += ["## Screening: seeds 0-4, PRL, final deterministic policy", "",
+                  "| round | plant | variant | gap median | gap worst | kept-best gap | ≥ 2 regions | sub-policies used |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for line in screen_path.read_text().splitlines():
+            r = json.loads(line)
+            lines.append(f"| {r['round']} | {r['plant']} | {r['variant']} | {pct(r['gap_median'])} | "
+                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {r['multi_region']}/5 | "
+                         f"{r['subpolicies_used']} |")
+    (HERE / "table.md").write_text("\n".join(lines) + "\n")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("stage", choices=("screen", "confirm", "table"))
+    p.add_argument("--round", choices=tuple(ROUNDS), default="F")
+    p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
+    p.add_argument("--no-refine", action="store_true")
+    args = p.parse_args()
+    from prl_jax.devices import use_host_devices
+    use_host_devices()
+    plants = tuple(args.plants.split(",")) if args.plants else None
+    if args.stage == "screen":
+        screen(args.round, plants or ("fo", "mr"))
+    elif args.stage == "confirm":
+        confirm(plants or tuple(PLANTS), refine=not args.no_refine)
+    table()
+
+
+if __name__ == "__main__":
+    main()

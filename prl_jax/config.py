@@ -1,0 +1,219 @@
+"""``Config``: every setting of a run, each field declared once as *static* or *traced*.
+
+A static field changes the compiled program (an array shape, a loop length, a module);
+runs that differ in one are compiled apart. A traced field is a number the program reads
+at run time, so a grid of traced values is ``vmap``-ed with the seeds inside one program.
+Everything that needs that split derives it from the declaration here: ``hparams()``
+(the traced values as a dict of arrays), ``stack_hparams`` (a grid of them),
+``static_key()`` (the sweep's grouping into compiled programs) and the sweep's command
+line flags (one ``--field-name`` per field, help from ``doc``).
+
+A research variant that needs a new hyperparameter subclasses ``Config`` and declares it
+with ``static(...)`` or ``traced(...)``; the rest follows.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import jax
+import numpy as np
+
+HParams = dict  # {traced field name: scalar array}; a pytree, so it vmaps and stacks
+
+
+def _float_dtype():
+    """JAX's default float (float32, or float64 under jax.enable_x64), without starting
+    JAX's backend (numpy arrays: building configs must not fix the device count)."""
+    return jax.dtypes.canonicalize_dtype(np.float64)
+
+
+def _field(kind: str, default, type_, doc: str, check: Callable[[Any], str | None] | None = None,
+           nullable: bool = False):
+    return dataclasses.field(default=default, metadata={
+        "kind": kind, "type": type_, "doc": doc, "check": check, "nullable": nullable})
+
+
+def static(default, type_, doc, check=None, nullable=False):
+    """A field that changes the compiled program (shape, loop length, module choice)."""
+    return _field("static", default, type_, doc, check, nullable)
+
+
+def traced(default, doc, check=None):
+    """A float the program reads at run time: a grid of it is vmapped with the seeds."""
+    return _field("traced", default, float, doc, check)
+
+
+positive = lambda v: None if v >= 1 else "must be >= 1"
+gt0 = lambda v: None if v > 0 else "must be > 0"
+ge0 = lambda v: None if v >= 0 else "must be >= 0"
+unit = lambda v: None if 0 <= v <= 1 else "must be in [0, 1]"
+
+
+def _type_error(value, type_, nullable) -> str | None:
+    """None if ``value`` has the declared type; else what is wrong (bool is not an int)."""
+    if value is None:
+        return None if nullable else "must not be None"
+    if type_ is bool:
+        return None if isinstance(value, bool) else f"must be true or false, got {value!r}"
+    if isinstance(value, bool):
+        return f"must be {'an integer' if type_ is int else 'a number'}, got {value!r}"
+    if type_ is int:
+        return None if isinstance(value, int) else f"must be an integer, got {value!r}"
+    if type_ is float:
+        if not isinstance(value, (int, float)):
+            return f"must be a number, got {value!r}"
+        return None if math.isfinite(value) else f"must be finite, got {value!r}"
+    if type_ is str:
+        return None if isinstance(value, str) and value else f"must be a non-empty string, got {value!r}"
+    return None
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Everything a run needs. The defaults are the paper's method (the ``paper`` option
+    set of ``prl_jax.options``; authors' code values where the paper is silent)."""
+
+    # ---- what is trained -----------------------------------------------------------
+    plant: str = static("fo", str, "plant: a registered name or package.module:attribute")
+    actor: str = static("prl", str, "actor: 'rl' (MLP), 'prl' (piecewise) or package.module:attribute "
+                                    "(any label when run(actor=module) is given)")
+    rule: str = static("ddpg", str, "learning rule: 'ddpg', 'td3' or package.module:attribute "
+                                    "(any label when run(rule=factory) is given)")
+    episodes: int = static(200, int, "training episodes per run", positive)
+    # ---- shapes --------------------------------------------------------------------
+    a_l: int = static(2, int, "actor hidden layers", positive)
+    a_hid: int = static(64, int, "actor hidden width", positive)
+    batch_size: int = static(64, int, "minibatch size of an update", positive)
+    c_l: int = static(2, int, "critic hidden layers", positive)
+    c_hid: int = static(64, int, "critic hidden width", positive)
+    n_d: int | None = static(None, int, "PRL sub-policies (default: the plant's regions)", positive,
+                             nullable=True)
+    buffer_size: int = static(50_000, int, "replay buffer capacity (transitions)", positive)
+    n_envs: int = static(1, int, "parallel rollouts per seed (one update per step still)", positive)
+    eval_every: int = static(10, int, "episodes between deterministic evaluations", positive)
+    n_step: int = static(1, int, "critic target horizon in steps (1 = one-step TD, the paper)", positive)
+    policy_delay: int = static(1, int, "critic updates per actor update (TD3: 2)", positive)
+    actor_head_scale: float = static(1.0, float, "initial scale of the actor's output layer "
+                                     "(1: Flax's default; small: u ~ 0 at the start)", gt0)
+    normalize_time: bool = static(False, bool, "feed t / t_f instead of t to the networks")
+    dt: float | None = static(None, float, "Euler step (default: the plant's, 0.01)", gt0, nullable=True)
+    # ---- traced hyperparameters ----------------------------------------------------
+    actor_lr: float = traced(1e-3, "actor Adam learning rate", gt0)
+    critic_lr: float = traced(2e-3, "critic Adam learning rate", gt0)
+    actor_lr_decay: float = traced(0.0, "the actor's learning rate falls linearly to "
+                                   "actor_lr * (1 - actor_lr_decay) over the run", unit)
+    critic_lr_decay: float = traced(0.0, "the critic's learning rate falls linearly to "
+                                    "critic_lr * (1 - critic_lr_decay) over the run", unit)
+    tau: float = traced(0.005, "Polyak rate of the target networks",
+                        lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    sigma: float = traced(0.05, "exploration noise std, normalised action units", ge0)
+    noise_correlation: float = traced(0.0, "exploration noise is AR(1): e' = rho e + sqrt(1 - rho^2) "
+                                      "sigma xi, this rho (0: white, the paper)",
+                                      lambda v: None if 0 <= v < 1 else "must be in [0, 1)")
+    sigma_decay: float = traced(0.0, "exploration std falls linearly to sigma * (1 - sigma_decay)", unit)
+    temperature: float = traced(0.01, "Gumbel-softmax temperature T of the PRL selector", gt0)
+    gamma: float = traced(1.0, "discount (1: finite horizon, time in the observation)", unit)
+    x0_noise: float = traced(0.0, "std of a Gaussian perturbation of x0 at every reset", ge0)
+    sat_guard: float = traced(0.0, "weight of the hinge penalty on abs(pre-tanh) > sat_bound", ge0)
+    sat_bound: float = traced(2.5, "pre-tanh magnitude the saturation guard allows", gt0)
+    policy_average: float = traced(0.0, "rate of a moving average of the actor's parameters that is "
+                                   "evaluated and returned instead of the online actor (0: off)", unit)
+    selector_balance: float = traced(0.0, "weight of the PRL selector load-balancing loss", ge0)
+    target_noise: float = traced(0.2, "TD3 target policy smoothing std (normalised units)", ge0)
+    target_noise_clip: float = traced(0.5, "TD3 clip of the target smoothing noise", ge0)
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            value, meta = getattr(self, f.name), f.metadata
+            if not meta:
+                continue
+            msg = _type_error(value, meta["type"], meta["nullable"])
+            if msg is None and value is not None and meta["check"] is not None:
+                msg = meta["check"](value)
+            if msg is not None:
+                raise ValueError(f"Config.{f.name}: {msg}" + ("" if "got" in msg else f", got {value!r}"))
+
+        def need(cond, field, msg):
+            if not cond:
+                raise ValueError(f"Config.{field}: {msg}, got {getattr(self, field)!r}")
+
+        need(self.batch_size <= self.buffer_size, "batch_size",
+             f"must not exceed buffer_size={self.buffer_size}")
+        need(self.n_envs <= self.buffer_size, "n_envs",
+             f"must not exceed buffer_size={self.buffer_size} (one step's transitions must fit)")
+        need(self.episodes % self.eval_every == 0, "episodes",
+             f"must be a multiple of eval_every={self.eval_every}")
+        from . import systems
+        need(":" in self.plant or self.plant in systems.names(), "plant",
+             f"unknown plant; known plants: {', '.join(systems.names())} "
+             f"(or give 'package.module:attribute')")
+
+    # ---- the declaration, read back -------------------------------------------------
+    @classmethod
+    def fields_of(cls, kind: str | None = None) -> list[dataclasses.Field]:
+        """The declared fields (``kind``: 'static', 'traced' or None for all)."""
+        return [f for f in dataclasses.fields(cls) if f.metadata and kind in (None, f.metadata["kind"])]
+
+    @classmethod
+    def traced_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in cls.fields_of("traced"))
+
+    def hparams(self) -> HParams:
+        """The traced values of this config, as scalars of JAX's default float."""
+        return {name: np.asarray(float(getattr(self, name)), _float_dtype()) for name in self.traced_names()}
+
+    def static_key(self) -> tuple:
+        """What the compiled program depends on: configs with equal keys share a program
+        and can be trained as one grid."""
+        return (type(self).__name__,) + tuple((f.name, getattr(self, f.name))
+                                              for f in self.fields_of("static"))
+
+    def replace(self, **changes) -> "Config":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Config":
+        """The inverse of ``to_dict``; unknown keys are an error that names them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"Config: unknown fields {unknown}")
+        return cls(**d)
+
+    def with_options(self, name: str, **overrides) -> "Config":
+        """This config with the named option set applied (``prl_jax.options``), then
+        ``overrides``."""
+        from .options import apply
+        return apply(self, name).replace(**overrides)
+
+    @property
+    def option_set(self) -> str:
+        """Which option set this config is: 'paper', 'tuned', or 'tuned + sigma=0.1' when a
+        set was changed (derived from the values, so a result always names what it ran)."""
+        from .options import describe
+        return describe(self)
+
+
+def stack_hparams(configs: list[Config]) -> HParams:
+    """Stack the traced values of configs with equal ``static_key`` along a new axis."""
+    keys = {c.static_key() for c in configs}
+    if len(keys) != 1:
+        raise ValueError("stack_hparams: the configs differ in static fields "
+                         "(they need separate programs)")
+    return {name: np.asarray([float(getattr(c, name)) for c in configs], _float_dtype())
+            for name in type(configs[0]).traced_names()}
+
+
+def field_table(cls=Config) -> str:
+    """The declaration as a markdown table (docs/training.md holds it; a test keeps the two
+    equal)."""
+    rows = ["| field | kind | default | meaning |", "|---|---|---|---|"]
+    for f in cls.fields_of():
+        rows.append(f"| `{f.name}` | {f.metadata['kind']} | `{f.default!r}` | {f.metadata['doc']} |")
+    return "\n".join(rows)

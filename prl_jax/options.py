@@ -1,0 +1,60 @@
+"""Option sets: named bundles of the learning options of a ``Config``.
+
+* ``paper`` -- the paper's method as published (one-step DDPG, sigma = 0.05, tau = 0.005,
+  lr 1e-3 / 2e-3, episodes from x0): the reproduction. Its values are the ``Config``
+  defaults and never change silently.
+* ``tuned`` -- the improved set measured in ``experiments/learning_quality``: model-free,
+  and chosen without any knowledge of the optimal trajectory (no shaping toward an
+  interface, no region labels for the selector).
+
+An option set fixes only *how* a run learns; the plant, the actor, the network shapes
+(the sweep's settings), the episode count and the Gumbel temperature stay the caller's.
+A config's ``option_set`` is derived from its values, so every result names what it ran
+with: ``'tuned'``, or ``'tuned + sigma=0.1'`` after a change.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from .config import Config
+
+#: the fields an option set governs
+OPTION_FIELDS = ("rule", "n_step", "n_envs", "policy_delay", "normalize_time",
+                 "actor_head_scale",
+                 "actor_lr", "critic_lr", "actor_lr_decay", "critic_lr_decay", "tau", "sigma",
+                 "noise_correlation", "sigma_decay", "gamma",
+                 "x0_noise", "sat_guard", "sat_bound", "policy_average", "selector_balance", "target_noise",
+                 "target_noise_clip")
+
+OPTION_SETS: dict[str, dict] = {
+    "paper": {},
+    "tuned": {"n_step": 10, "n_envs": 4, "x0_noise": 0.5, "sat_guard": 1.0},
+}
+
+
+def names() -> list[str]:
+    return list(OPTION_SETS)
+
+
+def values(name: str) -> dict:
+    """Every option field's value in the named set."""
+    if name not in OPTION_SETS:
+        raise ValueError(f"unknown option set {name!r}; choose from {', '.join(OPTION_SETS)}")
+    defaults = {f.name: f.default for f in dataclasses.fields(Config) if f.name in OPTION_FIELDS}
+    return {**defaults, **OPTION_SETS[name]}
+
+
+def apply(config: Config, name: str) -> Config:
+    """``config`` with every option field set to the named set's value."""
+    return config.replace(**values(name))
+
+
+def describe(config: Config) -> str:
+    """The option set ``config`` matches, or the closest one plus what differs."""
+    best, diff = None, None
+    for name in OPTION_SETS:
+        d = {k: getattr(config, k) for k, v in values(name).items() if getattr(config, k) != v}
+        if diff is None or len(d) < len(diff):
+            best, diff = name, d
+    return best if not diff else best + " + " + ", ".join(f"{k}={v}" for k, v in sorted(diff.items()))

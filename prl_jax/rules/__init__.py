@@ -1,0 +1,79 @@
+"""Learning rules: the seam between the trainer and the method that learns.
+
+A rule is a factory ``make(ctx: RuleContext) -> LearningRule``: pure functions closed over
+the networks and the static part of the config, in the optax style (a NamedTuple of
+functions, states as pytrees). The trainer owns the loop -- rollouts, the replay buffer
+in the scan carry, evaluation, divergence checks -- and calls only these functions, so a
+new rule (TD3, SAC, your own) is one module and no edit to ``make_trainer``:
+
+* ``init(key, hp) -> state``: the learner state (parameters, targets, optimiser states);
+* ``record(obs, action, reward, next_obs, done) -> pytree``: what the buffer stores per
+  transition (default: ``buffer.Transition``);
+* ``sample(buffer, key, count) -> batch``: how an update reads the buffer (``count``
+  records written so far);
+* ``update(state, batch, key, hp) -> (state, metrics)``: one learning step; ``metrics``
+  is a dict of scalars, averaged per episode into the run's metrics;
+* ``actor_params(state)``: the parameters that act (and are evaluated);
+* ``critic_params(state)``: parameters for ``ctx.critic.apply(params, obs, u)``, used for
+  the critic's prediction V(x0, 0) = -Q(obs0, mu(obs0)) at every evaluation.
+
+Built in: ``ddpg`` (the paper's rule; with the n-step, saturation-guard and
+load-balancing options) and ``td3``. ``Config.rule`` may also name
+``package.module:attribute``, a factory with the signature above.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+from .. import buffer as replay
+
+
+class RuleContext(NamedTuple):
+    """What a rule is built from: the static config, the modules, and sizes."""
+
+    config: Any        # prl_jax.config.Config (static fields fix shapes and loop lengths)
+    actor: Any         # flax module, actor protocol of prl_jax.networks
+    critic: Any        # flax module, critic protocol
+    obs_dim: int
+    n_u: int
+    n_updates: int     # updates of the whole run (for learning-rate schedules)
+
+
+def default_record(obs, action, reward, next_obs, done) -> replay.Transition:
+    return replay.Transition(obs, action, reward, next_obs, done)
+
+
+class LearningRule(NamedTuple):
+    init: Callable[..., Any]
+    update: Callable[..., tuple[Any, dict]]
+    sample: Callable[..., Any]
+    actor_params: Callable[[Any], Any]
+    critic_params: Callable[[Any], Any]
+    record: Callable[..., Any] = default_record
+
+
+def _builtin():
+    from . import ddpg, td3
+    return {"ddpg": ddpg.make, "td3": td3.make}
+
+
+RULES = ("ddpg", "td3")
+
+
+def make_rule(ctx: RuleContext) -> LearningRule:
+    """The rule ``ctx.config.rule`` names, built for ``ctx``."""
+    name = ctx.config.rule
+    if ":" in name:
+        from ..networks import load_attribute
+        factory = load_attribute(name, "rule")
+    elif name in RULES:
+        factory = _builtin()[name]
+    else:
+        raise ValueError(f"Config.rule: unknown learning rule {name!r}; choose one of "
+                         f"{', '.join(RULES)}, give 'package.module:attribute', or pass rule=")
+    rule = factory(ctx)
+    if not isinstance(rule, LearningRule):
+        raise ValueError(f"rule {name!r}: the factory must return a LearningRule, got "
+                         f"{type(rule).__name__}")
+    return rule

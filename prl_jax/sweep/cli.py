@@ -1,0 +1,335 @@
+"""The sweep's command line: flags derived from ``Config``'s declaration, checks of every
+input before any work, the run loop with resume, and exit codes (0 done, 1 a group
+failed, 2 bad input, 130 interrupted)."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import sys
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+
+from .. import options as option_sets
+from .. import presets, results, systems
+from ..config import Config
+from . import runner
+
+def _csv(kind):
+    def parse(text):
+        try:
+            return [kind(v) for v in text.split(",") if v != ""]
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated {kind.__name__} values, "
+                                             f"got {text!r}") from None
+    return parse
+
+
+def _setting(text):
+    vals = _csv(int)(text)
+    if len(vals) != 3 or min(vals) < 1:
+        raise argparse.ArgumentTypeError(f"expected a_l,a_hid,bs (three positive ints), got {text!r}")
+    return vals
+
+
+def _typed(field):
+    """An argparse type for a declared Config field: strict per type, 'none' if nullable."""
+    meta = field.metadata
+    kind, nullable = meta["type"], meta["nullable"]
+
+    def parse(text):
+        if nullable and text.lower() in ("none", "null"):
+            return None
+        if kind is bool:
+            if text.lower() in ("true", "1", "yes"):
+                return True
+            if text.lower() in ("false", "0", "no"):
+                return False
+            raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {'an integer' if kind is int else 'a number'},"
+                                             f" got {text!r}") from None
+        if kind is float and not np.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        return value
+    parse.__name__ = kind.__name__
+    return parse
+
+
+#: Config fields with a flag of their own: every declared field but the sweep's axes
+FIELD_FLAGS = [f for f in Config.fields_of() if f.name not in presets.AXIS_FIELDS]
+
+
+class _Parser(argparse.ArgumentParser):
+    """Errors as one line (the usage is long; ``--help`` shows it), exit code 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(
+        prog="python -m prl_jax.sweep",
+        description="Multi-seed RL vs PRL sweeps on switched plants (the paper's Fig. 3). "
+                    "With no arguments: the 'quick' preset (fo, RL vs PRL, 5 seeds, ~1 min).")
+    p.add_argument("--preset", default=None, help=f"one of {', '.join(presets.PRESETS)} (default quick)")
+    p.add_argument("--config", metavar="FILE", help="sweep description (.toml or .json, see experiments/)")
+    p.add_argument("--options", default=None,
+                   help=f"option set: {', '.join(option_sets.OPTION_SETS)} (default paper, the "
+                        f"paper's method; see prl_jax/options.py)")
+    p.add_argument("--plant", type=_csv(str), help="plants: registered names or package.module:attr, comma-separated")
+    p.add_argument("--actor", "--algo", dest="actor", type=_csv(str),
+                   help="actors, comma-separated: rl, prl or package.module:attr")
+    p.add_argument("--seeds", type=int, help="number of seeds (0..n-1)")
+    p.add_argument("--episodes", type=int, help="episodes per run (all plants)")
+    p.add_argument("--temperature", type=_csv(float), help="Gumbel-softmax temperatures for PRL, comma-separated")
+    p.add_argument("--setting", type=_setting, action="append",
+                   help="a_l,a_hid,bs (actor layers, width, batch size); repeatable")
+    fields = p.add_argument_group("Config fields (override the option set; 'static' ones compile "
+                                  "a program of their own, 'traced' ones share it)")
+    for f in FIELD_FLAGS:
+        fields.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_typed(f),
+                            help=f"{f.metadata['doc']} [{f.metadata['kind']}, default {f.default!r}]")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="any Config field by name, e.g. --set x0_noise=0.1 (repeatable)")
+    p.add_argument("--out", help="output directory (default runs/<preset>-<timestamp>/); "
+                                 "an existing one is resumed")
+    p.add_argument("--refine", action="store_true",
+                   help="also refine every final policy by the model-based homotopy of "
+                        "prl_jax.refine (reported apart, labelled model-based)")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--no-reference", action="store_true",
+                   help="skip the reference optimum (no gap, no J* line)")
+    p.add_argument("--quiet", action="store_true", help="no progress display")
+    return p
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _title(args, sweep) -> str:
+    """The sweep's name: the preset or file, and what the flags changed."""
+    base = Path(args.config).stem if args.config else (args.preset or "quick")
+    changed = [f"--{k.replace('_', '-')}" for k in ("plant", "actor", "seeds", "episodes", "temperature",
+                                                  "setting", "options") if getattr(args, k) is not None]
+    changed += [f"--{f.name.replace('_', '-')}" for f in FIELD_FLAGS if getattr(args, f.name) is not None]
+    changed += [f"--set {item.partition('=')[0]}" for item in args.set]
+    return base + (f" + {' '.join(changed)}" if changed else "")
+
+
+def sweep_from_args(args, parser) -> tuple[dict, str]:
+    if args.preset is not None and args.preset not in presets.PRESETS:
+        parser.error(f"unknown preset {args.preset!r}; choose from {', '.join(presets.PRESETS)}")
+    if args.config:
+        sweep = presets.load_sweep_file(args.config)
+    else:
+        sweep = json.loads(json.dumps(presets.PRESETS[args.preset or "quick"]))
+    for flag, key in (("plant", "plants"), ("actor", "actors"), ("seeds", "seeds"),
+                      ("temperature", "temperatures"), ("setting", "settings"),
+                      ("episodes", "episodes"), ("options", "options")):
+        if getattr(args, flag) is not None:
+            sweep[key] = getattr(args, flag)
+    cfg = dict(sweep.get("config", {}))
+    for f in FIELD_FLAGS:
+        if getattr(args, f.name) is not None:
+            cfg[f.name] = getattr(args, f.name)
+    for item in args.set:
+        field, sep, value = item.partition("=")
+        if not sep:
+            parser.error(f"--set expects FIELD=VALUE, got {item!r}")
+        cfg[field] = _parse_value(value)
+    sweep["config"] = cfg
+    return sweep, _title(args, sweep)
+
+
+def out_dir_problem(path: Path) -> str | None:
+    """Why ``path`` cannot hold a sweep (None if it can): a file, under a file, not
+    writable. Checked before any work."""
+    if path.exists() and not path.is_dir():
+        return f"--out {path}: is a file, not a directory"
+    p = path
+    while not p.exists():
+        if p.parent == p:
+            break
+        p = p.parent
+    if p.exists() and not p.is_dir():
+        return f"--out {path}: {p} is a file, so no directory can be made under it"
+    if not os.access(p, os.W_OK | os.X_OK):
+        return f"--out {path}: {p} is not writable"
+    return None
+
+
+MANIFEST = "sweep.json"
+
+
+def identity(specs, fingerprints) -> str:
+    blob = json.dumps([[list(runner.run_key(s)) for s in specs], fingerprints], sort_keys=True)
+    return hashlib.sha1(blob.encode()).hexdigest()[:16]
+
+
+def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | None:
+    """Make ``out_dir`` this sweep's, or say why not: it holds another sweep (or a plant
+    changed since), or other files. A directory holding only cached optima (reference/)
+    may be used by any sweep."""
+    manifest = out_dir / MANIFEST
+    if manifest.is_file():
+        try:
+            old = json.loads(manifest.read_text())
+        except json.JSONDecodeError:
+            old = {}
+        if old.get("identity") == ident:
+            return None
+        return (f"--out {out_dir} holds a different sweep ({old.get('title', '?')!r}, "
+                f"{old.get('n_runs', '?')} runs; or a plant's definition changed since): give a "
+                f"new --out, or delete that directory to start over")
+    if out_dir.is_dir() and any(p.name != "reference" for p in out_dir.iterdir()):
+        return (f"--out {out_dir} is not empty and holds no prl_jax sweep (no {MANIFEST}): "
+                f"give a new or empty directory")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results.atomic_write(manifest, json.dumps({"title": title, "identity": ident, "n_runs": n_runs},
+                                              indent=1))
+    return None
+
+
+def memory_available() -> int:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def _gb(n: float) -> str:
+    return f"{n / 2 ** 30:.1f} GB" if n >= 2 ** 28 else f"{n / 2 ** 20:.0f} MB"
+
+
+#: measured on this project's 2-core CPU (benchmarks/speed.py): env steps per second and
+#: core for (2, 64) networks, batch 64, with several seeds vmapped
+STEPS_PER_CORE_S = {"rl": 14_000, "prl": 7_500}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    err = lambda msg: print(msg, file=sys.stderr, flush=True)  # errors print even with --quiet
+    try:
+        sweep, title = sweep_from_args(args, parser)
+        out_dir = Path(args.out) if args.out else Path("runs") / f"{title.split()[0]}-{datetime.now():%Y%m%d-%H%M%S}"
+        problem = out_dir_problem(out_dir)
+        if problem:
+            parser.error(problem)
+        plants = {p: systems.make(p) for p in sweep.get("plants") or []}
+        specs = presets.expand(sweep)
+    except (ValueError, TypeError) as e:
+        parser.error(str(e).splitlines()[0])
+
+    from ..devices import use_host_devices
+    n_devices = use_host_devices()
+    groups = runner.group_runs(specs)  # without fingerprints yet: for the sizes only
+    available = memory_available()
+    for g in groups:
+        need = runner.estimate_bytes(g, plants[g.configs[0].plant][0])
+        if need > 0.8 * available:
+            parser.error(f"group {g.label()} needs about {_gb(need)} of memory ({len(g.configs) * len(g.seeds)} "
+                         f"runs x {g.configs[0].buffer_size}-transition buffers), more than the {_gb(available)} "
+                         f"available: use fewer seeds, a smaller --buffer-size or fewer settings")
+    for name, (system, params) in plants.items():  # before any compute is spent on it
+        report = systems.check(system, params)
+        if not report.ok:
+            parser.error(f"plant {name!r} failed its check: {report.problems[0]}"
+                         + (f" (and {len(report.problems) - 1} more; run systems.check)"
+                            if len(report.problems) > 1 else ""))
+        for w in report.warnings:
+            log(f"plant {name!r}: warning: {w}")
+    fingerprints = {name: systems.fingerprint(*plant) for name, plant in plants.items()}
+    groups = runner.group_runs(specs, fingerprints)
+    try:
+        problem = claim_out_dir(out_dir, title, identity(specs, fingerprints), len(specs))
+    except OSError as e:
+        problem = f"--out {out_dir}: cannot be created or written ({e.strerror or e})"
+    if problem:
+        parser.error(problem)
+
+    finished = {k: v for k, v in results.read_groups(out_dir).items() if k in {g.id for g in groups}}
+    todo = [g for g in groups if g.id not in finished]
+    steps = sum(g.work for g in todo)
+    # seconds per env step, weighted by each group's share of the work
+    per_step = sum(g.work / STEPS_PER_CORE_S.get(g.configs[0].actor, 7_500) for g in todo) / max(steps, 1)
+    log(f"sweep {title!r} (options {sweep['options']}): {len(specs)} runs in {len(groups)} compiled "
+        f"groups ({len(groups) - len(todo)} already done) -> {out_dir}; {steps:,} env steps to go, "
+        f"roughly {runner.fmt_time(steps * per_step / n_devices)} on {n_devices} device(s) plus compilation")
+    try:
+        references = ({p: None for p in sweep["plants"]} if args.no_reference
+                      else runner.reference_optima(specs, out_dir, fingerprints, log))
+    except runner.BadReference as e:
+        parser.error(str(e))
+    except KeyboardInterrupt:
+        err(f"interrupted during the reference solve: nothing trained yet; rerun with --out {out_dir}")
+        return 130
+    progress = runner.Progress(groups, enabled=not args.quiet)
+    for g in groups:
+        if g.id in finished:
+            progress.skip(g)
+    failed = []
+
+    def done(g, result):
+        record = runner.group_record(g, result)
+        if args.refine:
+            runner.refine_record(record, result.trainer, result.actor_params)
+        results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params)
+        results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
+        progress.finish_group(g)
+        n_div = sum(r["diverged"] for r in record["runs"])
+        costs = [r["final_cost"] for r in record["runs"] if r["final_cost"] is not None]
+        line = (f"done {g.label()}: final C median {np.median(costs) if costs else float('nan'):.4f}"
+                f", compile {result.compile_s:.1f} s, run {result.run_s:.1f} s"
+                + (f", {n_div} of {len(record['runs'])} seed(s) DIVERGED" if n_div else ""))
+        (err if n_div else log)(line)
+        runner.assemble(out_dir, groups, specs, title, references, figures=False)
+
+    def group_failed(g, e):
+        failed.append(g)
+        err(f"group {g.label()} failed: {type(e).__name__}: {str(e).splitlines()[0]}")
+        progress.skip(g)
+
+    t_train = time.perf_counter()
+    try:
+        for g in groups:
+            if g.id in finished and args.refine and any("refined" not in r for r in finished[g.id]["runs"]):
+                log(f"refining the finished group {g.label()} (model-based)")
+                actor, _ = results.load_params(out_dir / "params" / f"{g.id}.npz")
+                from ..train import cached_trainer
+                record = runner.refine_record(finished[g.id], cached_trainer(g.configs[0]), actor)
+                results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
+        import jax
+        runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done, group_failed)
+    except KeyboardInterrupt:
+        err(f"interrupted: finished groups are kept in {out_dir}; rerun with --out {out_dir} to resume")
+        try:
+            runner.assemble(out_dir, groups, specs, title, references, figures=False)
+        except KeyboardInterrupt:
+            pass
+        return 130
+    if todo:
+        log(f"trained {len(todo) - len(failed)} group(s) in {runner.fmt_time(time.perf_counter() - t_train)}")
+    runs = runner.assemble(out_dir, groups, specs, title, references, figures=not args.no_figures)
+    log(f"wrote {len(runs)} runs: {out_dir}/results.json, curves.csv, summary.md"
+        + ("" if args.no_figures else ", fig3.png, trajectories_*.png"))
+    if not args.quiet:
+        print((out_dir / "summary.md").read_text())
+    return 1 if failed else 0

@@ -1,0 +1,343 @@
+"""Executing a sweep: runs grouped into compiled programs, progress, records, outputs.
+
+Runs are grouped by their static fields (``Config.static_key``); each group is one
+compiled program that trains its traced hyperparameter settings x seeds together, run
+in chunks so a progress line can be printed between them. A group's id hashes its
+configs, seeds and the plant's fingerprint, so an edited plant never reuses stale work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import results, systems
+from ..config import Config, stack_hparams
+from ..metrics import selector_report
+from ..presets import RunSpec
+from ..results import num
+from ..train import Launched, RunResult, env_steps, launch
+
+
+@dataclasses.dataclass
+class Group:
+    """Shape-compatible configs (differing only in traced hyperparameters) x seeds.
+    Complete once built by ``group_runs``; ``id`` and ``work`` are computed once."""
+
+    configs: list[Config]
+    seeds: list[int]
+    fingerprint: str = ""  # the plant's (``systems.fingerprint``)
+
+    @functools.cached_property
+    def id(self) -> str:
+        blob = json.dumps([[c.to_dict() for c in self.configs], self.seeds, self.fingerprint],
+                          sort_keys=True)
+        return hashlib.sha1(blob.encode()).hexdigest()[:12]
+
+    @functools.cached_property
+    def work(self) -> int:
+        """Environment steps of the whole group (for progress and ETA)."""
+        return len(self.configs) * len(self.seeds) * env_steps(self.configs[0])
+
+    def label(self) -> str:
+        c = self.configs[0]
+        temps = sorted({x.temperature for x in self.configs}) if c.actor != "rl" else []
+        t = f" T={','.join(map(str, temps))}" if temps else ""
+        return f"{c.plant} {c.actor.upper()} ({c.a_l},{c.a_hid},{c.batch_size}){t} x{len(self.seeds)} seeds"
+
+
+def shape_key(config: Config) -> tuple:
+    """Configs with equal keys compile to one program (``Config.static_key``)."""
+    return config.static_key()
+
+
+def run_key(spec: RunSpec) -> tuple:
+    return (json.dumps(spec.config.to_dict(), sort_keys=True), spec.seed)
+
+
+def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None) -> list[Group]:
+    """One group per distinct (shape key, seed list), configs in first-seen order;
+    ``fingerprints`` (plant -> fingerprint) go into the group ids."""
+    fingerprints = fingerprints or {}
+    by_config: dict[Config, list[int]] = {}
+    for s in specs:
+        by_config.setdefault(s.config, []).append(s.seed)
+    groups: dict[tuple, Group] = {}
+    for config, seeds in by_config.items():
+        k = (shape_key(config), tuple(seeds))
+        groups.setdefault(k, Group([], list(seeds), fingerprints.get(config.plant, ""))).configs.append(config)
+    return list(groups.values())
+
+
+def group_record(group: Group, result: RunResult) -> dict[str, Any]:
+    """JSON record of a finished group: one entry per (config, seed), with the final
+    policy's trajectory (for the figures) and every metric the run produced."""
+    runs = []
+    n_d = getattr(result.trainer.actor, "n_d", 1)
+    system = result.trainer.system
+    ev = result.eval_metrics
+    ep = result.episode_metrics
+    per_block = group.configs[0].eval_every
+    for g, config in enumerate(group.configs):
+        for s, seed in enumerate(group.seeds):
+            spec = RunSpec(config, seed)
+            pick = lambda a: np.asarray(a[g, s])
+            final = {k: pick(result.final[k]) for k in results.TRAJECTORY_KEYS}
+            fc, vp = num(result.final_cost[g, s]), num(ev["V_pred"][g, s, -1])
+            # the rule's metrics, averaged over each block of episodes before an evaluation
+            blocks = {k: [None] + [num(v) for v in pick(a).reshape(-1, per_block).mean(axis=1)]
+                      for k, a in ep.items() if k != "train_J"}
+            runs.append({
+                "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
+                "plant": config.plant, "actor": config.actor, "rule": config.rule,
+                "options": config.option_set, "seed": seed,
+                "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
+                "temperature": spec.temperature, "config": config.to_dict(),
+                "train_J": [num(v) for v in pick(ep["train_J"])],
+                "eval": {"episodes": [int(e) for e in result.eval_episodes],
+                         "C": [num(c) for c in pick(ev["C"])], "J": [num(-c) for c in pick(ev["C"])],
+                         "V_pred": [num(v) for v in pick(ev["V_pred"])], **blocks},
+                "final_cost": fc, "final_J": None if fc is None else -fc,
+                "best_cost": num(result.best_cost[g, s]), "best_episode": int(result.best_episode[g, s]),
+                "critic_bias": None if fc is None or vp is None else num(vp - fc),
+                "switch_times": [list(sw) for sw in systems.switch_times(final["modes"], system.dt)],
+                "selector": selector_report(final["choices"], final["modes"], n_d, system.n_regions),
+                "diverged": bool(result.diverged_at[g, s] >= 0),
+                "diverged_at": int(result.diverged_at[g, s]) if result.diverged_at[g, s] >= 0 else None,
+                "compile_s": result.compile_s, "run_s": result.run_s, "n_devices": result.n_devices,
+                "trajectory": {k: np.round(v.astype(float), 7).tolist() if v.dtype.kind == "f"
+                               else v.tolist() for k, v in final.items()},
+            })
+    return {"id": group.id, "label": group.label(), "seeds": group.seeds,
+            "configs": [c.to_dict() for c in group.configs], "runs": runs,
+            "compile_s": result.compile_s, "run_s": result.run_s}
+
+
+def _chunks(n_blocks: int, target: int = 10) -> int:
+    return max(d for d in range(1, min(n_blocks, target) + 1) if n_blocks % d == 0)
+
+
+def fmt_time(seconds: float) -> str:
+    """h:mm:ss (or m:ss)."""
+    seconds = int(round(seconds))
+    h, m, s = seconds // 3600, seconds // 60 % 60, seconds % 60
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def estimate_bytes(group: Group, system) -> int:
+    """Memory a group's program holds, roughly: per run its replay buffer and about ten
+    copies of the network parameters (online, targets, Adam moments, averages), times 2
+    for XLA's temporaries."""
+    c = group.configs[0]
+    obs = system.n_x + 1
+    per_transition = (2 * obs + system.n_u + 2) * 4
+    mlp = lambda n_in, width, layers, n_out: (n_in * width + width + (layers - 1) * (width * width + width)
+                                               + width * n_out + n_out)
+    n_d = (c.n_d or system.n_regions) if c.actor == "prl" else 0
+    actor = mlp(obs, c.a_hid, c.a_l, system.n_u) * max(n_d, 1) + (mlp(obs, c.a_hid, c.a_l, n_d) if n_d else 0)
+    critic = mlp(obs + system.n_u, c.c_hid, c.c_l, 1)
+    per_run = c.buffer_size * per_transition + 10 * 4 * (actor + critic) + c.episodes * 40
+    return 2 * len(group.configs) * len(group.seeds) * per_run
+
+
+class Progress:
+    """One status line: the groups running and their episodes, sweep %, elapsed, ETA.
+    Printed when something changed (a chunk finished), at most once a second."""
+
+    def __init__(self, groups: list[Group], stream=sys.stderr, enabled: bool = True):
+        self.total = sum(g.work for g in groups)
+        self.n_groups = len(groups)
+        self.done_work, self.done_groups = 0, 0
+        self.running: dict[str, tuple[Group, int]] = {}  # id -> (group, episodes done)
+        self.stream, self.enabled = stream, enabled
+        self.t0 = time.perf_counter()
+        self.last = ""
+        self.tty = hasattr(stream, "isatty") and stream.isatty()
+
+    def show(self, group: Group, episodes_done: int, episodes: int | None = None):
+        self.running[group.id] = (group, episodes_done)
+        if not self.enabled:
+            return
+        work = self.done_work + sum(g.work * done / g.configs[0].episodes for g, done in self.running.values())
+        elapsed = time.perf_counter() - self.t0
+        frac = work / max(self.total, 1)
+        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        now = " + ".join(f"{g.label()} ep {done}/{g.configs[0].episodes}" for g, done in self.running.values())
+        line = (f"[{self.done_groups}/{self.n_groups} groups done] {now} | sweep {100 * frac:.0f}% | "
+                f"elapsed {fmt_time(elapsed)} | ETA {fmt_time(eta) if np.isfinite(eta) else '?'}")
+        if line.split(" | elapsed")[0] == self.last.split(" | elapsed")[0]:
+            return
+        self.last = line
+        self.stream.write(("\r" + line.ljust(110)) if self.tty else line + "\n")
+        self.stream.flush()
+
+    def finish_group(self, group: Group):
+        self.running.pop(group.id, None)
+        self.done_work += group.work
+        self.done_groups += 1
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+
+    def skip(self, group: Group):
+        self.running.pop(group.id, None)
+        self.total -= group.work
+        self.n_groups -= 1
+
+
+def device_slots(n_groups: int, devices) -> list[list]:
+    """How the sweep lays its groups on the devices: with at least as many groups as
+    devices, each group runs on a device of its own (all its runs batched on one core, no
+    padding to the device count, and the next group compiles while the others train);
+    with fewer, each group is sharded over all of them. A function of the whole sweep, so a
+    resumed sweep lays out its groups as the first attempt did (bit-identical results)."""
+    devices = list(devices)
+    return [[d] for d in devices] if n_groups >= len(devices) else [devices]
+
+
+def launch_group(group: Group, devices) -> Launched:
+    """Compile a group's programs and dispatch all of its training on ``devices``."""
+    base = group.configs[0]
+    return launch(base, seeds=group.seeds, grid=stack_hparams(group.configs),
+                  chunks=_chunks(base.episodes // base.eval_every), devices=devices)
+
+
+def run_groups(groups: list[Group], slots: list[list], progress: Progress,
+               done: Callable, failed: Callable, poll_s: float = 0.05) -> None:
+    """Train ``groups`` on the device ``slots``, one group per slot at a time, largest
+    first: a free slot gets the next group, compiled and dispatched at once (JAX runs it
+    asynchronously) while the other slots keep training. ``done(group, result)`` for
+    every group that finishes, ``failed(group, error)`` for one that raises."""
+    queue = sorted(groups, key=lambda g: -g.work)
+    active: dict[int, tuple[Group, Launched]] = {}
+    while queue or active:
+        for i, slot in enumerate(slots):
+            if i not in active and queue:
+                g = queue.pop(0)
+                try:
+                    active[i] = (g, launch_group(g, slot))
+                    progress.show(g, 0)
+                except KeyboardInterrupt:
+                    raise
+                except Exception as e:  # a broken group is reported; the others go on
+                    failed(g, e)
+        finished = False
+        for i, (g, job) in list(active.items()):
+            n = job.chunks_done()
+            progress.show(g, n * g.configs[0].episodes // len(job.parts))
+            if n == len(job.parts) and all(leaf.is_ready() for leaf in jax.tree.leaves(job.ends)):
+                del active[i]
+                finished = True
+                try:
+                    done(g, job.result())
+                except KeyboardInterrupt:
+                    raise
+                except Exception as e:
+                    failed(g, e)
+        if not finished:
+            time.sleep(poll_s)
+
+
+def refine_record(record: dict, trainer, actor_params) -> dict:
+    """Add the model-based refinement (``prl_jax.refine``) of every run of a group record:
+    ``run["refined"] = {cost, regions_visited, seconds}``. ``actor_params`` are stacked
+    [grid, seed] as the group trained them; all runs are refined together."""
+    from ..refine import make_refiner
+    lead = np.shape(jax.tree.leaves(actor_params)[0])[:2]
+    flat = jax.tree.map(lambda a: jnp.reshape(jnp.asarray(a), (-1,) + np.shape(a)[2:]), actor_params)
+    t0 = time.perf_counter()
+    out = make_refiner(trainer)(flat)
+    seconds = time.perf_counter() - t0
+    for r in record["runs"]:
+        g, s = r["index_in_group"]
+        i = g * lead[1] + s
+        r["refined"] = {"cost": num(out.cost[i]), "regions_visited": sorted(set(out.schedules[i].tolist())),
+                        "switch_times": [list(sw) for sw in systems.switch_times(out.schedules[i], trainer.system.dt)],
+                        "seconds": seconds}
+    return record
+
+
+class BadReference(ValueError):
+    """The reference optimum of a plant is unusable (not finite)."""
+
+
+def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str, str],
+                     log=print) -> dict[str, dict | None]:
+    """The discrete optimum (``prl_jax.optimal.solve``) of every plant of the sweep at
+    the sweep's dt, cached in ``<out>/reference/<plant>_dt<dt>.json`` with the plant's
+    fingerprint: a cache made for another version of the plant is solved again. A solve
+    that fails leaves the plant without gaps; a non-finite C* raises ``BadReference``."""
+    from .. import optimal
+    dts: dict[str, set] = {}
+    for spec in specs:
+        dts.setdefault(spec.config.plant, set()).add(spec.config.dt)
+    out = {}
+    for plant, plant_dts in dts.items():
+        if len(plant_dts) > 1:
+            log(f"reference optimum of {plant}: skipped, the sweep uses several dt {sorted(map(str, plant_dts))}")
+            out[plant] = None
+            continue
+        system, params = systems.make(plant)
+        dt = plant_dts.pop()
+        system = system if dt is None else system.replace(dt=dt)
+        path = out_dir / "reference" / f"{_safe(plant)}_dt{system.dt:g}.json"
+        if path.is_file():
+            cached = json.loads(path.read_text())
+            if cached.get("fingerprint") == fingerprints.get(plant):
+                out[plant] = cached
+                continue
+            log(f"reference optimum of {plant}: the cached one is for another version of the plant; solving again")
+        t0 = time.perf_counter()
+        try:
+            solution = optimal.solve(system, params)
+        except Exception as e:  # no optimum: the sweep still runs, without gaps
+            log(f"reference optimum of {plant}: failed ({type(e).__name__}: {str(e).splitlines()[0]})")
+            out[plant] = None
+            continue
+        if not np.isfinite(solution.cost):
+            raise BadReference(f"the reference optimum of plant {plant!r} is not finite "
+                                  f"(C* = {solution.cost}): its costs or dynamics produce NaN/inf")
+        out[plant] = {**solution.to_dict(), "fingerprint": fingerprints.get(plant)}
+        results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
+        log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
+            f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
+    return out
+
+
+def assemble(out_dir: Path, groups: list[Group], specs: list[RunSpec], title: str,
+             references: dict, figures: bool = True) -> list[dict]:
+    """Rebuild results.json, curves.csv, summary.md (and the figures) from the group
+    files of this sweep's groups (never from a stale or foreign file in groups/)."""
+    ids = {g.id for g in groups}
+    finished = {k: v for k, v in results.read_groups(out_dir).items() if k in ids}
+    order = [run_key(s) for s in specs]
+    optima = {p: (None if ref is None else ref["cost"]) for p, ref in references.items()}
+    runs = results.with_gaps(results.ordered_runs(finished, order), optima)
+    results.write_results(out_dir, runs)
+    results.write_curves(out_dir, runs)
+    results.write_summary(out_dir, runs, title)
+    if figures and runs:
+        from ..plots import curves, trajectories
+        curves.fig3(runs, out_dir / "fig3.png")
+        for plant in dict.fromkeys(r["plant"] for r in runs):
+            mine = [r for r in runs if r["plant"] == plant]
+            system = systems.make(plant)[0]
+            trajectories.plant_figure(mine, references.get(plant), out_dir / f"trajectories_{_safe(plant)}.png",
+                                      dt=mine[0]["config"]["dt"] or system.dt,
+                                      region_names=system.region_names, state_names=system.state_names)
+    return runs
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)
+
+

@@ -1,0 +1,19 @@
+"""Shared test fixtures: the single-region linear-quadratic plant and a small config."""
+
+from prl_jax import systems as S
+
+#: a small, fast training config for tests (fo by default)
+SMALL = dict(plant="fo", episodes=20, eval_every=10, a_hid=16, c_hid=32, batch_size=16,
+             buffer_size=2000)
+
+
+def lq_plant(a=1.0, b=1.0, q=1.0, r=1.0, s=0.0, x0=1.0, bound=10.0, t_f=1.0, dt=0.01):
+    """One region: dx/dt = a x + b u, L = (q x^2 + r u^2)/2, psi = s x^2 / 2, |u| <= bound.
+    Built in JAX's current default float (call it under ``jax.enable_x64`` for float64)."""
+    system = S.HybridSystem(
+        name="lq", n_x=1, n_u=1, t_f=t_f, dt=dt, guards=(),
+        vector_fields=(lambda p, x, u: p.consts["a"] * x + p.consts["b"] * u,),
+        stage_costs=lambda p, x, u: 0.5 * (p.consts["q"] * x @ x + p.consts["r"] * u @ u),
+        terminal_cost=lambda p, x: 0.5 * p.consts["s"] * x @ x)
+    params = S.make_params([x0], -bound, bound, consts=dict(a=a, b=b, q=q, r=r, s=s))
+    return system, params

@@ -1,0 +1,105 @@
+"""Config: one declaration per field (static or traced), and everything derived from it."""
+
+import dataclasses
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from prl_jax import options, presets, sweep
+from prl_jax.config import Config, stack_hparams
+
+
+def test_hparams_are_exactly_the_traced_fields():
+    traced = {f.name for f in Config.fields_of("traced")}
+    static = {f.name for f in Config.fields_of("static")}
+    assert traced and static and not traced & static
+    assert traced | static == {f.name for f in dataclasses.fields(Config)}
+    hp = Config(sigma=0.3).hparams()
+    assert set(hp) == traced and float(hp["sigma"]) == pytest.approx(0.3)
+    assert all(isinstance(v, np.ndarray) and v.shape == () and v.dtype == np.float32 for v in hp.values())
+
+
+def test_static_key_ignores_traced_fields_and_stacking_checks_it():
+    a = Config()
+    assert a.static_key() == a.replace(sigma=0.5, temperature=1.0, actor_lr_decay=0.5).static_key()
+    assert a.static_key() != a.replace(n_step=10).static_key()
+    grid = stack_hparams([a, a.replace(sigma=0.5)])
+    np.testing.assert_allclose(grid["sigma"], [0.05, 0.5])
+    with pytest.raises(ValueError, match="differ in static fields"):
+        stack_hparams([a, a.replace(n_envs=4)])
+
+
+def test_sweep_grouping_follows_the_declaration():
+    base = Config(episodes=20, eval_every=10)
+    specs = [presets.RunSpec(base.replace(**change), 0) for change in
+             ({}, {"sigma": 0.3}, {"sat_guard": 1.0}, {"n_step": 5}, {"n_envs": 2})]
+    groups = sweep.group_runs(specs)
+    # the three traced variants share one program; each static change needs its own
+    assert sorted(len(g.configs) for g in groups) == [1, 1, 3]
+
+
+def test_every_non_axis_field_has_a_cli_flag_with_its_type():
+    flags = {f.name for f in sweep.FIELD_FLAGS}
+    assert flags == {f.name for f in Config.fields_of()} - set(presets.AXIS_FIELDS)
+    parser = sweep.build_parser()
+    args = parser.parse_args(["--n-step", "10", "--sat-guard", "0.5", "--normalize-time", "true",
+                              "--n-d", "none"])
+    assert (args.n_step, args.sat_guard, args.normalize_time, args.n_d) == (10, 0.5, True, None)
+    for bad in (["--n-step", "2.5"], ["--sigma", "abc"], ["--normalize-time", "maybe"], ["--tau", "nan"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(bad)
+
+
+@pytest.mark.parametrize("changes,field,message", [
+    ({"batch_size": 64.5}, "batch_size", "must be an integer"),
+    ({"batch_size": True}, "batch_size", "must be an integer"),
+    ({"normalize_time": "maybe"}, "normalize_time", "true or false"),
+    ({"sigma": "high"}, "sigma", "must be a number"),
+    ({"sigma": None}, "sigma", "must not be None"),
+    ({"x0_noise": math.inf}, "x0_noise", "must be finite"),
+    ({"n_step": 0}, "n_step", ">= 1"),
+    ({"critic_lr_decay": 1.5}, "critic_lr_decay", "[0, 1]"),
+    ({"temperature": 0.0}, "temperature", "> 0"),
+    ({"n_d": 0}, "n_d", ">= 1"),
+    ({"batch_size": 100, "buffer_size": 50}, "batch_size", "buffer_size"),
+    ({"plant": "hopper"}, "plant", "unknown plant"),
+    ({"episodes": 25}, "episodes", "multiple of eval_every"),
+    ({"n_envs": 64, "buffer_size": 32, "batch_size": 16}, "n_envs", "buffer_size"),
+])
+def test_bad_values_name_the_field(changes, field, message):
+    with pytest.raises(ValueError, match=f"Config.{field}: .*{message}".replace("[", r"\[").replace("]", r"\]")):
+        Config(**changes)
+
+
+def test_from_dict_round_trips_and_names_unknown_fields():
+    c = Config(actor="rl", n_step=5, sigma=0.2)
+    assert Config.from_dict(c.to_dict()) == c
+    with pytest.raises(ValueError, match=r"unknown fields \['warp'\]"):
+        Config.from_dict({**c.to_dict(), "warp": 1})
+
+
+def test_option_sets():
+    paper = Config().with_options("paper")
+    assert paper == Config() and paper.option_set == "paper"
+    tuned = Config(plant="mr", actor="rl", a_hid=128).with_options("tuned")
+    assert tuned.option_set == "tuned"
+    # an option set leaves the plant, the actor and the shapes alone
+    assert (tuned.plant, tuned.actor, tuned.a_hid) == ("mr", "rl", 128)
+    assert tuned.static_key() != paper.static_key() or tuned.hparams() != paper.hparams()
+    assert tuned.replace(sigma=0.2).option_set == "tuned + sigma=0.2"
+    with pytest.raises(ValueError, match="unknown option set 'best'"):
+        Config().with_options("best")
+    # the paper set is the declared defaults, field by field
+    for name, value in options.values("paper").items():
+        assert value == Config.__dataclass_fields__[name].default
+
+
+def test_cli_options_flag_and_config_table_axes():
+    args = sweep.build_parser().parse_args(["--options", "tuned", "--sigma", "0.2"])
+    sw, _ = sweep.sweep_from_args(args, sweep.build_parser())
+    specs = presets.expand(sw)
+    assert all(s.config.option_set == "tuned + sigma=0.2" for s in specs)
+    with pytest.raises(ValueError, match="config.a_l: set by the sweep's own 'settings'"):
+        presets.expand({**presets.PRESETS["quick"], "config": {"a_l": 3}})

@@ -1,0 +1,58 @@
+"""Model-based refinement: it crosses an interface that plain descent cannot, and never
+returns a policy worse than its input."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from prl_jax import systems
+from prl_jax.refine import make_refiner, neighbours, violation
+from prl_jax.train import Config, make_trainer
+
+C_STAR_FO = 6.600004  # prl_jax.optimal's discrete optimum (tests/test_optimal.py)
+
+
+def test_violation_of_the_first_match_rule():
+    system, params = systems.make("mr")
+    x = jnp.array([-8.0, -6.0])                  # R1: x2 < -5 and x1 < -5
+    assert float(violation(system, params, x, 0, 0.0)) == 0.0
+    # claimed to be in R2 (index 1): R1's margin min(-5 - x2, -5 - x1) = 1 must be <= 0,
+    # and R2's own min(x2 + 5, -2 - x1, x2 - x1) = -1 must be >= 0
+    assert float(violation(system, params, x, 1, 0.0)) == pytest.approx(1.0 + 1.0)
+    assert float(violation(system, params, x, 3, 0.1)) == pytest.approx(1.1)  # only R1's rule fails
+
+
+def test_neighbouring_schedules():
+    q = np.array([0] * 10 + [1] * 10)
+    cands = neighbours(q, 2, n_inserts=4)
+    assert np.array_equal(cands[0], q)
+    keys = [c.tobytes() for c in cands]
+    assert len(keys) == len(set(keys))
+    switch_at = lambda s: list(np.nonzero(np.diff(s))[0] + 1)
+    shifted = {tuple(switch_at(c)) for c in cands if len(switch_at(c)) == 1}
+    assert {(9,), (11,), (8,), (12,), (6,), (14,), (2,), (18,)} <= shifted   # moved by 1, 2, 4, 8
+    assert any(np.all(c == 0) for c in cands)  # the second segment removed
+
+
+def test_refine_crosses_an_interface_and_is_never_worse():
+    """From u = -4 (x stays at 2, in R1) descent on a fixed schedule can only reach the
+    trajectory that hugs x = 1 from above (C ~ 6.96); the schedule moves insert the
+    crossing and end near the optimum."""
+    trainer = make_trainer(Config(plant="fo", actor="rl", a_hid=16))
+    p = trainer.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, 2)))
+    head = p["params"]["MLP_0"]["Dense_2"]
+    head["kernel"] = head["kernel"] * 0.0
+    head["bias"] = jnp.array([jnp.arctanh(-0.4)])
+    batch = jax.tree.map(lambda a: a[None], p)
+    assert float(trainer.evaluate(p).cost) == pytest.approx(10.0, rel=1e-5)
+
+    stuck = make_refiner(trainer, rounds=2, max_candidates=1)(batch)  # the schedule never moves
+    assert set(stuck.schedules[0].tolist()) == {0} and stuck.cost[0] > 6.9
+    out = make_refiner(trainer, rounds=3)(batch)
+    assert set(out.schedules[0].tolist()) == {0, 1}
+    assert out.cost[0] < 6.944 and (out.cost[0] - C_STAR_FO) / C_STAR_FO < 0.02
+    assert np.all(np.diff(out.history[0]) <= 0) and out.cost[0] <= out.initial_cost[0]
+    # the reported cost is the true closed-loop cost of the returned parameters
+    theta = jax.tree.map(lambda a: a[0], out.params)
+    assert float(trainer.evaluate(theta).cost) == pytest.approx(out.cost[0], rel=1e-6)

@@ -1,0 +1,273 @@
+"""Nothing lost, nothing stale, every bad input a one-line answer (exit code 2)."""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from prl_jax import sweep, systems
+from prl_jax.config import Config
+from prl_jax.optimal import __main__ as optimal_cli
+from prl_jax.presets import RunSpec
+from prl_jax.sweep import runner
+from prl_jax.train import load_policy, run
+
+from helpers import SMALL
+
+TINY = ["--actor", "rl", "--seeds", "1", "--episodes", "10", "--eval-every", "10", "--setting", "1,8,16",
+        "--c-hid", "16", "--buffer-size", "500", "--no-figures", "--quiet"]
+
+USER_PLANT = '''
+import jax.numpy as jnp
+from prl_jax import systems
+
+WEIGHT = {weight}
+
+def plant():
+    system = systems.HybridSystem(
+        name="user", n_x=1, n_u=1, t_f=0.2, dt=0.01,
+        guards=(lambda p, x: x[0] > 0.5,), vector_fields=(lambda p, x, u: -x + u, lambda p, x, u: u),
+        stage_costs=lambda p, x, u: x @ x + 0.1 * u @ u,
+        terminal_cost=lambda p, x: WEIGHT * x[0] ** 2)
+    return system, systems.make_params([1.0], -1.0, 1.0)
+'''
+
+
+def _main(args, capsys=None):
+    code = sweep.main(args)
+    return code, (capsys.readouterr().err if capsys else "")
+
+
+def _fails(args, capsys, message):
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and message in err[0], err
+    assert "Traceback" not in "\n".join(err)
+
+
+@pytest.fixture
+def user_module(tmp_path, monkeypatch):
+    """A user's plant module on sys.path; ``write(**kw)`` (re)writes it."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+
+    def write(name="user_plant", weight=1.0, text=None):
+        (tmp_path / f"{name}.py").write_text(text if text is not None else USER_PLANT.format(weight=weight))
+        sys.modules.pop(name, None)
+        return f"{name}:plant"
+    return write
+
+
+# ---- crashes and silent wrong results -----------------------------------------------------
+
+def test_a_group_whose_seeds_all_diverge_is_reported_and_the_sweep_goes_on(tmp_path, capsys):
+    out = tmp_path / "d"
+    code, err = _main(["--plant", "fo", "--actor", "rl,prl", "--seeds", "2", "--episodes", "10",
+                       "--eval-every", "10", "--setting", "1,8,16", "--c-hid", "16", "--buffer-size", "500",
+                       "--actor-lr", "1e6", "--critic-lr", "1e6", "--no-reference", "--no-figures",
+                       "--quiet", "--out", str(out)], capsys)
+    assert code == 0 and err.count("DIVERGED") == 2  # reported even with --quiet
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    assert len(runs) == 4 and all(r["diverged"] for r in runs)  # the second group ran too
+    summary = (out / "summary.md").read_text()
+    assert summary.count("| 2 |\n") == 2 and "n/a" in summary  # diverged counted, no statistics
+
+
+def test_an_edited_user_plant_never_reuses_stale_work(tmp_path, user_module, capsys):
+    name = user_module(weight=1.0)
+    out = tmp_path / "u"
+    assert _main(["--plant", name, "--out", str(out), "--no-reference"] + TINY, capsys)[0] == 0
+    before = (out / "results.json").read_text()
+    user_module(weight=5.0)  # the terminal weight changes: every cached result is stale
+    _fails(["--plant", name, "--out", str(out), "--no-reference"] + TINY, capsys,
+           "holds a different sweep")
+    assert (out / "results.json").read_text() == before
+    # a fresh directory trains the edited plant, whose group id differs
+    out2 = tmp_path / "u2"
+    assert _main(["--plant", name, "--out", str(out2), "--no-reference"] + TINY, capsys)[0] == 0
+    g1 = json.loads(before)["runs"][0]["group"]
+    g2 = json.loads((out2 / "results.json").read_text())["runs"][0]["group"]
+    assert g1 != g2
+
+
+def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path):
+    system, params = systems.make("fo")
+    specs = [RunSpec(Config(plant="fo"), 0)]
+    (tmp_path / "reference").mkdir()
+    stale = {"cost": 1.0, "states": [], "controls": [], "modes": [], "fingerprint": "another"}
+    (tmp_path / "reference" / "fo_dt0.01.json").write_text(json.dumps(stale))
+    fp = {"fo": systems.fingerprint(system, params)}
+    refs = runner.reference_optima(specs, tmp_path, fp, log=lambda m: None)
+    assert refs["fo"]["cost"] == pytest.approx(6.600004, abs=1e-4) and refs["fo"]["fingerprint"] == fp["fo"]
+    again = runner.reference_optima(specs, tmp_path, fp, log=lambda m: None)  # now a cache hit
+    assert again["fo"] == json.loads((tmp_path / "reference" / "fo_dt0.01.json").read_text())
+
+
+def test_an_out_dir_holding_another_sweep_or_other_files_is_refused(tmp_path, capsys):
+    out = tmp_path / "a"
+    assert _main(["--plant", "fo", "--out", str(out), "--no-reference"] + TINY, capsys)[0] == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()}
+    _fails(["--plant", "fo", "--out", str(out), "--no-reference", "--seeds", "2"] + TINY[4:] + ["--actor", "rl"],
+           capsys, "holds a different sweep")
+    assert {p.name: p.read_bytes() for p in out.iterdir() if p.is_file()} == before
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    _fails(["--plant", "fo", "--out", str(foreign)] + TINY, capsys, "holds no prl_jax sweep")
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+
+
+def test_results_name_their_device_count_and_a_late_backend_start_is_announced():
+    result = run(Config(actor="rl", **{**SMALL, "episodes": 10}), seeds=2)
+    assert result.n_devices == 2  # conftest: one host device per core, as the CLI gets
+    code = textwrap.dedent("""
+        import warnings
+        import jax.numpy as jnp
+        jnp.zeros(1)  # a JAX operation before prl_jax: the backend starts with 1 device
+        from prl_jax.train import Config, run
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            r = run(Config(actor="rl", episodes=10, eval_every=10, a_hid=8, c_hid=8, batch_size=8,
+                           buffer_size=500), seeds=2)
+        print(r.n_devices, any("not bit-identical" in str(x.message) for x in w))
+    """)
+    env = {**os.environ, "PRL_JAX_HOST_DEVICES": "2", "PRL_JAX_CACHE": "off"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+    assert proc.stdout.split() == ["1", "True"], proc.stderr[-2000:]
+
+
+@pytest.mark.parametrize("body,problem", [
+    ("    if x[0] > 0.5:\n        return -x + u\n    return u", "Python branching"),
+    ("    return jnp.ones(2)", "shape (2,)"),
+    ("    return jnp.where(x[0] < -0.5, jnp.nan, 1.0) * u", "non-finite"),
+])
+def test_the_cli_checks_a_plant_before_any_work(tmp_path, user_module, capsys, body, problem):
+    text = USER_PLANT.format(weight=1.0).replace("vector_fields=(lambda p, x, u: -x + u, lambda p, x, u: u)",
+                                                 "vector_fields=(field, lambda p, x, u: u)")
+    text = text.replace("def plant():", f"def field(p, x, u):\n{body}\n\ndef plant():")
+    name = user_module(name="broken_plant", text=text)
+    out = tmp_path / "never"
+    _fails(["--plant", name, "--out", str(out)] + TINY, capsys, problem)
+    assert not out.exists()
+
+
+# ---- bad input ------------------------------------------------------------------------------
+
+def test_bad_out_directories(tmp_path, capsys):
+    a_file = tmp_path / "file"
+    a_file.write_text("x")
+    _fails(["--out", str(a_file)] + TINY, capsys, "is a file, not a directory")
+    _fails(["--out", str(a_file / "sub")] + TINY, capsys, "is a file, so no directory")
+    _fails(["--out", "/proc/prl_jax_test/out"] + TINY, capsys, "cannot be created or written")
+    assert a_file.read_text() == "x"
+
+
+def test_sizes_that_cannot_fit_are_refused_up_front(tmp_path, capsys):
+    t0 = time.perf_counter()
+    _fails(["--plant", "fo", "--seeds", "1000000", "--out", str(tmp_path / "big")], capsys, "needs about")
+    assert time.perf_counter() - t0 < 30 and not (tmp_path / "big").exists()
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--set", "c_hid=64.5"], "Config.c_hid: must be an integer"),
+    (["--set", "c_hid=true"], "Config.c_hid: must be an integer"),
+    (["--set", "normalize_time=maybe"], "Config.normalize_time: must be true or false"),
+    (["--set", "sigma=null"], "Config.sigma: must not be None"),
+    (["--set", "sigma=high"], "Config.sigma: must be a number"),
+    (["--set", "a_l=3"], "config.a_l: set by the sweep's own 'settings'"),
+    (["--set", "episodes=3"], "config.episodes: set by the sweep's own 'episodes'"),
+    (["--n-step", "2.5"], "argument --n-step: expected an integer"),
+    (["--sigma", "nan"], "argument --sigma: expected a finite number"),
+    (["--plant", ":x"], "plant ':x': expected 'package.module:attribute'"),
+])
+def test_bad_field_values_name_the_field(args, message, capsys):
+    _fails(args, capsys, message)
+
+
+@pytest.mark.parametrize("text,suffix,message", [
+    ('[1, 2]', ".json", "expected a table of sweep keys at the top, got a list"),
+    ('plants = [1, 2]\n', ".toml", "plants: need a non-empty list of names"),
+    ('plants = "fo"\n', ".toml", "plants: need a non-empty list of names"),
+    ('seeds = 2.5\n', ".toml", "seeds: need an integer >= 1"),
+    ('[config]\nplant = "mr"\n', ".toml", "config.plant: set by the sweep's own 'plants'"),
+])
+def test_malformed_sweep_files(tmp_path, capsys, text, suffix, message):
+    path = tmp_path / f"bad{suffix}"
+    path.write_text(text)
+    _fails(["--config", str(path)], capsys, message)
+
+
+def test_a_user_module_that_does_not_import(user_module, capsys):
+    name = user_module(name="syntax_error_plant", text="def plant(:\n")
+    _fails(["--plant", name] + TINY, capsys, "cannot import module 'syntax_error_plant' (SyntaxError")
+
+
+@pytest.mark.parametrize("args,message", [
+    (["fo", "--dt", "0"], "must be a finite number > 0"), (["fo", "--dt", "-0.01"], "must be a finite number > 0"),
+    (["fo", "--dt", "nan"], "must be a finite number > 0"), (["fo", "--dt", "inf"], "must be a finite number > 0"),
+    (["fo", "--dt", "0.3"], "is not a multiple of dt=0.3"), (["fo", "--seed", "-1"], "must be >= 0"),
+    (["fo", "hopper"], "unknown plant 'hopper'"), (["fo", "--json", "/proc/x/y.json"], "does not exist"),
+])
+def test_optimal_cli_rejects_bad_input_before_solving(args, message, capsys):
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) as e:
+        optimal_cli.main(args)
+    assert e.value.code == 2 and message in capsys.readouterr().err
+    assert time.perf_counter() - t0 < 5  # no solve ran
+
+
+def _interrupt_after(seconds, args):
+    env = {**os.environ, "PRL_JAX_CACHE": "off"}
+    proc = subprocess.Popen([sys.executable, "-m", "prl_jax.sweep"] + args, stderr=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True, env=env)
+    time.sleep(seconds)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("seconds", [0.3, 6.0])  # during the imports; during checks/compilation
+def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, seconds):
+    code, err = _interrupt_after(seconds, ["--plant", "fo", "--out", str(tmp_path / "i")] + TINY)
+    assert code == 130 and "Traceback" not in err and "interrupted" in err, err[-2000:]
+
+
+def test_python_api_bad_input():
+    for seeds in ("10", 1.5, [1, "2"], True):
+        with pytest.raises(TypeError, match="seeds"):
+            run(Config(**SMALL), seeds=seeds)
+    with pytest.raises(ValueError, match="Config.x0_noise: must be finite"):
+        Config(x0_noise=math.inf)
+    system, params = systems.make("fo")
+    with pytest.raises(ValueError, match="the control sequence is not finite"):
+        systems.rollout(system, params, np.full((100, 1), np.nan, np.float32))
+    with pytest.raises(ValueError, match="x0 is not finite"):
+        systems.rollout_policy(system, params.replace(x0=np.array([np.nan], np.float32)), lambda o: o[:1])
+
+
+def test_load_policy_says_what_is_missing(tmp_path):
+    run_record = {"group": "abc", "index_in_group": [0, 0], "config": Config().to_dict()}
+    with pytest.raises(ValueError, match="is not a directory"):
+        load_policy(tmp_path / "nowhere", run_record)
+    with pytest.raises(ValueError, match="params/abc.npz is missing"):
+        load_policy(tmp_path, run_record)
+    with pytest.raises(ValueError, match=r"has no \['group', 'index_in_group'\]"):
+        load_policy(tmp_path, {"config": {}})
+
+
+# ---- small things ---------------------------------------------------------------------------
+
+def test_summary_title_names_the_sweep_and_rl_only_has_no_temperature(tmp_path, capsys):
+    out = tmp_path / "t"
+    assert _main(["--plant", "fo", "--out", str(out), "--no-reference"] + TINY, capsys)[0] == 0
+    summary = (out / "summary.md").read_text()
+    assert summary.startswith("# Sweep `quick + --plant --actor --seeds --episodes --setting")
+    assert "## fo\n" in summary and "T = " not in summary
+    assert systems.switch_times([0] * 82 + [1], 0.01) == [(0.82, 0, 1)]

@@ -1,0 +1,219 @@
+"""Learning rules: n-step targets, the saturation guard, load balancing, TD3, the seam."""
+
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from prl_jax import buffer as replay
+from prl_jax.config import Config
+from prl_jax.networks import Critic, PiecewiseActor, RLActor
+from prl_jax.rules import LearningRule, RuleContext, make_rule, nstep
+from prl_jax.rules.actor_loss import balance_penalty, dpg_loss
+from prl_jax.train import make_trainer, run
+
+from helpers import SMALL, lq_plant
+
+
+def _episode_buffer(rewards, capacity=64, n_envs=1):
+    """A buffer holding whole episodes of the given rewards, written as the trainer does
+    (n_envs records per step); obs[0] = the step's index in its episode, obs[1] = env."""
+    rewards = np.asarray(rewards, np.float32)          # (n_envs, episodes, N)
+    e, n_ep, N = rewards.shape
+    buf = replay.init(capacity, replay.Transition(jnp.zeros(2), jnp.zeros(1), jnp.zeros(()),
+                                                  jnp.zeros(2), jnp.zeros(())))
+    count = 0
+    for ep in range(n_ep):
+        for k in range(N):
+            obs = jnp.array([[k, env] for env in range(e)], jnp.float32)
+            nxt = jnp.array([[k + 1, env] for env in range(e)], jnp.float32)
+            batch = replay.Transition(obs, jnp.zeros((e, 1)), jnp.asarray(rewards[:, ep, k]), nxt,
+                                      jnp.full((e,), float(k == N - 1)))
+            buf = replay.add(buf, count, batch)
+            count += e
+    return buf, count
+
+
+def _targets(buf, count, n, stride=1, gamma=1.0, bootstrap=100.0, batch=256):
+    b = nstep.sample(buf, jax.random.PRNGKey(0), count, batch, n, stride)
+    y = nstep.target(b, gamma, jnp.full((batch,), bootstrap))
+    return np.asarray(b.obs), np.asarray(b.next_obs), np.asarray(y)
+
+
+def test_nstep_at_least_N_is_the_monte_carlo_return():
+    r = np.array([[[-1.0, -2.0, -3.0, -4.0, -5.0]]])
+    buf, count = _episode_buffer(r)
+    for gamma in (1.0, 0.9):
+        obs, nxt, y = _targets(buf, count, n=8, gamma=gamma)
+        for k in range(5):
+            rows = obs[:, 0] == k
+            assert rows.any()
+            want = sum(gamma ** j * r[0, 0, k + j] for j in range(5 - k))  # no bootstrap past t_f
+            np.testing.assert_allclose(y[rows], want, rtol=1e-6)
+            np.testing.assert_array_equal(nxt[rows, 0], 5)  # the window ends on the terminal step
+
+
+def test_nstep_windows_stop_at_the_episode_end_and_bootstrap_inside():
+    r = -np.arange(1, 13, dtype=float).reshape(1, 2, 6)   # two episodes of 6 steps
+    buf, count = _episode_buffer(r)
+    obs, nxt, y = _targets(buf, count, n=3, bootstrap=100.0)
+    for k in range(6):
+        rows = obs[:, 0] == k
+        m = min(3, 6 - k)
+        boot = 100.0 if k + m < 6 else 0.0
+        # the two episodes have different rewards: each row matches one of them exactly
+        wants = [sum(r[0, ep, k + j] for j in range(m)) + boot for ep in range(2)]
+        assert np.all(np.isclose(y[rows][:, None], np.array(wants)[None]).any(axis=1))
+        np.testing.assert_array_equal(nxt[rows, 0], k + m)
+
+
+def test_nstep_truncates_at_the_write_head():
+    r = np.array([[[-1.0, -2.0, -3.0, -4.0, -5.0, -6.0]]])
+    buf, _ = _episode_buffer(r)
+    # only the first 4 records count as written: a window from step 2 has steps 2, 3 only
+    obs, nxt, y = _targets(buf, 4, n=4, bootstrap=10.0)
+    rows = obs[:, 0] == 2
+    np.testing.assert_allclose(y[rows], -3 - 4 + 10.0)
+    np.testing.assert_array_equal(nxt[rows, 0], 4)
+    assert set(np.unique(obs[:, 0]).tolist()) <= {0, 1, 2, 3}
+
+
+def test_nstep_with_parallel_rollouts_follows_its_own_env():
+    r = np.stack([-np.ones((1, 4)), -10 * np.ones((1, 4))])  # env 0 costs 1 per step, env 1 10
+    buf, count = _episode_buffer(r, n_envs=2)
+    obs, nxt, y = _targets(buf, count, n=10, stride=2)
+    for env, per_step in ((0, 1.0), (1, 10.0)):
+        for k in range(4):
+            rows = (obs[:, 0] == k) & (obs[:, 1] == env)
+            np.testing.assert_allclose(y[rows], -per_step * (4 - k))
+            np.testing.assert_array_equal(nxt[rows, 1], env)
+
+
+def test_nstep_window_wraps_around_the_circular_buffer():
+    r = -np.arange(1, 9, dtype=float).reshape(1, 2, 4)
+    buf, count = _episode_buffer(r, capacity=6)  # 8 records into 6 slots
+    obs, nxt, y = _targets(buf, count, n=4)
+    # the newest episode (rewards -5..-8) is fully kept; its step-0 record sits in slot 4
+    rows = (obs[:, 0] == 0)
+    np.testing.assert_allclose(y[rows], -5 - 6 - 7 - 8)
+
+
+def _ddpg_parts(actor, n_step=1):
+    config = Config(n_step=n_step, batch_size=16)
+    ctx = RuleContext(config, actor, Critic(c_hid=8), obs_dim=2, n_u=1, n_updates=100)
+    return config, make_rule(ctx), ctx
+
+
+def test_one_step_target_is_the_paper_formula():
+    config, rule, ctx = _ddpg_parts(RLActor(n_u=1, a_hid=8))
+    hp = config.hparams()
+    state = rule.init(jax.random.PRNGKey(0), hp)
+    k = jax.random.split(jax.random.PRNGKey(1), 5)
+    rec = replay.Transition(jax.random.normal(k[0], (40, 2)), jax.random.uniform(k[1], (40, 1), minval=-1),
+                            -jax.random.uniform(k[2], (40,)), jax.random.normal(k[3], (40, 2)),
+                            (jax.random.uniform(k[4], (40,)) < 0.3).astype(jnp.float32))
+    buf = replay.add(replay.init(64, jax.tree.map(lambda a: a[0], rec)), 0, rec)
+    batch = rule.sample(buf, jax.random.PRNGKey(2), jnp.int32(40))
+    # the same rows as plain uniform sampling with the same key
+    plain = replay.sample(buf, jax.random.PRNGKey(2), jnp.int32(40), 16)
+    np.testing.assert_array_equal(batch.obs, plain.obs)
+    _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
+    nu, _ = ctx.actor.apply(state.actor_target, plain.next_obs)
+    y = plain.reward + (1 - plain.done) * ctx.critic.apply(state.critic_target, plain.next_obs, nu)
+    q = ctx.critic.apply(state.critic, plain.obs, plain.action)
+    np.testing.assert_allclose(m["critic_loss"], jnp.mean((q - y) ** 2), rtol=1e-5)
+    np.testing.assert_allclose(m["target_mean"], jnp.mean(y), rtol=1e-5)
+
+
+def test_saturation_guard_brings_a_saturated_actor_back():
+    """An actor started at u = -1 (pre-tanh -8) under a critic that wants u = 0.5: without
+    the guard tanh' ~ 5e-7 and it stays saturated; with it, it leaves saturation and the
+    critic's gradient takes over."""
+    actor = RLActor(n_u=1, a_l=1, a_hid=8)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (64, 2))
+    params = actor.init(jax.random.PRNGKey(1), obs)
+    params["params"]["MLP_0"]["Dense_1"]["bias"] = jnp.array([-8.0])
+    params["params"]["MLP_0"]["Dense_1"]["kernel"] *= 0.0
+    q_fn = lambda o, u: -jnp.sum((u - 0.5) ** 2, axis=-1)
+    tx = optax.adam(1e-2)
+
+    @jax.jit
+    def step(p, opt, guard):
+        hp = {**Config().hparams(), "sat_guard": guard}
+        g = jax.grad(lambda p: dpg_loss(actor, p, q_fn, obs, None, hp)[0])(p)
+        upd, opt = tx.update(g, opt)
+        return optax.apply_updates(p, upd), opt
+
+    def train(guard):
+        p, opt = params, tx.init(params)
+        for _ in range(300):
+            p, opt = step(p, opt, jnp.asarray(guard))
+        return np.asarray(actor.apply(p, obs)[0])
+
+    stuck, recovered = train(0.0), train(1.0)
+    assert np.all(stuck < -0.999)
+    assert np.all(np.abs(recovered) < 0.995)           # out of saturation: |pre-tanh| < ~3
+    assert abs(float(np.mean(recovered)) - 0.5) < 0.1  # and on its way to the critic's optimum
+
+
+def test_load_balancing_penalty():
+    assert float(balance_penalty([jnp.full((10, 4), 0.25)])) == pytest.approx(0.0, abs=1e-7)
+    collapsed = jnp.zeros((10, 4)).at[:, 0].set(1.0)
+    assert float(balance_penalty([collapsed])) == pytest.approx(3.0)  # n_d - 1
+    actor = PiecewiseActor(n_u=1, n_d=3, a_hid=8)
+    obs = jax.random.normal(jax.random.PRNGKey(0), (32, 2))
+    p = actor.init(jax.random.PRNGKey(1), obs)
+    hp = {**Config().hparams(), "selector_balance": jnp.asarray(1.0)}
+    loss, terms = dpg_loss(actor, p, lambda o, u: jnp.zeros(o.shape[:-1]), obs, jax.random.PRNGKey(2), hp)
+    # the term is computed from the selector's probabilities on this batch
+    _, inter = actor.apply(p, obs, mutable=["intermediates"])
+    pbar = np.asarray(inter["intermediates"]["selector_probs"][0]).mean(0)
+    np.testing.assert_allclose(terms["selector_balance"], 3 * np.sum(pbar ** 2) - 1, rtol=1e-5)
+    np.testing.assert_allclose(loss, terms["selector_balance"], rtol=1e-5)  # Q = 0 here
+
+
+def test_td3_target_is_the_min_of_twin_critics_at_a_smoothed_action():
+    config = Config(rule="td3", batch_size=8, policy_delay=2)
+    ctx = RuleContext(config, RLActor(n_u=1, a_hid=8), Critic(c_hid=8), 2, 1, 100)
+    rule = make_rule(ctx)
+    hp = {**config.hparams(), "target_noise": jnp.asarray(0.0)}
+    s = rule.init(jax.random.PRNGKey(0), hp)
+    chex.assert_tree_shape_prefix(s.critics, (2,))
+    b = nstep.NStepBatch(obs=jnp.ones((8, 2)), action=jnp.zeros((8, 1)), rewards=jnp.full((8, 1), -1.0),
+                         next_obs=jnp.ones((8, 2)) * 0.5, live=jnp.ones((8, 1), bool), done=jnp.zeros(8))
+    new, m = rule.update(s, b, jax.random.PRNGKey(1), hp)
+    nu, _ = ctx.actor.apply(s.actor_target, b.next_obs)
+    qs = [ctx.critic.apply(jax.tree.map(lambda a: a[i], s.critics_target), b.next_obs, nu) for i in range(2)]
+    np.testing.assert_allclose(m["target_mean"], jnp.mean(-1.0 + jnp.minimum(*qs)), rtol=1e-5)
+    # the actor waits for policy_delay critic updates
+    chex.assert_trees_all_equal(new.actor, s.actor)
+    newer, _ = rule.update(new, b, jax.random.PRNGKey(2), hp)
+    assert not np.allclose(jax.tree.leaves(newer.actor)[0], jax.tree.leaves(s.actor)[0])
+
+
+def constant_rule(ctx: RuleContext) -> LearningRule:
+    """A user rule in a few lines: never learns, counts its updates (the seam's contract)."""
+    def init(key, hp):
+        return {"actor": ctx.actor.init(key, jnp.zeros((1, ctx.obs_dim))),
+                "critic": ctx.critic.init(key, jnp.zeros((1, ctx.obs_dim)), jnp.zeros((1, ctx.n_u))),
+                "updates": jnp.zeros((), jnp.int32)}
+
+    def update(state, batch, key, hp):
+        return {**state, "updates": state["updates"] + 1}, {"batch_reward": jnp.mean(batch.reward)}
+
+    return LearningRule(init=init, update=update,
+                        sample=lambda buf, key, count: replay.sample(buf, key, count, ctx.config.batch_size),
+                        actor_params=lambda s: s["actor"], critic_params=lambda s: s["critic"])
+
+
+def test_a_user_rule_by_module_path_plugs_in_without_touching_the_trainer():
+    config = Config(actor="rl", rule="test_rules:constant_rule", **{**SMALL, "episodes": 10})
+    result = run(config, seeds=1, plant=lq_plant())
+    # the rule's own metric reaches the results; its actor never changed
+    assert "batch_reward" in result.episode_metrics
+    assert np.all(result.episode_metrics["batch_reward"] < 0)
+    np.testing.assert_allclose(result.eval_C[0], result.eval_C[0, 0], rtol=1e-6)
+    with pytest.raises(ValueError, match="rule 'test_rules:nothing_here'.*no attribute"):
+        make_trainer(Config(rule="test_rules:nothing_here"))
