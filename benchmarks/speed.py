@@ -28,13 +28,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import subprocess
 import sys
-import time
-
-import os
 import tempfile
+import time
 from pathlib import Path
 
 from prl_jax.devices import use_host_devices
@@ -44,7 +43,6 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from prl_jax import buffer as replay  # noqa: E402
 from prl_jax.config import stack_hparams  # noqa: E402
 from prl_jax.rules import nstep  # noqa: E402
 from prl_jax.train import Config, env_steps, make_trainer, run  # noqa: E402

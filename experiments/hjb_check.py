@@ -21,8 +21,7 @@ import numpy as np
 
 from prl_jax import hjb
 from prl_jax.plots.trajectories import best_runs
-from prl_jax.train import load_policy
-from prl_jax.train import evaluate
+from prl_jax.train import evaluate, load_policy
 
 
 def main():

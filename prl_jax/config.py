@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import jax
 import numpy as np
@@ -171,14 +172,14 @@ class Config:
         return (type(self).__name__,) + tuple((f.name, getattr(self, f.name))
                                               for f in self.fields_of("static"))
 
-    def replace(self, **changes) -> "Config":
+    def replace(self, **changes) -> Config:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Config":
+    def from_dict(cls, d: dict) -> Config:
         """The inverse of ``to_dict``; unknown keys are an error that names them."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
@@ -186,7 +187,7 @@ class Config:
             raise ValueError(f"Config: unknown fields {unknown}")
         return cls(**d)
 
-    def with_options(self, name: str, **overrides) -> "Config":
+    def with_options(self, name: str, **overrides) -> Config:
         """This config with the named option set applied (``prl_jax.options``), then
         ``overrides``."""
         from .options import apply

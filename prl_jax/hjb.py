@@ -28,10 +28,9 @@ takes the better of the two, which is always a feasible value.
 
 from __future__ import annotations
 
-from collections import OrderedDict
-from typing import Callable, NamedTuple
-
+from collections.abc import Callable
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -71,23 +70,22 @@ def _obs(x, t):
     return jnp.concatenate([x, jnp.reshape(t, (1,)).astype(x.dtype)])
 
 
-_COMPILED: "OrderedDict[tuple, tuple]" = OrderedDict()
+_STATIC = ("value_fn", "system", "policy", "method", "n_search")
 
 
-def _compiled(build: Callable, *key):
-    """``jax.jit(build())``, cached on the identity of the functions and plant in ``key``
-    (held in the cache, so an id is not reused while its entry lives): checking the same
-    value function again, on other points or params, does not compile again."""
-    k = tuple((type(o).__name__, id(o)) if callable(o) or isinstance(o, HybridSystem) else o
-              for o in key)
-    if k in _COMPILED:
-        _COMPILED.move_to_end(k)
-        return _COMPILED[k][1]
-    fn = jax.jit(build())
-    _COMPILED[k] = (key, fn)
-    if len(_COMPILED) > 64:
-        _COMPILED.popitem(last=False)
-    return fn
+@partial(jax.jit, static_argnames=_STATIC)
+def _hjb_batch(params, xs, ts, *, value_fn, system, policy, method, n_search):
+    """All points at once; compiled once per value function, plant, policy and method
+    (jit's static arguments: functions count by identity), so checking the same value
+    function again, on other points or params, does not compile again."""
+    one = partial(_hjb_one, value_fn, system, policy, method, n_search)
+    return jax.vmap(one, in_axes=(None, 0, 0))(params, xs, ts)
+
+
+@partial(jax.jit, static_argnames=_STATIC)
+def _bellman_batch(params, xs, ts, *, value_fn, system, policy, method, n_search):
+    one = partial(_bellman_one, value_fn, system, policy, method, n_search)
+    return jax.vmap(one, in_axes=(None, 0, 0))(params, xs, ts)
 
 
 # ---- minimum over the control box ------------------------------------------------------------
@@ -177,9 +175,8 @@ def hjb_terms(value_fn: ValueFn, system: HybridSystem, params: PlantParams, xs, 
     ``policy(obs) -> u`` with obs = (x, t) gives the policy residual instead of the min."""
     _check_method(method)
     xs, ts = _points(system, params, xs, ts)
-    build = lambda: jax.vmap(partial(_hjb_one, value_fn, system, policy, method, n_search),
-                             in_axes=(None, 0, 0))
-    return _compiled(build, "hjb", value_fn, system, policy, method, n_search)(params, xs, ts)
+    return _hjb_batch(params, xs, ts, value_fn=value_fn, system=system, policy=policy,
+                      method=method, n_search=n_search)
 
 
 def _hjb_one(value_fn, system, policy, method, n_search, params, x, t) -> HJBTerms:
@@ -214,9 +211,8 @@ def bellman_residual(value_fn: ValueFn, system: HybridSystem, params: PlantParam
     u = clip(policy(obs))), and ``V(x, t_f) - psi(x)`` where t >= t_f - dt/2."""
     _check_method(method)
     xs, ts = _points(system, params, xs, ts)
-    build = lambda: jax.vmap(partial(_bellman_one, value_fn, system, policy, method, n_search),
-                             in_axes=(None, 0, 0))
-    return _compiled(build, "bellman", value_fn, system, policy, method, n_search)(params, xs, ts)
+    return _bellman_batch(params, xs, ts, value_fn=value_fn, system=system, policy=policy,
+                          method=method, n_search=n_search)
 
 
 def _bellman_one(value_fn, system, policy, method, n_search, params, x, t):
@@ -265,16 +261,19 @@ def interface_jump(value_fn: ValueFn, system: HybridSystem, params: PlantParams,
     d = jnp.broadcast_to(d, xs.shape)
     d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
 
-    def one(params, x, t, d, eps):
+    return _jump_batch(params, xs, ts, d, jnp.asarray(eps, xs.dtype), value_fn=value_fn, system=system)
+
+
+@partial(jax.jit, static_argnames=("value_fn", "system"))
+def _jump_batch(params, xs, ts, d, eps, *, value_fn, system):
+    def one(x, t, d):
         side = lambda y: jax.jvp(lambda z: value_fn(z, t), (y,), (d,))
         vp, sp = side(x + eps * d)
         vm, sm = side(x - eps * d)
         return Jump((vp - eps * sp) - (vm + eps * sm), sp - sm, vp - vm,
                     system.mode(params, x - eps * d), system.mode(params, x + eps * d))
 
-    build = lambda: jax.vmap(one, in_axes=(None, 0, 0, 0, None))
-    fn = _compiled(build, "jump", value_fn, system)
-    return fn(params, xs, ts, d, jnp.asarray(eps, xs.dtype))
+    return jax.vmap(one)(xs, ts, d)
 
 
 def interface_points(system: HybridSystem, params: PlantParams, a, b, n_bisect: int = 60) -> Array:

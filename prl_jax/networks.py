@@ -15,9 +15,8 @@ per leading index.
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import importlib
+from collections.abc import Sequence
 
 import flax.linen as nn
 import jax

@@ -16,7 +16,6 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
 
 import flax.traverse_util as tu
 import numpy as np

@@ -18,7 +18,8 @@ import dataclasses
 import os
 import time
 from collections import OrderedDict
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -215,8 +216,8 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         ev = eval_metrics(state, hp)
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
         pick = lambda new, old: jax.tree.map(lambda a, o: jnp.where(better, a, o), new, old)
-        state = state._replace(best_cost=jnp.where(better, ev["C"], state.best_cost),
-                               best_episode=jnp.where(better, (b + 1) * per_block, state.best_episode).astype(jnp.int32),
+        episode = jnp.where(better, (b + 1) * per_block, state.best_episode).astype(jnp.int32)
+        state = state._replace(best_cost=jnp.where(better, ev["C"], state.best_cost), best_episode=episode,
                                best_actor=pick(evaluated(state, hp), state.best_actor))
         return state, (metrics, ev)
 
@@ -323,8 +324,8 @@ class RunResult:
 # compiled programs are reused: in the process by the static part of the configuration,
 # across processes by JAX's persistent compilation cache
 
-_TRAINERS: "OrderedDict[tuple, tuple]" = OrderedDict()
-_PROGRAMS: "OrderedDict[tuple, tuple]" = OrderedDict()
+_TRAINERS: OrderedDict[tuple, tuple] = OrderedDict()
+_PROGRAMS: OrderedDict[tuple, tuple] = OrderedDict()
 _MAX_CACHED = 32
 
 

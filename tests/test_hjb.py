@@ -2,12 +2,12 @@
 residual, critic- and DP-based values, the interface jump (Theorem III.1), statistics and
 the heat map."""
 
+import helpers
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import helpers
 from prl_jax import hjb
 from prl_jax import systems as S
 from prl_jax.plots.hjb import interfaces_1d, residual_map

@@ -7,8 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from helpers import lq_plant
+
 from prl_jax import systems as S
 from prl_jax.optimal import Solution, solve
 from prl_jax.optimal import __main__ as cli

@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers import SMALL
 
 from prl_jax import sweep, systems
 from prl_jax.config import Config
@@ -18,8 +19,6 @@ from prl_jax.optimal import __main__ as optimal_cli
 from prl_jax.presets import RunSpec
 from prl_jax.sweep import runner
 from prl_jax.train import load_policy, run
-
-from helpers import SMALL
 
 TINY = ["--actor", "rl", "--seeds", "1", "--episodes", "10", "--eval-every", "10", "--setting", "1,8,16",
         "--c-hid", "16", "--buffer-size", "500", "--no-figures", "--quiet"]

@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from helpers import SMALL, lq_plant
 
 from prl_jax import buffer as replay
 from prl_jax.config import Config
@@ -13,8 +14,6 @@ from prl_jax.networks import Critic, PiecewiseActor, RLActor
 from prl_jax.rules import LearningRule, RuleContext, make_rule, nstep
 from prl_jax.rules.actor_loss import balance_penalty, dpg_loss
 from prl_jax.train import make_trainer, run
-
-from helpers import SMALL, lq_plant
 
 
 def _episode_buffer(rewards, capacity=64, n_envs=1):

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from prl_jax import presets, sweep, systems
-from prl_jax.sweep import runner
 from prl_jax.results import episodes_to_within
+from prl_jax.sweep import runner
 from prl_jax.train import evaluate, load_policy
 
 TINY = """

@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from helpers import lq_plant
+
 from prl_jax import systems as S
 
 DT = 0.01
@@ -188,7 +188,9 @@ def test_env_reset_step_and_rewards_sum_to_minus_cost():
     step = jax.jit(system.step)
     for k in range(system.n_steps):
         obs, state, r, d, info = step(key, state, controls[k], params)
-        rewards.append(float(r)); dones.append(bool(d)); modes.append(int(info["mode"]))
+        rewards.append(float(r))
+        dones.append(bool(d))
+        modes.append(int(info["mode"]))
     traj = S.rollout(system, params, controls)
     np.testing.assert_allclose(sum(rewards), -float(traj.cost), rtol=1e-5)
     assert dones == [False] * (system.n_steps - 1) + [True]

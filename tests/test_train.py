@@ -5,8 +5,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
 from helpers import SMALL, lq_plant
+
 from prl_jax import buffer as replay
 from prl_jax import systems
 from prl_jax.metrics import selector_report
@@ -14,7 +14,6 @@ from prl_jax.networks import MLP, Critic, PiecewiseActor, RLActor, gumbel_softma
 from prl_jax.rules import RuleContext, make_rule
 from prl_jax.rules.optim import polyak
 from prl_jax.train import Config, best_label_agreement, evaluate, make_train, run, stack_hparams
-
 
 # ---- Gumbel-softmax and actors ---------------------------------------------------------
 

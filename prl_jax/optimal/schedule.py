@@ -83,7 +83,6 @@ def probe_planes(system: HybridSystem, params: PlantParams, states: Array, sched
     n_x, m = system.n_x, system.n_regions
     eye = jnp.eye(n_x, dtype=states.dtype) * radius
     dirs = jnp.concatenate([eye, -eye], axis=0)           # (2 n_x, n_x)
-    sign = jnp.concatenate([jnp.ones(n_x), -jnp.ones(n_x)]).astype(states.dtype)
     axis = jnp.concatenate([jnp.arange(n_x), jnp.arange(n_x)])
 
     def per_step(x, q):

@@ -60,7 +60,7 @@ class Solution(NamedTuple):
         }
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "Solution":
+    def from_dict(cls, d: dict[str, Any]) -> Solution:
         """Inverse of ``to_dict``; controls and states come back in the dtype they had
         (JSON floats hold float32 and float64 values exactly)."""
         missing = [k for k in ("cost", "controls", "states", "modes", "method") if k not in d]

@@ -23,6 +23,7 @@ Everything before the replay runs in float64. Deterministic for a given ``seed``
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from functools import partial
@@ -37,6 +38,8 @@ from . import dp as dp_mod
 from . import lbfgs
 from .schedule import forced_rollout, polish, probe_planes
 from .solution import Solution
+
+logger = logging.getLogger(__name__)  # the solver's stages, at INFO (verbose=True shows them)
 
 _AGREE_RTOL = 1e-4  # starts whose final cost is this close to the optimum "agree"
 
@@ -287,9 +290,10 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if dp not in ("auto", True, False):
         raise ValueError(f"dp must be 'auto', True or False, got {dp!r}")
     t0 = time.perf_counter()
-    say = print if verbose else (lambda *a, **k: None)
-    log = lambda msg: say(f"[{time.perf_counter() - t0:5.1f} s] {msg}")
-    n = system.n_steps
+    if verbose and not logger.handlers:  # verbose: the stages on stderr
+        logger.addHandler(logging.StreamHandler())
+        logger.setLevel(logging.INFO)
+    log = lambda msg: logger.info(f"[{time.perf_counter() - t0:5.1f} s] {msg}")
     if margin is None:
         margin = 1e-5 * (1.0 + float(np.max(np.abs(np.asarray(params.x0)))))
     if not (margin > 0):
@@ -298,82 +302,18 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
 
     with jax.enable_x64(True):
         p64 = _cast(params, jnp.float64)
-        starts = _initial_controls(system, p64, constants, n_random, seed)
-        origin = ["gradient"] * len(starts)
-        if init is not None:
-            u_init = _resample(init, n)
-            if u_init.shape[1] != system.n_u:
-                raise ValueError(f"plant {system.name!r}: init has {u_init.shape[1]} control "
-                                 f"columns, expected n_u = {system.n_u}")
-            u_init = np.clip(u_init, np.asarray(p64.u_low), np.asarray(p64.u_high))
-        if len(starts) == 0 and init is None and not use_dp:
-            raise ValueError("no starts: give init, constants=True, n_random > 0 or dp=True")
-        cands, origins = [], []
-        if len(starts):
-            outs = [_descend(system, p64, jnp.asarray(u), n_iter) for u in starts]
-            cands.append(np.stack([np.asarray(o[0]) for o in outs]))
-            origins += origin
-            log(f"gradient starts: best C = {min(float(o[1]) for o in outs):.6g}")
-        if init is not None:
-            cands.append(u_init[None])
-            origins.append("init")
-        if use_dp:
-            pool = np.concatenate(cands) if cands else np.zeros((1, n, system.n_u))
-            _, c_pool, s_pool = _replay(system, p64, pool)
-            finite = np.isfinite(c_pool) & np.all(np.isfinite(s_pool), axis=(1, 2))
-            good = finite & (c_pool <= 3 * np.min(c_pool, initial=np.inf, where=finite))
-            x0 = np.asarray(p64.x0)
-            box = s_pool[good] if np.any(good) else np.stack([x0 - 1 - abs(x0), x0 + 1 + abs(x0)])
-            u_dp = _dp_starts(system, p64, box, dp_budget)
-            cands.append(u_dp)
-            origins += ["dp"] * len(u_dp)
-            log(f"dp starts ({len(u_dp)})")
-        cand = np.concatenate(cands)
-        m0, c0, _ = _replay(system, p64, cand)
+        cand, origins = _starts(system, p64, init, use_dp, constants, n_random, n_iter, seed,
+                                dp_budget, log)
         n_starts = len(cand)
-        cand, scheds, origins, mult, c0 = _distinct(cand, m0.astype(np.int32), c0, origins)
-        # polish every DP / init start and the best ``n_polish`` gradient ones
-        rank = np.argsort(np.where(np.array(origins) == "gradient", c0, -np.inf), kind="stable")
-        keep = np.sort(rank[:n_polish + sum(o != "gradient" for o in origins)])
-        cand, scheds, mult = cand[keep], scheds[keep], mult[keep]
-        origins = [origins[i] for i in keep]
-
-        u_p, c_p, m_p, ok_p = _refine(system, p64, cand, scheds, margin)
+        u_p, c_p, m_p, ok_p, origins, mult = _polish_starts(system, p64, cand, origins, n_polish,
+                                                            margin, log)
         per_method: dict[str, float] = {}
         for o, c, ok in zip(origins, c_p, ok_p):
             if ok:
                 per_method[o] = min(per_method.get(o, math.inf), float(c))
-        i = _best(c_p, ok_p)
-        log(f"polished {len(cand)} distinct starts: C = {c_p[i]:.8g} by {origins[i]}")
-
-        searched = np.zeros(len(cand), bool)
-        order = [j for j in np.argsort(np.where(ok_p, c_p, np.inf), kind="stable") if ok_p[j]]
-        near = [j for j in order if c_p[j] <= c_p[order[0]] + 0.02 * abs(c_p[order[0]])] if order else []
-        for j in near[:n_search_starts]:
-            log(f"schedule search from start {j} ({origins[j]}, C = {c_p[j]:.8g})")
-            u_s, c_s, m_s = _search(system, p64, u_p[j], c_p[j], m_p[j], margin, max_search, log)
-            searched[j] = c_s < c_p[j]
-            u_p[j], c_p[j], m_p[j] = u_s, c_s, m_s
-        i = _best(c_p, ok_p)
-        # a tie goes to a start that needed no search (the report says who found it)
-        ties = ok_p & (c_p <= c_p[i] + 1e-9 * (1 + abs(c_p[i]))) & ~searched
-        i = int(np.argmax(ties)) if np.any(ties) else i
-        best_u, best_m = u_p[i], m_p[i]
-        method = origins[i] + ("+schedule-search" if searched[i] else "")
-
-        # replay in the caller's precision; move away from interfaces until modes hold
-        used = margin
-        for attempt in range(4):
-            m64, c64, _ = _replay(system, p64, best_u[None])
-            tr, same = _replay_user(system, params, best_u)
-            if (same and np.array_equal(np.asarray(tr.modes), m64[0])) or attempt == 3:
-                break
-            used *= 10.0
-            log(f"replay in {params.x0.dtype} flips a mode; margin -> {used:g}")
-            u_r, _, m_r, ok_r = _refine(system, p64, best_u[None], best_m[None], used)
-            if ok_r[0]:
-                best_u, best_m = u_r[0], m_r[0]
-        cost64 = float(c64[0])
+        best_u, best_m, method = _search_schedules(system, p64, u_p, c_p, m_p, ok_p, origins, margin,
+                                                   max_search, n_search_starts, log)
+        tr, cost64, used = _replay_final(system, params, p64, best_u, best_m, margin, log)
 
     cost = float(tr.cost)
     agree = ok_p & (c_p <= cost64 + _AGREE_RTOL * (1 + abs(cost64)))
@@ -384,6 +324,97 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         method=method, n_agree=int(np.sum(mult[agree])), n_starts=n_starts, cost64=cost64,
         margin=used, plant=system.name, dt=system.dt, seconds=time.perf_counter() - t0,
         candidates=per_method)
+
+
+def _starts(system, p64, init, use_dp, constants, n_random, n_iter, seed, dp_budget, log):
+    """Stage 1: L-BFGS on the true cost from constant and random smooth controls, the
+    ``init`` start, and (``use_dp``) the greedy rollouts of grid DP. Returns the
+    candidate controls (S, N, n_u) and where each came from."""
+    n = system.n_steps
+    starts = _initial_controls(system, p64, constants, n_random, seed)
+    if init is not None:
+        u_init = _resample(init, n)
+        if u_init.shape[1] != system.n_u:
+            raise ValueError(f"plant {system.name!r}: init has {u_init.shape[1]} control "
+                             f"columns, expected n_u = {system.n_u}")
+        u_init = np.clip(u_init, np.asarray(p64.u_low), np.asarray(p64.u_high))
+    if len(starts) == 0 and init is None and not use_dp:
+        raise ValueError("no starts: give init, constants=True, n_random > 0 or dp=True")
+    cands, origins = [], []
+    if len(starts):
+        outs = [_descend(system, p64, jnp.asarray(u), n_iter) for u in starts]
+        cands.append(np.stack([np.asarray(o[0]) for o in outs]))
+        origins += ["gradient"] * len(starts)
+        log(f"gradient starts: best C = {min(float(o[1]) for o in outs):.6g}")
+    if init is not None:
+        cands.append(u_init[None])
+        origins.append("init")
+    if use_dp:
+        pool = np.concatenate(cands) if cands else np.zeros((1, n, system.n_u))
+        _, c_pool, s_pool = _replay(system, p64, pool)
+        finite = np.isfinite(c_pool) & np.all(np.isfinite(s_pool), axis=(1, 2))
+        good = finite & (c_pool <= 3 * np.min(c_pool, initial=np.inf, where=finite))
+        x0 = np.asarray(p64.x0)
+        box = s_pool[good] if np.any(good) else np.stack([x0 - 1 - abs(x0), x0 + 1 + abs(x0)])
+        u_dp = _dp_starts(system, p64, box, dp_budget)
+        cands.append(u_dp)
+        origins += ["dp"] * len(u_dp)
+        log(f"dp starts ({len(u_dp)})")
+    return np.concatenate(cands), origins
+
+
+def _polish_starts(system, p64, cand, origins, n_polish, margin, log):
+    """Stage 2: of the starts with distinct schedules, polish every DP / init start and
+    the ``n_polish`` cheapest gradient ones with their schedule held fixed. Returns the
+    polished controls, costs, schedules, feasibility, origins and multiplicities."""
+    m0, c0, _ = _replay(system, p64, cand)
+    cand, scheds, origins, mult, c0 = _distinct(cand, m0.astype(np.int32), c0, origins)
+    rank = np.argsort(np.where(np.array(origins) == "gradient", c0, -np.inf), kind="stable")
+    keep = np.sort(rank[:n_polish + sum(o != "gradient" for o in origins)])
+    cand, scheds, mult = cand[keep], scheds[keep], mult[keep]
+    origins = [origins[i] for i in keep]
+    u_p, c_p, m_p, ok_p = _refine(system, p64, cand, scheds, margin)
+    i = _best(c_p, ok_p)
+    log(f"polished {len(cand)} distinct starts: C = {c_p[i]:.8g} by {origins[i]}")
+    return u_p, c_p, m_p, ok_p, origins, mult
+
+
+def _search_schedules(system, p64, u_p, c_p, m_p, ok_p, origins, margin, max_search,
+                      n_search_starts, log):
+    """Stage 3: schedule search from the best polished starts (within 2 % of the best);
+    updates ``u_p, c_p, m_p`` in place and returns the winner's controls, schedule and
+    the method that found it."""
+    searched = np.zeros(len(c_p), bool)
+    order = [j for j in np.argsort(np.where(ok_p, c_p, np.inf), kind="stable") if ok_p[j]]
+    near = [j for j in order if c_p[j] <= c_p[order[0]] + 0.02 * abs(c_p[order[0]])] if order else []
+    for j in near[:n_search_starts]:
+        log(f"schedule search from start {j} ({origins[j]}, C = {c_p[j]:.8g})")
+        u_s, c_s, m_s = _search(system, p64, u_p[j], c_p[j], m_p[j], margin, max_search, log)
+        searched[j] = c_s < c_p[j]
+        u_p[j], c_p[j], m_p[j] = u_s, c_s, m_s
+    i = _best(c_p, ok_p)
+    # a tie goes to a start that needed no search (the report says who found it)
+    ties = ok_p & (c_p <= c_p[i] + 1e-9 * (1 + abs(c_p[i]))) & ~searched
+    i = int(np.argmax(ties)) if np.any(ties) else i
+    return u_p[i], m_p[i], origins[i] + ("+schedule-search" if searched[i] else "")
+
+
+def _replay_final(system, params, p64, best_u, best_m, margin, log):
+    """Stage 4: replay the winner in the caller's precision; where a mode flips, polish
+    again with a 10x larger margin (up to 3 times). Returns the replayed trajectory, its
+    float64 cost and the margin used."""
+    used = margin
+    for attempt in range(4):
+        m64, c64, _ = _replay(system, p64, best_u[None])
+        tr, same = _replay_user(system, params, best_u)
+        if (same and np.array_equal(np.asarray(tr.modes), m64[0])) or attempt == 3:
+            break
+        used *= 10.0
+        log(f"replay in {params.x0.dtype} flips a mode; margin -> {used:g}")
+        u_r, _, m_r, ok_r = _refine(system, p64, best_u[None], best_m[None], used)
+        if ok_r[0]:
+            best_u, best_m = u_r[0], m_r[0]
+    return tr, float(c64[0]), used
 
 
 def solve_continuation(system: HybridSystem, params: PlantParams, dts, **kwargs) -> list[Solution]:

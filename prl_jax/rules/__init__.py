@@ -24,7 +24,8 @@ load-balancing options) and ``td3``. ``Config.rule`` may also name
 
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 from .. import buffer as replay
 

@@ -20,6 +20,7 @@ from .. import presets, results, systems
 from ..config import Config
 from . import runner
 
+
 def _csv(kind):
     def parse(text):
         try:

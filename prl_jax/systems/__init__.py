@@ -4,8 +4,8 @@ from . import ex1, fo, mr, spring
 from .check import CheckReport, check, require_ok
 from .core import HybridSystem, PlantParams, make_params, validate_params
 from .env import EnvState, observe, reset, step
-from .registry import make, names, register
 from .fingerprint import fingerprint
+from .registry import make, names, register
 from .rollout import Trajectory, rollout, rollout_policy, switch_times
 
 for _m in (fo, ex1, mr, spring):

@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -80,8 +81,8 @@ class HybridSystem:
     dt: float = 0.01
     region_names: tuple[str, ...] | None = None
     state_names: tuple[str, ...] | None = None
-    mode_fn: Callable[["PlantParams", Array], Array] | None = None
-    margins: tuple[Callable[["PlantParams", Array], Array], ...] | None = None
+    mode_fn: Callable[[PlantParams, Array], Array] | None = None
+    margins: tuple[Callable[[PlantParams, Array], Array], ...] | None = None
 
     def __post_init__(self):
         fields = tuple(self.vector_fields)
@@ -139,7 +140,7 @@ class HybridSystem:
         """Observation (x, t)."""
         return self.n_x + 1
 
-    def replace(self, **changes) -> "HybridSystem":
+    def replace(self, **changes) -> HybridSystem:
         """A copy with some fields changed (e.g. ``dt=0.001``); validated again."""
         return dataclasses.replace(self, **changes)
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib
-from typing import Callable, Union
+from collections.abc import Callable
 
 from .core import HybridSystem, PlantParams, validate_params
 
@@ -13,7 +13,7 @@ PlantFactory = Callable[[], Plant]
 _REGISTRY: dict[str, PlantFactory] = {}
 
 
-def register(name: str, plant: Union[PlantFactory, Plant], *, overwrite: bool = False) -> None:
+def register(name: str, plant: PlantFactory | Plant, *, overwrite: bool = False) -> None:
     """Register a plant under ``name``: a zero-argument factory returning
     ``(system, params)``, or that pair itself."""
     if not isinstance(name, str) or not name or ":" in name:

@@ -7,7 +7,7 @@ C is the cost of the control actually applied.
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
