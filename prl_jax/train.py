@@ -216,8 +216,8 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         ev = eval_metrics(state, hp)
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
         pick = lambda new, old: jax.tree.map(lambda a, o: jnp.where(better, a, o), new, old)
-        episode = jnp.where(better, (b + 1) * per_block, state.best_episode).astype(jnp.int32)
-        state = state._replace(best_cost=jnp.where(better, ev["C"], state.best_cost), best_episode=episode,
+        best_episode = jnp.where(better, (b + 1) * per_block, state.best_episode).astype(jnp.int32)
+        state = state._replace(best_cost=jnp.where(better, ev["C"], state.best_cost), best_episode=best_episode,
                                best_actor=pick(evaluated(state, hp), state.best_actor))
         return state, (metrics, ev)
 
