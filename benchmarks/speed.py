@@ -14,6 +14,7 @@ Sections:
              warm persistent compilation cache, end to end
   torch      a sequential PyTorch DDPG of the same shape (benchmarks/torch_ddpg.py; skipped
              when torch is not installed) against prl_jax end to end, fresh process
+  update_cost  one update and one acting step alone, RL against PRL
   progress   the sweep's chunked execution (10 chunks + progress line) vs one call
   seeds      1, 5, 20, 100 seeds vmapped in one program: throughput and time per seed
   n_envs     parallel rollouts per seed
@@ -255,6 +256,48 @@ def sequential_baseline(q):
     return out
 
 
+def update_cost(q):
+    """Where PRL's extra time goes: one learning-rule update alone (a scan of updates on a
+    fixed batch) and one acting step alone, RL against PRL, 5 runs vmapped."""
+    out = {}
+    bs, obs_dim, n = 64, 2, 200 if q else 1000
+    for algo in ("rl", "prl"):
+        cfg = Config(plant="fo", actor=algo, **NET)
+        trainer = make_trainer(cfg)
+        hp = cfg.hparams()
+        rule = trainer.rule
+        keys = jax.random.split(jax.random.PRNGKey(0), 5)
+        states = jax.vmap(lambda k: rule.init(k, hp))(keys)
+        batch = nstep.NStepBatch(jnp.ones((bs, obs_dim)), jnp.zeros((bs, 1)), -jnp.ones((bs, 1)),
+                                 jnp.ones((bs, obs_dim)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
+
+        def updates(state, key):
+            def body(s, k):
+                return rule.update(s, batch, k, hp)[0], None
+            return jax.lax.scan(body, state, jax.random.split(key, n))[0]
+
+        def acts(state, key):
+            def body(c, k):
+                u, _ = trainer.actor.apply(rule.actor_params(state), jnp.ones((1, obs_dim)), k, hp["temperature"])
+                return c + u.sum(), None
+            return jax.lax.scan(body, 0.0, jax.random.split(key, n))[0]
+
+        row_ = {}
+        for name, fn in (("update", updates), ("act", acts)):
+            f = jax.jit(jax.vmap(fn))
+            jax.block_until_ready(f(states, keys))
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(states, keys))
+            row_[name] = (time.perf_counter() - t0) / n * 1e6
+        out[algo] = row_
+        print(f"{algo.upper()}: one update {row_['update']:.0f} us, one acting step {row_['act']:.0f} us "
+              f"(5 runs vmapped, one device)", flush=True)
+    for k in ("update", "act"):
+        out[f"prl_over_rl_{k}"] = out["prl"][k] / out["rl"][k]
+        print(f"  PRL / RL {k}: {out[f'prl_over_rl_{k}']:.2f}x")
+    return out
+
+
 def flops(q, headline_rates):
     out = {}
     system_obs, n_u, bs = 2, 1, 64
@@ -313,16 +356,16 @@ def main():
     p.add_argument("--quick", action="store_true",
                    help="small sizes; by default only the headline and flops sections (under a minute)")
     p.add_argument("--json", help="also write the figures to this JSON file")
-    p.add_argument("--only", help="comma-separated sections (headline,options,cache,torch,progress,seeds,"
-                                  "n_envs,grid,baseline,flops,memory)")
+    p.add_argument("--only", help="comma-separated sections (headline,options,cache,torch,update_cost,"
+                                  "progress,seeds,n_envs,grid,baseline,flops,memory)")
     args = p.parse_args()
     global REPEAT
     REPEAT = 1 if args.quick else REPEAT
     print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} JAX devices "
           f"({jax.devices()[0].platform}), jax {jax.__version__}", flush=True)
     sections = (args.only.split(",") if args.only else ["headline", "cache", "flops"] if args.quick else
-                ["headline", "options", "cache", "torch", "progress", "seeds", "n_envs", "grid", "baseline",
-                 "flops", "memory"])
+                ["headline", "options", "cache", "torch", "update_cost", "progress", "seeds", "n_envs", "grid",
+                 "baseline", "flops", "memory"])
     res, t0 = {}, time.perf_counter()
     for s in sections:
         print(f"\n== {s} ==", flush=True)
@@ -330,6 +373,7 @@ def main():
             res[s] = flops(args.quick, res.get("headline", {}))
         else:
             res[s] = {"headline": headline, "options": options, "cache": cache, "torch": torch_baseline,
+                      "update_cost": update_cost,
                       "progress": progress_overhead, "seeds": seeds_scaling, "n_envs": n_envs_scaling,
                       "grid": grid_scaling, "baseline": sequential_baseline, "memory": memory}[s](args.quick)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")

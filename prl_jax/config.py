@@ -118,6 +118,8 @@ class Config:
     temperature: float = traced(0.01, "Gumbel-softmax temperature T of the PRL selector", gt0)
     gamma: float = traced(1.0, "discount (1: finite horizon, time in the observation)", unit)
     x0_noise: float = traced(0.0, "std of a Gaussian perturbation of x0 at every reset", ge0)
+    x0_noise_decay: float = traced(0.0, "the x0 perturbation falls linearly to x0_noise * (1 - "
+                                        "x0_noise_decay) over the run: broad starts first, then x0", unit)
     sat_guard: float = traced(0.0, "weight of the hinge penalty on abs(pre-tanh) > sat_bound", ge0)
     sat_bound: float = traced(2.5, "pre-tanh magnitude the saturation guard allows", gt0)
     policy_average: float = traced(0.0, "rate of a moving average of the actor's parameters that is "

@@ -72,11 +72,17 @@ class RLActor(nn.Module):
 
 
 class PiecewiseActor(nn.Module):
-    """PRL actor (paper Fig. 2): n_d stacked sub-policies and a selector MLP.
+    """PRL actor (paper Fig. 2): n_d sub-policies and a selector MLP.
 
     In training (``key`` given) the selector's logits go through the hard straight-through
     Gumbel-softmax with temperature T, and u = sum_k w_k mu_k(obs); in evaluation
     (``key=None``) the sub-policy argmax(logits) acts, with no noise.
+
+    The sub-policies are n_d MLP modules (``policy_0`` ...) in one traced program -- the
+    loop over the static n_d unrolls at trace time. Stacking their parameters on a leading
+    axis (one ``nn.vmap``-ed MLP) computes the same function, but its backward pass
+    (gradients scattered into the stacked arrays, under the vmap over runs) made one PRL
+    update 1.4x as expensive on XLA:CPU (``benchmarks/speed.py``, section update_cost).
     """
 
     n_u: int
@@ -88,9 +94,8 @@ class PiecewiseActor(nn.Module):
     @nn.compact
     def __call__(self, obs, key=None, temperature=1.0):
         hidden = (self.a_hid,) * self.a_l
-        stacked = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True},
-                          in_axes=None, out_axes=-2, axis_size=self.n_d)
-        z = stacked(hidden, self.n_u, self.head_scale, name="policies")(obs)   # (..., n_d, n_u)
+        z = jnp.stack([MLP(hidden, self.n_u, self.head_scale, name=f"policy_{k}")(obs)
+                       for k in range(self.n_d)], axis=-2)                     # (..., n_d, n_u)
         self.sow("intermediates", "pre_tanh", z)
         mus = jnp.tanh(z)
         logits = MLP(hidden, self.n_d, name="selector")(obs)  # (..., n_d)

@@ -24,12 +24,13 @@ OPTION_FIELDS = ("rule", "n_step", "n_envs", "policy_delay", "normalize_time",
                  "actor_head_scale",
                  "actor_lr", "critic_lr", "actor_lr_decay", "critic_lr_decay", "tau", "sigma",
                  "noise_correlation", "sigma_decay", "gamma",
-                 "x0_noise", "sat_guard", "sat_bound", "policy_average", "selector_balance", "target_noise",
+                 "x0_noise", "x0_noise_decay", "sat_guard", "sat_bound", "policy_average", "selector_balance", "target_noise",
                  "target_noise_clip")
 
 OPTION_SETS: dict[str, dict] = {
     "paper": {},
-    "tuned": {"n_step": 10, "n_envs": 4, "x0_noise": 0.5, "sat_guard": 1.0},
+    "tuned": {"n_step": 10, "n_envs": 4, "noise_correlation": 0.99, "tau": 0.01, "policy_average": 0.0005,
+              "sat_guard": 1.0, "x0_noise": 0.25, "x0_noise_decay": 1.0},
 }
 
 

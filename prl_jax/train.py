@@ -164,9 +164,11 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
     def episode(hp, carry: RunnerState, ep):
         learner, average, buf, key = carry.learner, carry.average, carry.buffer, carry.key
         key, k_reset = jax.random.split(key)
-        plant_params = params.replace(x0_noise=jnp.where(hp["x0_noise"] > 0, hp["x0_noise"], params.x0_noise))
+        progress = ep / max(episodes - 1, 1)  # 0 at the first episode, 1 at the last
+        x0_noise = jnp.where(hp["x0_noise"] > 0, hp["x0_noise"], params.x0_noise)
+        plant_params = params.replace(x0_noise=x0_noise * (1.0 - hp["x0_noise_decay"] * progress))
         obs, env_state = jax.vmap(system.reset, (0, None))(jax.random.split(k_reset, n_envs), plant_params)
-        sigma = hp["sigma"] * (1.0 - hp["sigma_decay"] * ep / max(episodes - 1, 1))
+        sigma = hp["sigma"] * (1.0 - hp["sigma_decay"] * progress)
         rho = hp["noise_correlation"]
 
         def env_step(c, k):

@@ -128,18 +128,21 @@ def test_results_name_their_device_count_and_a_late_backend_start_is_announced()
     assert result.n_devices == 2  # conftest: one host device per core, as the CLI gets
     code = textwrap.dedent("""
         import warnings
-        import jax.numpy as jnp
-        jnp.zeros(1)  # a JAX operation before prl_jax: the backend starts with 1 device
-        from prl_jax.train import Config, run
+        import jax, jax.numpy as jnp
+        jnp.zeros(1)  # a JAX operation before prl_jax asks: the backend starts with 1 device
+        from prl_jax.devices import use_host_devices
         with warnings.catch_warnings(record=True) as w:
             warnings.simplefilter("always")
-            r = run(Config(actor="rl", episodes=10, eval_every=10, a_hid=8, c_hid=8, batch_size=8,
-                           buffer_size=500), seeds=2)
-        print(r.n_devices, any("not bit-identical" in str(x.message) for x in w))
+            n = use_host_devices()  # what train.run calls first, and records as n_devices
+        print(n, len(jax.devices()), any("not bit-identical" in str(x.message) for x in w))
     """)
-    env = {**os.environ, "PRL_JAX_HOST_DEVICES": "2", "PRL_JAX_CACHE": "off"}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
-    assert proc.stdout.split() == ["1", "True"], proc.stderr[-2000:]
+    env = {**os.environ, "PRL_JAX_HOST_DEVICES": "2"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
+    assert proc.stdout.split() == ["1", "1", "True"], proc.stderr[-2000:]
+    fresh = subprocess.run([sys.executable, "-c", "import jax\nfrom prl_jax.devices import use_host_devices\n"
+                            "print(use_host_devices(), len(jax.devices()))"],
+                           capture_output=True, text=True, timeout=120, env=env)
+    assert fresh.stdout.split() == ["2", "2"], fresh.stderr[-2000:]  # import jax first is harmless
 
 
 @pytest.mark.parametrize("body,problem", [

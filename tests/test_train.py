@@ -40,9 +40,8 @@ def test_prl_evaluation_uses_selector_argmax():
     params = actor.init(jax.random.PRNGKey(1), obs)
     u, choice = actor.apply(params, obs)
     logits = MLP((16, 16), 3).apply({"params": params["params"]["selector"]}, obs)
-    mus = jnp.stack([jnp.tanh(MLP((16, 16), 1).apply(
-        {"params": jax.tree.map(lambda a: a[k], params["params"]["policies"])}, obs))
-        for k in range(3)], axis=1)
+    mus = jnp.stack([jnp.tanh(MLP((16, 16), 1).apply({"params": params["params"][f"policy_{k}"]}, obs))
+                     for k in range(3)], axis=1)
     want = np.argmax(np.asarray(logits), -1)
     np.testing.assert_array_equal(choice, want)
     np.testing.assert_allclose(u, np.asarray(mus)[np.arange(32), want], rtol=1e-6)
@@ -52,7 +51,7 @@ def test_prl_with_one_subpolicy_is_rl_actor():
     obs = jax.random.normal(jax.random.PRNGKey(0), (16, 3))
     prl = PiecewiseActor(n_u=1, n_d=1, a_l=2, a_hid=8)
     p = prl.init(jax.random.PRNGKey(1), obs)
-    rl_params = {"params": {"MLP_0": jax.tree.map(lambda a: a[0], p["params"]["policies"])}}
+    rl_params = {"params": {"MLP_0": p["params"]["policy_0"]}}
     u_rl, _ = RLActor(n_u=1, a_l=2, a_hid=8).apply(rl_params, obs)
     u_prl, choice = prl.apply(p, obs, jax.random.PRNGKey(2), 0.01)
     np.testing.assert_allclose(u_prl, u_rl, rtol=1e-6)

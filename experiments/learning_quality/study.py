@@ -27,33 +27,42 @@ HERE = Path(__file__).resolve().parent
 PLANTS = {"fo": 500, "mr": 300, "spring": 500, "experiments.learning_quality.ice:plant": 300}
 SCREEN_SEEDS, CONFIRM_SEEDS = list(range(5)), list(range(100, 110))
 
-# the screening rounds, in the order they ran: (static base, [(name, traced changes)])
+# the screening rounds, in the order they ran (screen.jsonl holds what they measured;
+# rounds 0 and A-C ran on an earlier revision of the trainer, the same algorithm):
+# (plants, static base, [(name, traced changes)])
 _P0 = dict(x0_noise=0.5, sat_guard=1.0)
 _P1 = dict(_P0, tau=0.01, policy_average=0.002)
 _P2 = dict(_P1, noise_correlation=0.99)
+_P3 = dict(_P2, policy_average=0.0005)
+_N = dict(n_step=10, n_envs=4)
+FO_MR = ("fo", "mr")
 ROUNDS = {
-    "A": (dict(n_step=10, n_envs=4), [
-        ("n10 e4 x0n.5 guard", _P0), ("+ lr decay .9", dict(_P0, actor_lr_decay=0.9, critic_lr_decay=0.9)),
-        ("+ sigma decay 1", dict(_P0, sigma_decay=1.0)), ("+ tau .02", dict(_P0, tau=0.02)),
-        ("+ critic lr 1e-3", dict(_P0, critic_lr=1e-3)), ("+ x0 noise 1", dict(_P0, x0_noise=1.0))]),
-    "B": (dict(n_step=10, n_envs=4), [
-        ("+ policy avg .002", dict(_P0, policy_average=0.002)), ("+ policy avg .0005", dict(_P0, policy_average=0.0005)),
-        ("+ sigma .03", dict(_P0, sigma=0.03)), ("+ actor lr 5e-4", dict(_P0, actor_lr=5e-4)),
-        ("+ tau .01", dict(_P0, tau=0.01))]),
-    "C": (dict(n_step=10, n_envs=4), [
-        ("tau .01, avg .002", _P1), ("+ x0 noise .25", dict(_P1, x0_noise=0.25)),
-        ("+ critic lr decay .9", dict(_P1, critic_lr_decay=0.9)), ("+ actor lr decay .9", dict(_P1, actor_lr_decay=0.9)),
-        ("+ sigma .02", dict(_P1, sigma=0.02))]),
-    "D": (dict(n_step=10, n_envs=4), [
-        ("tau .01, avg .002 (again)", _P1), ("+ AR(1) rho .9", dict(_P1, noise_correlation=0.9)),
-        ("+ AR(1) rho .97", dict(_P1, noise_correlation=0.97)), ("+ AR(1) rho .99", dict(_P1, noise_correlation=0.99)),
-        ("+ rho .9, sigma .1", dict(_P1, noise_correlation=0.9, sigma=0.1)),
-        ("+ selector balance .1", dict(_P1, selector_balance=0.1)), ("+ selector balance 1", dict(_P1, selector_balance=1.0))]),
-    "F": (dict(n_step=10, n_envs=4), [
-        ("rho .99", _P2), ("+ sigma .1", dict(_P2, sigma=0.1)), ("+ sigma .03", dict(_P2, sigma=0.03)),
-        ("rho .995", dict(_P2, noise_correlation=0.995)), ("+ selector balance .1", dict(_P2, selector_balance=0.1)),
-        ("+ policy avg .0005", dict(_P2, policy_average=0.0005)), ("+ tau .005", dict(_P2, tau=0.005)),
-        ("+ x0 noise .25", dict(_P2, x0_noise=0.25))]),
+    "A": (FO_MR, _N, [("n10 e4 x0n.5 guard", _P0), ("lrdec.9", dict(_P0, actor_lr_decay=0.9, critic_lr_decay=0.9)),
+                      ("sigdec1", dict(_P0, sigma_decay=1.0)), ("tau.02", dict(_P0, tau=0.02)),
+                      ("clr1e-3", dict(_P0, critic_lr=1e-3)), ("x0n1", dict(_P0, x0_noise=1.0))]),
+    "B": (FO_MR, _N, [("pa.002", dict(_P0, policy_average=0.002)), ("pa.0005", dict(_P0, policy_average=0.0005)),
+                      ("sig.03", dict(_P0, sigma=0.03)), ("alr5e-4", dict(_P0, actor_lr=5e-4)),
+                      ("tau.01", dict(_P0, tau=0.01))]),
+    "C": (FO_MR, _N, [("t01pa002", _P1), ("+x0n.25", dict(_P1, x0_noise=0.25)),
+                      ("+cdec.9", dict(_P1, critic_lr_decay=0.9)), ("+adec.9", dict(_P1, actor_lr_decay=0.9)),
+                      ("+sig.02", dict(_P1, sigma=0.02))]),
+    "D": (FO_MR, _N, [("base", _P1), ("rho.9", dict(_P1, noise_correlation=0.9)),
+                      ("rho.97", dict(_P1, noise_correlation=0.97)), ("rho.99", _P2),
+                      ("rho.9 sig.1", dict(_P1, noise_correlation=0.9, sigma=0.1)),
+                      ("bal.1", dict(_P1, selector_balance=0.1)), ("bal1", dict(_P1, selector_balance=1.0))]),
+    "F": (FO_MR, _N, [("rho.99", _P2), ("rho.99 sig.1", dict(_P2, sigma=0.1)), ("rho.99 sig.03", dict(_P2, sigma=0.03)),
+                      ("rho.995", dict(_P2, noise_correlation=0.995)), ("rho.99 bal.1", dict(_P2, selector_balance=0.1)),
+                      ("rho.99 pa.0005", _P3), ("rho.99 tau.005", dict(_P2, tau=0.005)),
+                      ("rho.99 x0n.25", dict(_P2, x0_noise=0.25))]),
+    "G": (("spring",), _N, [("rho.99", _P2), ("rho.99 sig.01", dict(_P2, sigma=0.01)),
+                            ("rho.99 x0n.05", dict(_P2, x0_noise=0.05))]),
+    "I": (("fo", "mr", "spring"), _N, [("x0n0", dict(_P3, x0_noise=0.0)), ("x0n.05", dict(_P3, x0_noise=0.05)),
+                                       ("x0n.1", dict(_P3, x0_noise=0.1)), ("x0n.5", _P3)]),
+    "K": (("fo", "mr", "spring"), _N, [("x0n.5 dec1", dict(_P3, x0_noise_decay=1.0)),
+                                       ("x0n.5 dec.9", dict(_P3, x0_noise_decay=0.9)),
+                                       ("x0n.25 dec1", dict(_P3, x0_noise=0.25, x0_noise_decay=1.0)),
+                                       ("x0n1 dec1", dict(_P3, x0_noise=1.0, x0_noise_decay=1.0)),
+                                       ("x0n.1", dict(_P3, x0_noise=0.1))]),
 }
 
 
@@ -78,11 +87,11 @@ def summarise(result, idx: tuple, cstar: float) -> dict:
             "diverged": int(result.diverged[idx].sum())}
 
 
-def screen(round_name: str, plants=("fo", "mr")) -> None:
+def screen(round_name: str, plants=None) -> None:
     from prl_jax.config import stack_hparams
     from prl_jax.train import Config, run
-    static, variants = ROUNDS[round_name]
-    for plant in plants:
+    round_plants, static, variants = ROUNDS[round_name]
+    for plant in plants or round_plants:
         cstar = c_star(plant)
         base = Config(plant=plant, actor="prl", episodes=PLANTS[plant], **static)
         configs = [base.replace(**changes) for _, changes in variants]
@@ -117,7 +126,7 @@ def confirm(plants=tuple(PLANTS), refine=True) -> None:
                        "c_star": cstar, "config": config.to_dict(), **summarise(result, (), cstar),
                        "compile_s": result.compile_s, "run_s": result.run_s,
                        "wall_s": time.perf_counter() - t0}
-                if refine:
+                if refine and options == "tuned":
                     t1 = time.perf_counter()
                     ref = make_refiner(result.trainer)(result.actor_params)
                     gaps = (ref.cost - cstar) / cstar
@@ -150,21 +159,21 @@ def table() -> None:
         lines.append("")
     screen_path = HERE / "screen.jsonl"
     if screen_path.is_file():
-        lines += ["## Screening: seeds 0-4, PRL, final deterministic policy", "",
+        lines += ["## Screening: seeds 0-4 (round 0: 0-9), PRL, final deterministic policy", "",
                   "| round | plant | variant | gap median | gap worst | kept-best gap | ≥ 2 regions | sub-policies used |",
                   "|---|---|---|---|---|---|---|---|"]
         for line in screen_path.read_text().splitlines():
             r = json.loads(line)
             lines.append(f"| {r['round']} | {r['plant']} | {r['variant']} | {pct(r['gap_median'])} | "
-                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {r['multi_region']}/5 | "
-                         f"{r['subpolicies_used']} |")
+                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | "
+                         f"{r['multi_region']}/{len(r['seeds'])} | {r['subpolicies_used'] or ''} |")
     (HERE / "table.md").write_text("\n".join(lines) + "\n")
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("stage", choices=("screen", "confirm", "table"))
-    p.add_argument("--round", choices=tuple(ROUNDS), default="F")
+    p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
     p.add_argument("--no-refine", action="store_true")
     args = p.parse_args()
@@ -172,7 +181,7 @@ def main():
     use_host_devices()
     plants = tuple(args.plants.split(",")) if args.plants else None
     if args.stage == "screen":
-        screen(args.round, plants or ("fo", "mr"))
+        screen(args.round, plants)
     elif args.stage == "confirm":
         confirm(plants or tuple(PLANTS), refine=not args.no_refine)
     table()
