@@ -1,6 +1,9 @@
 """HJB residuals of learned value functions V = -Q(x, t, mu(x, t)) from a sweep.
 
-    python experiments/hjb_check.py experiments/fig3-run --plant fo
+    python experiments/hjb_check.py experiments/fig3-tuned --plant fo
+
+It needs the sweep's trained parameters (``params/``), which a sweep writes but the
+committed runs leave out: rerun the sweep (or resume it) first.
 
 For the best seed of each algorithm on the plant: V(x0, 0) of the critic against the
 cost C its own deterministic policy achieves (a critic that fits Q^mu gives V(x0, 0) ~ C)

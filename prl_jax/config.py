@@ -96,11 +96,11 @@ class Config:
     n_envs: int = static(1, int, "parallel rollouts per seed (one update per step still)", positive)
     eval_every: int = static(10, int, "episodes between deterministic evaluations", positive)
     n_step: int = static(1, int, "critic target horizon in steps (1 = one-step TD, the paper)", positive)
-    policy_delay: int = static(1, int, "critic updates per actor update (TD3: 2)", positive)
+    policy_delay: int = static(1, int, "critic updates per actor update (rule td3; ddpg needs 1)", positive)
     actor_head_scale: float = static(1.0, float, "initial scale of the actor's output layer "
                                      "(1: Flax's default; small: u ~ 0 at the start)", gt0)
     normalize_time: bool = static(False, bool, "feed t / t_f instead of t to the networks")
-    dt: float | None = static(None, float, "Euler step (default: the plant's, 0.01)", gt0, nullable=True)
+    dt: float | None = static(None, float, "Euler step (None: the plant's own, 0.01 for the built-in plants)", gt0, nullable=True)
     # ---- traced hyperparameters ----------------------------------------------------
     actor_lr: float = traced(1e-3, "actor Adam learning rate", gt0)
     critic_lr: float = traced(2e-3, "critic Adam learning rate", gt0)
@@ -111,15 +111,16 @@ class Config:
     tau: float = traced(0.005, "Polyak rate of the target networks",
                         lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
     sigma: float = traced(0.05, "exploration noise std, normalised action units", ge0)
-    noise_correlation: float = traced(0.0, "exploration noise is AR(1): e' = rho e + sqrt(1 - rho^2) "
-                                      "sigma xi, this rho (0: white, the paper)",
+    noise_correlation: float = traced(0.0, "exploration noise is sigma e with AR(1) e' = rho e + "
+                                      "sqrt(1 - rho^2) xi, this rho (0: white, the paper)",
                                       lambda v: None if 0 <= v < 1 else "must be in [0, 1)")
     sigma_decay: float = traced(0.0, "exploration std falls linearly to sigma * (1 - sigma_decay)", unit)
     temperature: float = traced(0.01, "Gumbel-softmax temperature T of the PRL selector", gt0)
     gamma: float = traced(1.0, "discount (1: finite horizon, time in the observation)", unit)
-    x0_noise: float = traced(0.0, "std of a Gaussian perturbation of x0 at every reset", ge0)
-    x0_noise_decay: float = traced(0.0, "the x0 perturbation falls linearly to x0_noise * (1 - "
-                                        "x0_noise_decay) over the run: broad starts first, then x0", unit)
+    x0_noise: float = traced(0.0, "std of a Gaussian perturbation of x0 at every reset (0: the plant's "
+                                  "own x0_noise, 0 for the built-in plants)", ge0)
+    x0_noise_decay: float = traced(0.0, "the x0 perturbation falls linearly to (1 - x0_noise_decay) "
+                                        "times its start over the run: broad starts first, then x0", unit)
     sat_guard: float = traced(0.0, "weight of the hinge penalty on abs(pre-tanh) > sat_bound", ge0)
     sat_bound: float = traced(2.5, "pre-tanh magnitude the saturation guard allows", gt0)
     policy_average: float = traced(0.0, "rate of a moving average of the actor's parameters that is "
@@ -191,7 +192,9 @@ class Config:
 
     def with_options(self, name: str, **overrides) -> Config:
         """This config with the named option set applied (``prl_jax.options``), then
-        ``overrides``."""
+        ``overrides``. The set assigns every option field (``options.OPTION_FIELDS``), so an
+        option changed *before* is replaced: change options through ``overrides`` (or
+        ``.replace`` after), e.g. ``Config().with_options("tuned", n_step=5)``."""
         from .options import apply
         return apply(self, name).replace(**overrides)
 

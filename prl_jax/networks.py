@@ -15,12 +15,13 @@ per leading index.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+
+from .attributes import load_attribute
 
 ACTORS = ("rl", "prl")
 
@@ -119,21 +120,6 @@ class Critic(nn.Module):
     def __call__(self, obs, u):
         q = MLP((self.c_hid,) * self.c_l, 1)(jnp.concatenate([obs, u], axis=-1))
         return q[..., 0]
-
-
-def load_attribute(path: str, what: str):
-    """The object named by ``package.module:attribute``, or a ValueError that says why not."""
-    mod_name, _, attr = path.partition(":")
-    if not mod_name or not attr:
-        raise ValueError(f"{what} {path!r}: expected 'package.module:attribute'")
-    try:
-        module = importlib.import_module(mod_name)
-    except Exception as e:  # ImportError, SyntaxError, ... in a user's module: one line
-        raise ValueError(f"{what} {path!r}: cannot import module {mod_name!r} "
-                         f"({type(e).__name__}: {e})") from None
-    if not hasattr(module, attr):
-        raise ValueError(f"{what} {path!r}: module {mod_name!r} has no attribute {attr!r}")
-    return getattr(module, attr)
 
 
 def make_actor(config, system) -> nn.Module:

@@ -98,7 +98,8 @@ def write_results(out_dir: Path, runs: list[dict]) -> None:
 
 def write_curves(out_dir: Path, runs: list[dict]) -> None:
     """Long format, one row per run x episode (``pandas.read_csv`` reads it directly):
-    the training J of every episode and, on evaluation episodes, every evaluation metric
+    the training J of every episode (episode 0, the evaluation before training, has none)
+    and, on evaluation episodes, every evaluation metric
     (deterministic C and J, the critic's V(x0, 0), the rule's losses over the block)."""
     eval_keys = sorted({k for r in runs for k in r["eval"] if k != "episodes"})
     buf = io.StringIO()
@@ -111,7 +112,8 @@ def write_curves(out_dir: Path, runs: list[dict]) -> None:
         s = r["setting"]
         head = [i, r["plant"], r["actor"], r["rule"], r["options"], s["a_l"], s["a_hid"], s["bs"],
                 cell(r["temperature"]), r["seed"]]
-        for ep, j in enumerate(r["train_J"], start=1):
+        # episode 0: the evaluation before training (no training J)
+        for ep, j in ([(0, None)] if 0 in at else []) + list(enumerate(r["train_J"], start=1)):
             k = at.get(ep)
             w.writerow(head + [ep, cell(j)] + [cell(None if k is None else r["eval"][name][k])
                                                for name in eval_keys])
@@ -220,7 +222,7 @@ def write_summary(out_dir: Path, runs: list[dict], title: str) -> None:
             lines.append("")
             if any(r["refined"] for r in sel):
                 lines += ["**Model-based** refinement of the final policies (`prl_jax.refine`: gradient "
-                          "on the rollout cost through the plant, switching smoothed then sharpened; "
+                          "on the rollout cost through the plant, over mode schedules that move, insert and remove switches; "
                           "never worse than its input) -- not a model-free result:", "",
                           "| actor | (a_l, a_hid, bs) | refined gap median | refined gap worst | ≥ 2 regions |",
                           "|---|---|---|---|---|"]

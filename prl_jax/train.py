@@ -503,6 +503,14 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
     seed_list = check_seeds(seeds)
     n_devices = use_host_devices() if devices is None else len(devices)
     use_compilation_cache()
+    # Every eager operation of the launch (the plant check, keys, hyperparameters) runs on
+    # this run's own first device: on the default device it would queue behind whatever
+    # another run (a sweep's other group) is executing there, and wait for it to finish.
+    with jax.default_device(list(jax.devices() if devices is None else devices)[0]):
+        return _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices)
+
+
+def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices) -> Launched:
     trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
     n_blocks = trainer.n_blocks
     if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
@@ -576,10 +584,15 @@ def load_policy(out_dir, run: dict) -> tuple[Trainer, Any, Any]:
     if not path.is_file():
         raise ValueError(f"load_policy: {path} is missing: {out_dir} does not hold this run's trained "
                          f"parameters (another sweep's run, or params/ was not kept)")
+    config = Config.from_dict(run["config"])
+    trained_on = run.get("fingerprint", "").split("+")[0]
+    if trained_on and trained_on != systems.fingerprint(*systems.make(config.plant)):
+        raise ValueError(f"load_policy: plant {config.plant!r} changed since this run was trained "
+                         f"(its fingerprint differs): replaying it would evaluate another plant")
     actor, critic = load_params(path)
     g, s = run["index_in_group"]
     pick = lambda tree: jax.tree.map(lambda a: a[g, s], tree)
-    return cached_trainer(Config.from_dict(run["config"])), pick(actor), pick(critic)
+    return cached_trainer(config), pick(actor), pick(critic)
 
 
 def evaluate(trainer: Trainer, actor_params) -> dict:

@@ -1,7 +1,15 @@
+import os
 import sys
+import tempfile
 from pathlib import Path
 
-from prl_jax.devices import use_host_devices
+# Fixed choices, whatever the machine: two host devices (the count the tests' expectations
+# of sharding assume), and a persistent compilation cache of this test session's own, so
+# that a test asserting "this compiles" is not answered by an earlier session's cache.
+os.environ.setdefault("PRL_JAX_HOST_DEVICES", "2")
+os.environ.setdefault("PRL_JAX_CACHE", tempfile.mkdtemp(prefix="prl_jax_test_cache_"))
+
+from prl_jax.devices import use_host_devices  # noqa: E402
 
 use_host_devices()  # one host device per core, as train.run and the CLI get them
 

@@ -82,11 +82,14 @@ def test_from_dict_round_trips_and_names_unknown_fields():
 def test_option_sets():
     paper = Config().with_options("paper")
     assert paper == Config() and paper.option_set == "paper"
-    tuned = Config(plant="mr", actor="rl", a_hid=128).with_options("tuned")
+    base = Config(plant="mr", actor="rl", a_hid=128)
+    tuned = base.with_options("tuned")
     assert tuned.option_set == "tuned"
-    # an option set leaves the plant, the actor and the shapes alone
+    # an option set leaves the plant, the actor and the shapes alone, and changes the options
     assert (tuned.plant, tuned.actor, tuned.a_hid) == ("mr", "rl", 128)
-    assert tuned.static_key() != paper.static_key() or tuned.hparams() != paper.hparams()
+    assert tuned.static_key() != base.static_key()
+    assert any(tuned.hparams()[k] != v for k, v in base.hparams().items())
+    assert {name: getattr(tuned, name) for name in options.values("tuned")} == options.values("tuned")
     assert tuned.replace(sigma=0.2).option_set == "tuned + sigma=0.2"
     with pytest.raises(ValueError, match="unknown option set 'best'"):
         Config().with_options("best")

@@ -1,6 +1,7 @@
 """Every Python block of the README and of docs/*.md runs as written, on its own, and the
 docs' table of Config fields is the declaration's."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -35,3 +36,14 @@ def test_block_runs_as_written(path, index, code, tmp_path, monkeypatch):
 
 def test_the_field_table_is_the_declaration():
     assert field_table() in (ROOT / "docs" / "training.md").read_text()
+
+
+@pytest.mark.parametrize("path", DOCS + [ROOT / "experiments" / "README.md", ROOT / "benchmarks" / "README.md"],
+                         ids=lambda p: p.name if p.parent.name != "experiments" else "experiments-README")
+def test_links_resolve_and_no_placeholder_is_left(path):
+    text = path.read_text()
+    for target in re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text):
+        if "://" not in target:
+            assert (path.parent / target).exists(), f"{path.name}: broken link {target}"
+    placeholders = re.findall(r"^[A-Z][A-Z_]{5,}$", text, flags=re.M)
+    assert not placeholders, f"{path.name}: unfilled {placeholders}"

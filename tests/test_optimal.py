@@ -163,6 +163,17 @@ def test_lq_solver_equals_discrete_lqr():
     assert sol.switch_times == [] and set(sol.modes.tolist()) == {0}
 
 
+def test_verbose_logs_the_stages_of_that_call_only(capsys):
+    from prl_jax.optimal.solver import logger
+    system, params = _lq()
+    quiet = dict(init=np.zeros((10, 1)), dp=False, constants=False, n_random=0)
+    solve(system, params, verbose=True, **quiet)
+    assert "C = " in capsys.readouterr().err
+    assert not logger.handlers
+    solve(system, params, **quiet)
+    assert capsys.readouterr().err == ""
+
+
 def test_solution_json_round_trip(solved):
     _, _, sol = solved("fo")
     d = json.loads(json.dumps(sol.to_dict()))

@@ -9,6 +9,7 @@ import sys
 import textwrap
 import time
 
+import jax
 import numpy as np
 import pytest
 from helpers import SMALL
@@ -96,6 +97,19 @@ def test_an_edited_user_plant_never_reuses_stale_work(tmp_path, user_module, cap
     assert g1 != g2
 
 
+def test_an_edited_user_actor_or_rule_changes_the_group_id(user_module):
+    from prl_jax.attributes import source_digest
+    from prl_jax.config import Config
+    name = user_module(name="my_actor", text="def actor(config, system):\n    raise NotImplementedError\n")
+    path = name.replace(":plant", ":actor")
+    config = Config(actor=path)
+    specs = [RunSpec(config, 0)]
+    before = runner.group_runs(specs, {"fo": "f", path: source_digest(path)})[0].id
+    user_module(name="my_actor", text="def actor(config, system):\n    return None  # edited\n")
+    after = runner.group_runs(specs, {"fo": "f", path: source_digest(path)})[0].id
+    assert before != after and runner.group_runs(specs, {"fo": "f"})[0].id not in (before, after)
+
+
 def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path):
     system, params = systems.make("fo")
     specs = [RunSpec(Config(plant="fo"), 0)]
@@ -125,7 +139,7 @@ def test_an_out_dir_holding_another_sweep_or_other_files_is_refused(tmp_path, ca
 
 def test_results_name_their_device_count_and_a_late_backend_start_is_announced():
     result = run(Config(actor="rl", **{**SMALL, "episodes": 10}), seeds=2)
-    assert result.n_devices == 2  # conftest: one host device per core, as the CLI gets
+    assert result.n_devices == len(jax.devices()) == 2  # conftest: PRL_JAX_HOST_DEVICES=2
     code = textwrap.dedent("""
         import warnings
         import jax, jax.numpy as jnp
@@ -158,6 +172,10 @@ def test_the_cli_checks_a_plant_before_any_work(tmp_path, user_module, capsys, b
     out = tmp_path / "never"
     _fails(["--plant", name, "--out", str(out)] + TINY, capsys, problem)
     assert not out.exists()
+    with pytest.raises(SystemExit) as e:  # the solver's CLI refuses it before solving, too
+        optimal_cli.main([name])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and problem in err.strip().splitlines()[-1] and "Traceback" not in err, err
 
 
 # ---- bad input ------------------------------------------------------------------------------
@@ -188,6 +206,9 @@ def test_sizes_that_cannot_fit_are_refused_up_front(tmp_path, capsys):
     (["--n-step", "2.5"], "argument --n-step: expected an integer"),
     (["--sigma", "nan"], "argument --sigma: expected a finite number"),
     (["--plant", ":x"], "plant ':x': expected 'package.module:attribute'"),
+    (["--dt", "0.3"], "plant 'fo': t_f=1.0 is not a multiple of dt=0.3"),
+    (["--actor", "no_such_module:actor"], "actor 'no_such_module:actor': cannot import module"),
+    (["--rule", "prl_jax.rules:no_such_rule"], "module 'prl_jax.rules' has no attribute 'no_such_rule'"),
 ])
 def test_bad_field_values_name_the_field(args, message, capsys):
     _fails(args, capsys, message)
@@ -262,6 +283,10 @@ def test_load_policy_says_what_is_missing(tmp_path):
         load_policy(tmp_path, run_record)
     with pytest.raises(ValueError, match=r"has no \['group', 'index_in_group'\]"):
         load_policy(tmp_path, {"config": {}})
+    (tmp_path / "params").mkdir()
+    (tmp_path / "params" / "abc.npz").write_bytes(b"")
+    with pytest.raises(ValueError, match="plant 'fo' changed since this run was trained"):
+        load_policy(tmp_path, {**run_record, "fingerprint": "0123456789ab"})
 
 
 # ---- small things ---------------------------------------------------------------------------

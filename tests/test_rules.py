@@ -60,6 +60,7 @@ def test_nstep_windows_stop_at_the_episode_end_and_bootstrap_inside():
     obs, nxt, y = _targets(buf, count, n=3, bootstrap=100.0)
     for k in range(6):
         rows = obs[:, 0] == k
+        assert rows.any(), k
         m = min(3, 6 - k)
         boot = 100.0 if k + m < 6 else 0.0
         # the two episodes have different rewards: each row matches one of them exactly
@@ -74,6 +75,7 @@ def test_nstep_truncates_at_the_write_head():
     # only the first 4 records count as written: a window from step 2 has steps 2, 3 only
     obs, nxt, y = _targets(buf, 4, n=4, bootstrap=10.0)
     rows = obs[:, 0] == 2
+    assert rows.any()
     np.testing.assert_allclose(y[rows], -3 - 4 + 10.0)
     np.testing.assert_array_equal(nxt[rows, 0], 4)
     assert set(np.unique(obs[:, 0]).tolist()) <= {0, 1, 2, 3}
@@ -86,6 +88,7 @@ def test_nstep_with_parallel_rollouts_follows_its_own_env():
     for env, per_step in ((0, 1.0), (1, 10.0)):
         for k in range(4):
             rows = (obs[:, 0] == k) & (obs[:, 1] == env)
+            assert rows.any(), (env, k)
             np.testing.assert_allclose(y[rows], -per_step * (4 - k))
             np.testing.assert_array_equal(nxt[rows, 1], env)
 
@@ -96,6 +99,7 @@ def test_nstep_window_wraps_around_the_circular_buffer():
     obs, nxt, y = _targets(buf, count, n=4)
     # the newest episode (rewards -5..-8) is fully kept; its step-0 record sits in slot 4
     rows = (obs[:, 0] == 0)
+    assert rows.any()
     np.testing.assert_allclose(y[rows], -5 - 6 - 7 - 8)
 
 

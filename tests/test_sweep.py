@@ -77,15 +77,16 @@ def test_outputs_exist_and_agree(tiny_sweep):
 
     with open(out / "curves.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 6 * 10
+    assert len(rows) == 6 * (10 + 1)  # episode 0: the evaluation before training
     assert {int(r["run"]) for r in rows} == set(range(6))
     for r in rows:
         run = runs[int(r["run"])]
-        assert float(r["train_J"]) == run["train_J"][int(r["episode"]) - 1]
+        ep = int(r["episode"])
+        assert (r["train_J"] == "") if ep == 0 else float(r["train_J"]) == run["train_J"][ep - 1]
         assert int(r["seed"]) == run["seed"]
 
     assert [float(r["eval_V_pred"]) for r in rows if r["eval_V_pred"]] == \
-        [v for run in runs for v in run["eval"]["V_pred"][1:]]
+        [v for run in runs for v in run["eval"]["V_pred"]]
 
     summary = (out / "summary.md").read_text()
     for algo, T in (("rl", 0.01), ("prl", 0.01), ("prl", 0.1)):

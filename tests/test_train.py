@@ -295,12 +295,14 @@ def test_unknown_actor_and_rule():
         make_train(Config(actor="ppo"))
     with pytest.raises(ValueError, match="Config.rule: unknown learning rule 'sarsa'"):
         make_train(Config(rule="sarsa"))
+    with pytest.raises(ValueError, match="Config.policy_delay=2: rule 'ddpg' updates the actor"):
+        make_train(Config(rule="ddpg", policy_delay=2))
 
 
 @pytest.mark.parametrize("n_seeds", [4, 3])  # 3 seeds on 2 devices: padded run axis
 def test_sharded_run_equals_single_device_run(n_seeds):
     devices = jax.devices()
-    assert len(devices) >= 2, "conftest imports prl_jax first: one host device per core"
+    assert len(devices) >= 2, "conftest asks for two host devices (PRL_JAX_HOST_DEVICES)"
     with jax.enable_x64(True):
         config = Config(actor="rl", **SMALL)
         sharded = run(config, seeds=n_seeds, plant=lq_plant())
@@ -361,3 +363,17 @@ def test_cache_directory_choice(monkeypatch, tmp_path):
     monkeypatch.delenv("PRL_JAX_CACHE")
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert cache_dir() == str(tmp_path / "xdg" / "prl_jax")
+
+
+def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
+    """The sweep trains groups side by side, one per device: launching (and finishing) a
+    run on device 1 must not queue behind a long run that occupies device 0."""
+    from prl_jax.train import launch
+    d = jax.devices()
+    short = Config(actor="rl", **SMALL)
+    run(short, seeds=2, devices=d[1:2])  # compiled once: the second launch only dispatches
+    long = launch(short.replace(episodes=400), seeds=4, devices=d[:1], chunks=10)
+    quick = launch(short, seeds=2, devices=d[1:2]).result()
+    assert long.chunks_done() < len(long.parts), "the run on device 1 waited for device 0"
+    np.testing.assert_array_equal(quick.final_cost, run(short, seeds=2, devices=d[1:2]).final_cost)
+    long.result()

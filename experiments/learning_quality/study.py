@@ -18,12 +18,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))  # the ice plant is experiments.learning_quality.ice
 PLANTS = {"fo": 500, "mr": 300, "spring": 500, "experiments.learning_quality.ice:plant": 300}
 SCREEN_SEEDS, CONFIRM_SEEDS = list(range(5)), list(range(100, 110))
 
@@ -69,6 +71,15 @@ ROUNDS = {
 def c_star(plant: str) -> float:
     from prl_jax import optimal, systems
     return float(optimal.solve(*systems.make(plant)).cost)
+
+
+def zero_cost(plant: str) -> float:
+    """C of u = 0 throughout: the do-nothing baseline a learned policy must beat."""
+    import jax.numpy as jnp
+
+    from prl_jax import systems
+    system, params = systems.make(plant)
+    return float(systems.rollout(system, params, jnp.zeros((system.n_steps, system.n_u))).cost)
 
 
 def summarise(result, idx: tuple, cstar: float) -> dict:
@@ -145,16 +156,21 @@ def table() -> None:
     confirm_rows = json.loads((HERE / "confirm.json").read_text()) if (HERE / "confirm.json").is_file() else []
     pct = lambda v: f"{100 * v:.1f} %"
     if confirm_rows:
+        zero = {p: zero_cost(p) for p in dict.fromkeys(r["plant"] for r in confirm_rows)}
         lines += ["## Confirmation: seeds 100-109 (fresh), final deterministic policy", "",
-                  "| plant | actor | options | gap median | gap worst | kept-best gap | ≥ 2 regions | critic bias "
-                  "| model-based refine: median / worst | run time |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| plant | actor | options | gap median | gap worst | kept-best gap | ≥ 2 regions | C < C(u = 0) "
+                  "| agreement | critic bias | model-based refine: median / worst | run time |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in confirm_rows:
             ref = r.get("refined")
             plant = r["plant"].split(":")[0].rsplit(".", 1)[-1]
+            agree = [a for a in r["agreement"] if a is not None]
             lines.append(f"| {plant} | {r['actor'].upper()} | {r['options']} | {pct(r['gap_median'])} | "
                          f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {r['multi_region']}/{len(r['seeds'])} | "
-                         f"{r['critic_bias']:+.3f} | "
-                         + (f"{pct(ref['gap_median'])} / {pct(ref['gap_worst'])}" if ref else "n/a")
+                         f"{sum(c < zero[r['plant']] for c in r['costs'])}/{len(r['seeds'])} | "
+                         + (f"{pct(float(np.median(agree)))} ({len(agree)})" if r["actor"] == "prl" and agree else "")
+                         + f" | {r['critic_bias']:+.3f} | "
+                         + (f"{pct(ref['gap_median'])} / {pct(ref['gap_worst'])}" if ref else "not run")
                          + f" | {r['run_s']:.1f} s |")
         lines.append("")
     screen_path = HERE / "screen.jsonl"

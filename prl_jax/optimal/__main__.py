@@ -53,17 +53,15 @@ def _seed(text: str) -> int:
 
 
 def _json_problem(path: Path) -> str | None:
+    """Why ``--json`` cannot be written (None if it can): checked before the first solve."""
     if path.is_dir():
         return f"--json {path}: is a directory"
-    parent = path.parent
-    while not parent.exists() and parent.parent != parent:
-        parent = parent.parent
-    if not parent.is_dir():
-        return f"--json {path}: {parent} is not a directory"
-    if path.parent.exists() and not os.access(path.parent, os.W_OK):
-        return f"--json {path}: {path.parent} is not writable"
     if not path.parent.exists():
         return f"--json {path}: the directory {path.parent} does not exist"
+    if not path.parent.is_dir():
+        return f"--json {path}: {path.parent} is not a directory"
+    if not os.access(path.parent, os.W_OK):
+        return f"--json {path}: {path.parent} is not writable"
     return None
 
 
@@ -77,7 +75,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.json and (problem := _json_problem(Path(args.json))):
         ap.error(problem)
-    from ..systems import make
+    from ..systems import make, require_ok
     from .solver import solve, solve_continuation
 
     plants = {}
@@ -86,6 +84,7 @@ def main(argv=None) -> int:
             system, params = make(name)
             if args.dt is not None:
                 system.replace(dt=args.dt)  # validates: t_f must be a multiple of dt
+            require_ok(system, params)  # a broken plant: one line, before any solve
         except (ValueError, TypeError) as e:
             ap.error(str(e).splitlines()[0])
         plants[name] = (system, params)

@@ -23,6 +23,7 @@ Everything before the replay runs in float64. Deterministic for a given ``seed``
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -265,6 +266,23 @@ def _resample(init, n_steps: int) -> np.ndarray:
     return init[idx]
 
 
+@contextlib.contextmanager
+def _stages_on_stderr(on: bool):
+    """``verbose=True``: the solver's stages on stderr, for this call only (the logger's
+    handlers and level are restored after it)."""
+    if not on:
+        yield
+        return
+    handler, level = logging.StreamHandler(), logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
+
+
 def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
           constants: bool = True, n_random: int = 8, n_iter: int = 100, n_polish: int = 6,
           max_search: int = 10, n_search_starts: int = 2, margin: float | None = None,
@@ -290,9 +308,6 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if dp not in ("auto", True, False):
         raise ValueError(f"dp must be 'auto', True or False, got {dp!r}")
     t0 = time.perf_counter()
-    if verbose and not logger.handlers:  # verbose: the stages on stderr
-        logger.addHandler(logging.StreamHandler())
-        logger.setLevel(logging.INFO)
     log = lambda msg: logger.info(f"[{time.perf_counter() - t0:5.1f} s] {msg}")
     if margin is None:
         margin = 1e-5 * (1.0 + float(np.max(np.abs(np.asarray(params.x0)))))
@@ -300,7 +315,7 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         raise ValueError(f"margin must be > 0, got {margin!r}")
     use_dp = (system.n_x <= 2) if dp == "auto" else bool(dp)
 
-    with jax.enable_x64(True):
+    with _stages_on_stderr(verbose), jax.enable_x64(True):
         p64 = _cast(params, jnp.float64)
         cand, origins = _starts(system, p64, init, use_dp, constants, n_random, n_iter, seed,
                                 dp_budget, log)
@@ -314,10 +329,9 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
         best_u, best_m, method = _search_schedules(system, p64, u_p, c_p, m_p, ok_p, origins, margin,
                                                    max_search, n_search_starts, log)
         tr, cost64, used = _replay_final(system, params, p64, best_u, best_m, margin, log)
-
-    cost = float(tr.cost)
+        cost = float(tr.cost)
+        log(f"C = {cost:.8g} (float64 replay {cost64:.8g}), {method}")
     agree = ok_p & (c_p <= cost64 + _AGREE_RTOL * (1 + abs(cost64)))
-    log(f"C = {cost:.8g} (float64 replay {cost64:.8g}), {method}")
     return Solution(
         cost=cost, controls=np.asarray(tr.controls), states=np.asarray(tr.states),
         modes=np.asarray(tr.modes), switch_times=switch_times(tr.modes, system.dt),

@@ -66,7 +66,7 @@ def make_rule(ctx: RuleContext) -> LearningRule:
     """The rule ``ctx.config.rule`` names, built for ``ctx``."""
     name = ctx.config.rule
     if ":" in name:
-        from ..networks import load_attribute
+        from ..attributes import load_attribute
         factory = load_attribute(name, "rule")
     elif name in RULES:
         factory = _builtin()[name]

@@ -46,6 +46,9 @@ def sampler(ctx: RuleContext):
 
 
 def make(ctx: RuleContext) -> LearningRule:
+    if ctx.config.policy_delay != 1:
+        raise ValueError(f"Config.policy_delay={ctx.config.policy_delay}: rule 'ddpg' updates the actor "
+                         "at every critic update; a delayed actor is rule 'td3'")
     actor, critic, n_updates = ctx.actor, ctx.critic, ctx.n_updates
     actor_tx = lambda hp: adam(hp, "actor_lr", n_updates)
     critic_tx = lambda hp: adam(hp, "critic_lr", n_updates)

@@ -17,6 +17,7 @@ import numpy as np
 
 from .. import options as option_sets
 from .. import presets, results, systems
+from ..attributes import load_attribute, source_digest
 from ..config import Config
 from . import runner
 
@@ -103,8 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output directory (default runs/<preset>-<timestamp>/); "
                                  "an existing one is resumed")
     p.add_argument("--refine", action="store_true",
-                   help="also refine every final policy by the model-based homotopy of "
-                        "prl_jax.refine (reported apart, labelled model-based)")
+                   help="also refine every final policy by gradient on its rollout cost over "
+                        "mode schedules (prl_jax.refine; reported apart, labelled model-based)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-reference", action="store_true",
                    help="skip the reference optimum (no gap, no J* line)")
@@ -123,7 +124,8 @@ def _title(args, sweep) -> str:
     """The sweep's name: the preset or file, and what the flags changed."""
     base = Path(args.config).stem if args.config else (args.preset or "quick")
     changed = [f"--{k.replace('_', '-')}" for k in ("plant", "actor", "seeds", "episodes", "temperature",
-                                                  "setting", "options") if getattr(args, k) is not None]
+                                                  "setting") if getattr(args, k) is not None]
+    changed += [f"--options {args.options}"] if args.options is not None else []
     changed += [f"--{f.name.replace('_', '-')}" for f in FIELD_FLAGS if getattr(args, f.name) is not None]
     changed += [f"--set {item.partition('=')[0]}" for item in args.set]
     return base + (f" + {' '.join(changed)}" if changed else "")
@@ -236,6 +238,12 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(problem)
         plants = {p: systems.make(p) for p in sweep.get("plants") or []}
         specs = presets.expand(sweep)
+        for config in {s.config for s in specs}:  # what would otherwise fail after the solve
+            if config.dt is not None:  # a dt that does not divide t_f
+                plants[config.plant][0].replace(dt=config.dt)
+            for what, name in (("actor", config.actor), ("rule", config.rule)):
+                if ":" in name:
+                    load_attribute(name, what)
     except (ValueError, TypeError) as e:
         parser.error(str(e).splitlines()[0])
 
@@ -249,15 +257,17 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"group {g.label()} needs about {_gb(need)} of memory ({len(g.configs) * len(g.seeds)} "
                          f"runs x {g.configs[0].buffer_size}-transition buffers), more than the {_gb(available)} "
                          f"available: use fewer seeds, a smaller --buffer-size or fewer settings")
+    from ..train import cache_dir
     for name, (system, params) in plants.items():  # before any compute is spent on it
-        report = systems.check(system, params)
-        if not report.ok:
-            parser.error(f"plant {name!r} failed its check: {report.problems[0]}"
-                         + (f" (and {len(report.problems) - 1} more; run systems.check)"
-                            if len(report.problems) > 1 else ""))
-        for w in report.warnings:
+        try:
+            warnings = systems.require_ok(system, params, cache_dir())
+        except ValueError as e:
+            parser.error(str(e).splitlines()[0])
+        for w in warnings:
             log(f"plant {name!r}: warning: {w}")
     fingerprints = {name: systems.fingerprint(*plant) for name, plant in plants.items()}
+    for name in {n for s in specs for n in (s.config.actor, s.config.rule) if ":" in n}:
+        fingerprints[name] = source_digest(name)  # an edited user actor or rule is trained again
     groups = runner.group_runs(specs, fingerprints)
     try:
         problem = claim_out_dir(out_dir, title, identity(specs, fingerprints), len(specs))

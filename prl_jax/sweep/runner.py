@@ -29,6 +29,11 @@ from ..presets import RunSpec
 from ..results import num
 from ..train import Launched, RunResult, env_steps, launch
 
+#: the layout of group records and parameter files; part of every group id, so that a
+#: resumed sweep never reuses a group written by an incompatible version (2: PRL
+#: sub-policies as modules policy_0..policy_{n_d-1})
+RECORD_FORMAT = 2
+
 
 @dataclasses.dataclass
 class Group:
@@ -37,11 +42,11 @@ class Group:
 
     configs: list[Config]
     seeds: list[int]
-    fingerprint: str = ""  # the plant's (``systems.fingerprint``)
+    fingerprint: str = ""  # the plant's (``systems.fingerprint``), + a user actor's or rule's source
 
     @functools.cached_property
     def id(self) -> str:
-        blob = json.dumps([[c.to_dict() for c in self.configs], self.seeds, self.fingerprint],
+        blob = json.dumps([[c.to_dict() for c in self.configs], self.seeds, self.fingerprint, RECORD_FORMAT],
                           sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
@@ -68,7 +73,8 @@ def run_key(spec: RunSpec) -> tuple:
 
 def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None) -> list[Group]:
     """One group per distinct (shape key, seed list), configs in first-seen order;
-    ``fingerprints`` (plant -> fingerprint) go into the group ids."""
+    ``fingerprints`` (plant, or a user's ``module:attribute`` actor or rule -> fingerprint)
+    go into the group ids."""
     fingerprints = fingerprints or {}
     by_config: dict[Config, list[int]] = {}
     for s in specs:
@@ -76,7 +82,9 @@ def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None)
     groups: dict[tuple, Group] = {}
     for config, seeds in by_config.items():
         k = (shape_key(config), tuple(seeds))
-        groups.setdefault(k, Group([], list(seeds), fingerprints.get(config.plant, ""))).configs.append(config)
+        fp = "+".join([fingerprints.get(config.plant, "")]
+                      + [fingerprints[n] for n in (config.actor, config.rule) if n in fingerprints])
+        groups.setdefault(k, Group([], list(seeds), fp)).configs.append(config)
     return list(groups.values())
 
 
@@ -101,7 +109,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
             runs.append({
                 "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
                 "plant": config.plant, "actor": config.actor, "rule": config.rule,
-                "options": config.option_set, "seed": seed,
+                "options": config.option_set, "seed": seed, "fingerprint": group.fingerprint,
                 "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
                 "temperature": spec.temperature, "config": config.to_dict(),
                 "train_J": [num(v) for v in pick(ep["train_J"])],

@@ -83,9 +83,10 @@ def _reachable_states(system, params, key, n_rollouts: int) -> np.ndarray:
 
 
 def sample_states(system, params, n_samples: int, state_scale: float, seed: int) -> np.ndarray:
-    """States to check the plant at: a third near x0 (std ``state_scale``), a third wide
-    (std 3 and 10 times that), a third along random-control rollouts from x0 -- so that
-    regions away from x0 are reached, not only the one x0 is in."""
+    """States to check the plant at: ``n_samples`` Gaussian ones around x0 (a third with
+    std ``state_scale``, a sixth 3 times, the rest 10 times as wide) and up to
+    ``n_samples // 3`` more along random-control rollouts from x0 -- so that regions away
+    from x0 are reached, not only the one x0 is in."""
     dtype = params.x0.dtype
     k = jax.random.split(jax.random.PRNGKey(seed), 4)
     third = max(n_samples // 3, 1)
@@ -209,25 +210,31 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
 _PASSED: set[str] = set()
 
 
-def require_ok(system: HybridSystem, params: PlantParams, cache_dir: str | None = None) -> None:
+#: bumped whenever ``check`` learns a new test, so that plants remembered as passing an
+#: older checker are checked again
+CHECK_VERSION = 2
+
+
+def require_ok(system: HybridSystem, params: PlantParams, cache_dir: str | None = None) -> list[str]:
     """Run ``check`` once per plant (by fingerprint) and raise a ValueError naming the
     first problem, before a trainer or solver spends compute on a broken plant. A plant
     that passed is remembered for the process and, with ``cache_dir``, on disk (a marker
-    file per fingerprint and JAX version), so later processes skip the check."""
+    file per fingerprint, checker version and JAX version), so later processes skip the
+    check. Returns the warnings of a check that ran ([] for a remembered plant)."""
     import jax
 
     from .fingerprint import fingerprint
     try:
-        key = f"{fingerprint(system, params)}-jax{jax.__version__}"
+        key = f"{fingerprint(system, params)}-check{CHECK_VERSION}-jax{jax.__version__}"
     except Exception:  # cannot even be traced: let check say why
         key = None
     marker = None if key is None or cache_dir is None else os.path.join(cache_dir, "checked", key)
     if key is not None and (key in _PASSED or (marker is not None and os.path.exists(marker))):
         _PASSED.add(key)
-        return
+        return []
     report = check(system, params)
     if not report.ok:
-        more = f" (and {len(report.problems) - 1} more: systems.check)" if len(report.problems) > 1 else ""
+        more = f" (and {len(report.problems) - 1} more: run systems.check)" if len(report.problems) > 1 else ""
         raise ValueError(f"plant {system.name!r} failed its check: {report.problems[0]}{more}")
     if key is not None:
         _PASSED.add(key)
@@ -237,3 +244,4 @@ def require_ok(system: HybridSystem, params: PlantParams, cache_dir: str | None 
                 open(marker, "w").close()
             except OSError:
                 pass
+    return list(report.warnings)

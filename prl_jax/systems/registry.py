@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
 
+from ..attributes import load_attribute
 from .core import HybridSystem, PlantParams, validate_params
 
 Plant = tuple[HybridSystem, PlantParams]
@@ -44,17 +44,8 @@ def make(name: str) -> Plant:
     if not isinstance(name, str):
         raise TypeError(f"plant must be given by name, got {type(name).__name__}")
     if ":" in name:
-        mod_name, _, attr = name.partition(":")
-        if not mod_name or not attr:
-            raise ValueError(f"plant {name!r}: expected 'package.module:attribute'")
-        try:
-            module = importlib.import_module(mod_name)
-        except Exception as e:  # ImportError, SyntaxError, an error at the module's import
-            raise ValueError(f"plant {name!r}: cannot import module {mod_name!r} "
-                             f"({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''})") from None
-        if not hasattr(module, attr):
-            raise ValueError(f"plant {name!r}: module {mod_name!r} has no attribute {attr!r}")
-        system, params = _from_object(getattr(module, attr), f"plant {name!r}")
+        obj = load_attribute(name, "plant")
+        system, params = _from_object(obj, f"plant {name!r}")
     else:
         if name not in _REGISTRY:
             raise ValueError(f"unknown plant {name!r}; known plants: {', '.join(names())} "
