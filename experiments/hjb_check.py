@@ -1,6 +1,6 @@
 """HJB residuals of learned value functions V = -Q(x, t, mu(x, t)) from a sweep.
 
-    python experiments/hjb_check.py experiments/fig3-tuned --plant fo
+    python experiments/hjb_check.py experiments/fig3-paper --plant fo
 
 It needs the sweep's trained parameters (``params/``), which a sweep writes but the
 committed runs leave out: rerun the sweep (or resume it) first.

@@ -1,8 +1,10 @@
 """prl_jax: piecewise reinforcement learning for hybrid systems, in JAX.
 
-Importing prl_jax changes nothing global: the CPU device count (one host device per core
-by default) is chosen when ``train.run`` or the sweep first runs (``prl_jax.devices``),
-and the figures use matplotlib's ``Figure`` API, leaving the user's backend alone.
+Importing prl_jax changes nothing global. ``train.run`` and the sweep, when they first
+run, choose the CPU device count (one host device per core by default,
+``prl_jax.devices``) and turn on JAX's persistent compilation cache in prl_jax's cache
+directory unless you set one (``PRL_JAX_CACHE=off`` leaves it off; see docs/speed.md).
+The figures use matplotlib's ``Figure`` API, leaving the user's backend alone.
 """
 
 __version__ = "0.1.0"

@@ -41,9 +41,10 @@ def best_label_agreement(choices, modes, n_choices: int, n_regions: int) -> floa
 
 def selector_report(choices, modes, n_choices: int, n_regions: int) -> dict:
     """Regions the trajectory visits, sub-policies that act, and the agreement (None when
-    fewer than two regions are visited: then it measures nothing)."""
+    fewer than two regions are visited, or for an actor with one policy (RL): then it
+    measures nothing but the time spent in one region)."""
     choices, modes = np.asarray(choices), np.asarray(modes)
     visited = sorted(set(modes.tolist()))
     return {"regions_visited": visited, "subpolicies_used": sorted(set(choices.tolist())),
             "agreement": (best_label_agreement(choices, modes, n_choices, n_regions)
-                          if len(visited) >= 2 else None)}
+                          if len(visited) >= 2 and n_choices >= 2 else None)}

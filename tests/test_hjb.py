@@ -12,6 +12,9 @@ from prl_jax import hjb
 from prl_jax import systems as S
 from prl_jax.plots.hjb import interfaces_1d, residual_map
 
+# its tests share expensive module/session fixtures: one xdist worker runs them all
+pytestmark = pytest.mark.xdist_group("hjb")
+
 A, B, Q, R, S_T, X0 = 0.5, 1.0, 1.0, 0.5, 2.0, 1.5
 
 

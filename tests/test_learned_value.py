@@ -1,15 +1,17 @@
-"""A trained critic as a value function for the HJB checks (issue: optimal/HJB, part 3)."""
+"""A trained critic as a value function for the HJB checks."""
 
 from functools import partial
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from prl_jax import hjb
 from prl_jax.train import Config, run
 
 
+@pytest.mark.slow
 def test_value_from_trained_critic():
     config = Config(plant="fo", actor="prl", episodes=20, eval_every=10, a_hid=16, c_hid=32,
                     batch_size=16, buffer_size=2000)

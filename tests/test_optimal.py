@@ -14,6 +14,9 @@ from prl_jax.optimal import Solution, solve
 from prl_jax.optimal import __main__ as cli
 from prl_jax.optimal.solver import _neighbours
 
+# its tests share expensive module/session fixtures: one xdist worker runs them all
+pytestmark = pytest.mark.xdist_group("optimal")
+
 PAPER = {"ex1": (0.4694, 1.0209), "fo": (0.3132, 6.5274)}  # (tau, C), paper Fig. 1
 
 

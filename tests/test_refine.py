@@ -35,6 +35,7 @@ def test_neighbouring_schedules():
     assert any(np.all(c == 0) for c in cands)  # the second segment removed
 
 
+@pytest.mark.slow
 def test_refine_crosses_an_interface_and_is_never_worse():
     """From u = -4 (x stays at 2, in R1) descent on a fixed schedule can only reach the
     trajectory that hugs x = 1 from above (C ~ 6.96); the schedule moves insert the

@@ -67,6 +67,7 @@ def user_module(tmp_path, monkeypatch):
 
 # ---- crashes and silent wrong results -----------------------------------------------------
 
+@pytest.mark.slow
 def test_a_group_whose_seeds_all_diverge_is_reported_and_the_sweep_goes_on(tmp_path, capsys):
     out = tmp_path / "d"
     code, err = _main(["--plant", "fo", "--actor", "rl,prl", "--seeds", "2", "--episodes", "10",
@@ -80,6 +81,7 @@ def test_a_group_whose_seeds_all_diverge_is_reported_and_the_sweep_goes_on(tmp_p
     assert summary.count("| 2 |\n") == 2 and "n/a" in summary  # diverged counted, no statistics
 
 
+@pytest.mark.slow
 def test_an_edited_user_plant_never_reuses_stale_work(tmp_path, user_module, capsys):
     name = user_module(weight=1.0)
     out = tmp_path / "u"
@@ -137,6 +139,7 @@ def test_an_out_dir_holding_another_sweep_or_other_files_is_refused(tmp_path, ca
     assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
 
 
+@pytest.mark.slow
 def test_results_name_their_device_count_and_a_late_backend_start_is_announced():
     result = run(Config(actor="rl", **{**SMALL, "episodes": 10}), seeds=2)
     assert result.n_devices == len(jax.devices()) == 2  # conftest: PRL_JAX_HOST_DEVICES=2
@@ -256,6 +259,7 @@ def _interrupt_after(seconds, args):
     return proc.returncode, err
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seconds", [0.3, 6.0])  # during the imports; during checks/compilation
 def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, seconds):
     code, err = _interrupt_after(seconds, ["--plant", "fo", "--out", str(tmp_path / "i")] + TINY)
@@ -291,6 +295,7 @@ def test_load_policy_says_what_is_missing(tmp_path):
 
 # ---- small things ---------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_summary_title_names_the_sweep_and_rl_only_has_no_temperature(tmp_path, capsys):
     out = tmp_path / "t"
     assert _main(["--plant", "fo", "--out", str(out), "--no-reference"] + TINY, capsys)[0] == 0

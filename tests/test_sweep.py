@@ -14,6 +14,9 @@ from prl_jax.results import episodes_to_within
 from prl_jax.sweep import runner
 from prl_jax.train import evaluate, load_policy
 
+# its tests share expensive module/session fixtures: one xdist worker runs them all
+pytestmark = [pytest.mark.xdist_group("sweep"), pytest.mark.slow]
+
 TINY = """
 plants = ["fo"]
 actors = ["rl", "prl"]

@@ -157,6 +157,7 @@ def _vmapped_and_looped(algo, episodes, temperature):
     return vm, loop, again
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo,episodes,temperature", [("rl", 20, 0.01), ("prl", 10, 1.0)])
 def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical(algo, episodes, temperature):
     vm, loop, again = _vmapped_and_looped(algo, episodes, temperature)
@@ -175,6 +176,7 @@ def test_same_seed_twice_is_identical_in_float32():
     np.testing.assert_array_equal(a.eval_C, b.eval_C)
 
 
+@pytest.mark.slow
 def test_short_fo_training_lowers_cost():
     # DDPG needs ~100 episodes on fo before the critic steers the actor; 150 episodes of
     # 4 seeds are 60 000 steps, a few seconds
@@ -185,6 +187,7 @@ def test_short_fo_training_lowers_cost():
     assert not result.diverged.any()
 
 
+@pytest.mark.slow
 def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
     # float64 on a smooth plant, for the reason given in _vmapped_and_looped
     with jax.enable_x64(True):
@@ -255,6 +258,8 @@ def test_selector_report_gives_no_agreement_for_one_region():
     assert one == {"regions_visited": [1], "subpolicies_used": [0], "agreement": None}
     two = selector_report([0, 0, 1, 1], [1, 1, 0, 0], 2, 2)
     assert two["regions_visited"] == [0, 1] and two["agreement"] == 1.0
+    # one policy (RL) across two regions: "agreement" would be the time spent in one region
+    assert selector_report([0, 0, 0, 0], [1, 1, 0, 0], 1, 2)["agreement"] is None
 
 
 def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
@@ -299,6 +304,7 @@ def test_unknown_actor_and_rule():
         make_train(Config(rule="ddpg", policy_delay=2))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_seeds", [4, 3])  # 3 seeds on 2 devices: padded run axis
 def test_sharded_run_equals_single_device_run(n_seeds):
     devices = jax.devices()
@@ -312,6 +318,7 @@ def test_sharded_run_equals_single_device_run(n_seeds):
     np.testing.assert_allclose(sharded.eval_C, single.eval_C, rtol=1e-4)
 
 
+@pytest.mark.slow
 def test_chunked_run_equals_one_program():
     config = Config(actor="prl", **SMALL)
     seen = []
@@ -365,6 +372,7 @@ def test_cache_directory_choice(monkeypatch, tmp_path):
     assert cache_dir() == str(tmp_path / "xdg" / "prl_jax")
 
 
+@pytest.mark.slow
 def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     """The sweep trains groups side by side, one per device: launching (and finishing) a
     run on device 1 must not queue behind a long run that occupies device 0."""
