@@ -14,7 +14,6 @@ import argparse
 import json
 import math
 import os
-import sys
 from pathlib import Path
 
 
@@ -106,13 +105,6 @@ def main(argv=None) -> int:
     return 0
 
 
-def _main() -> int:
-    try:
-        return main()
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-
-
 if __name__ == "__main__":
-    raise SystemExit(_main())
+    from ..interrupt import run_main
+    run_main(main)

@@ -1,41 +1,12 @@
-"""Entry point of ``python -m prl_jax.sweep``: Ctrl-C at any moment, the imports of JAX
-included, ends with one line and exit code 130, never a traceback."""
+"""Entry point of ``python -m prl_jax.sweep`` (Ctrl-C: one line, exit code 130)."""
 
-import os
-import sys
-
-
-def _leave(code: int) -> None:
-    """Exit at once: training dispatched to the devices may still be running."""
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
-
-
-def _unraisable(hook):
-    """A Ctrl-C that lands in a callback Python cannot raise from (JAX's garbage-collection
-    hook, a finaliser) is otherwise printed as 'Exception ignored' and then lost, and the
-    sweep would go on. Finished groups are already on disk, so leave as a normal Ctrl-C does."""
-    def on_unraisable(info):
-        if issubclass(info.exc_type, KeyboardInterrupt):
-            print("interrupted", file=sys.stderr)
-            _leave(130)
-        hook(info)
-    return on_unraisable
+from ..interrupt import run_main
 
 
 def _main() -> int:
-    try:
-        from .cli import main
-        return main()
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    from .cli import main  # imported here, so a Ctrl-C during JAX's imports is caught
+    return main()
 
 
 if __name__ == "__main__":
-    sys.unraisablehook = _unraisable(sys.unraisablehook)
-    code = _main()
-    if code == 130:
-        _leave(code)
-    sys.exit(code)
+    run_main(_main)
