@@ -4,6 +4,7 @@ included, with one line ("interrupted") and exit code 130, never a traceback."""
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -28,11 +29,22 @@ def _on_unraisable(hook):
     return on_unraisable
 
 
-def run_main(main: Callable[[], int]) -> None:
-    """Run a command's ``main`` (its module imported lazily inside it, so that a Ctrl-C
-    during the imports is caught too) and exit with its code, or 130 on Ctrl-C."""
+def _interrupted_now(signum, frame) -> None:
+    print("interrupted", file=sys.stderr)
+    _leave(130)
+
+
+def run_main(load: Callable[[], Callable[[], int]]) -> None:
+    """Import a command (``load()`` returns its ``main``), run it, and exit with its code,
+    or 130 on Ctrl-C. While the command imports (JAX, XLA's C++ extensions), Ctrl-C exits
+    at once from a signal handler: a KeyboardInterrupt raised into a half-done extension
+    import can leave the process to crash or carry on. Once imported, Ctrl-C raises
+    KeyboardInterrupt again, so the command can keep what it finished."""
     sys.unraisablehook = _on_unraisable(sys.unraisablehook)
+    previous = signal.signal(signal.SIGINT, _interrupted_now)
     try:
+        main = load()
+        signal.signal(signal.SIGINT, previous)
         code = main()
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -107,4 +107,4 @@ def main(argv=None) -> int:
 
 if __name__ == "__main__":
     from ..interrupt import run_main
-    run_main(main)
+    run_main(lambda: main)

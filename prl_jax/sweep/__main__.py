@@ -3,10 +3,10 @@
 from ..interrupt import run_main
 
 
-def _main() -> int:
-    from .cli import main  # imported here, so a Ctrl-C during JAX's imports is caught
-    return main()
+def _load():
+    from .cli import main  # imported under run_main's guard: Ctrl-C during JAX's imports
+    return main
 
 
 if __name__ == "__main__":
-    run_main(_main)
+    run_main(_load)
