@@ -212,8 +212,18 @@ def test_sizes_that_cannot_fit_are_refused_up_front(tmp_path, capsys):
     (["--dt", "0.3"], "plant 'fo': t_f=1.0 is not a multiple of dt=0.3"),
     (["--actor", "no_such_module:actor"], "actor 'no_such_module:actor': cannot import module"),
     (["--rule", "prl_jax.rules:no_such_rule"], "module 'prl_jax.rules' has no attribute 'no_such_rule'"),
+    (["--preset", "nope"], "unknown preset 'nope'"),
+    (["--plant", "hopper"], "unknown plant 'hopper'"),
+    (["--algo", "ppo"], "actors: unknown actor 'ppo'"),
+    (["--actor", "rl", "--rule", "sarsa"], "unknown learning rule"),
+    (["--options", "best"], "unknown option set 'best'"),
+    (["--setting", "2,64"], "expected a_l,a_hid,bs"),
+    (["--temperature", "0"], "temperatures"),
+    (["--seeds", "x"], "invalid int value"),
+    (["--set", "warp=3"], "unknown Config fields ['warp']"),
+    (["--config", "/nonexistent.toml"], "does not exist"),
 ])
-def test_bad_field_values_name_the_field(args, message, capsys):
+def test_bad_input_is_one_line_naming_the_problem(args, message, capsys):
     _fails(args, capsys, message)
 
 

@@ -197,26 +197,6 @@ def test_fig3_preset_matches_experiments_file():
     assert presets.expand(presets.load_sweep_file(path)) == presets.expand(presets.PRESETS["fig3"])
 
 
-@pytest.mark.parametrize("args,message", [
-    (["--preset", "nope"], "unknown preset 'nope'"),
-    (["--plant", "hopper"], "unknown plant 'hopper'"),
-    (["--algo", "ppo"], "actors: unknown actor 'ppo'"),
-    (["--actor", "rl", "--rule", "sarsa"], "unknown learning rule"),
-    (["--options", "best"], "unknown option set 'best'"),
-    (["--setting", "2,64"], "expected a_l,a_hid,bs"),
-    (["--temperature", "0"], "temperatures"),
-    (["--seeds", "x"], "invalid int value"),
-    (["--set", "warp=3"], "unknown Config fields ['warp']"),
-    (["--config", "/nonexistent.toml"], "does not exist"),
-])
-def test_bad_input_exits_2_with_one_line(args, message, capsys):
-    with pytest.raises(SystemExit) as e:
-        sweep.main(args)
-    assert e.value.code == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert message in err[-1] and "Traceback" not in "\n".join(err)
-
-
 def test_diverged_runs_give_valid_json_and_are_left_out_of_statistics(tmp_path):
     from prl_jax import results
 
