@@ -15,6 +15,8 @@ Sections:
   torch      a sequential PyTorch DDPG of the same shape (benchmarks/torch_ddpg.py; skipped
              when torch is not installed) against prl_jax end to end, fresh process
   update_cost  one update and one acting step alone, RL against PRL
+  compile    a run's three programs compiled in threads (as run does) vs one by one
+  prl_layout PRL's sub-policies as separate MLPs (prl_jax) vs one stacked network
   progress   the sweep's chunked execution (10 chunks + progress line) vs one call
   seeds      1, 5, 20, 100 seeds vmapped in one program: throughput and time per seed
   n_envs     parallel rollouts per seed
@@ -337,6 +339,86 @@ def flops(q, headline_rates):
     return out
 
 
+def compile_threads(q):
+    """A run's three programs (start, chunk, finish) compiled side by side in threads, as
+    ``run`` does, against one after the other: fresh trainers, persistent cache off."""
+    import prl_jax.train as T
+    out, saved = {}, (T.COMPILE_THREADS, jax.config.jax_enable_compilation_cache)
+    jax.config.update("jax_enable_compilation_cache", False)
+    try:
+        for algo in ("rl", "prl"):
+            cfg = Config(plant="fo", actor=algo, episodes=40 if q else 200, **NET)
+            times = {"threads": [], "sequential": []}
+            for _ in range(1 if q else 2):
+                for mode, n in (("sequential", 1), ("threads", 3)):
+                    T.COMPILE_THREADS = n
+                    trainer = make_trainer(cfg)  # a new trainer: nothing cached in the process
+                    sharding, padded = T.run_sharding(5)
+                    keys = T._global_array(jax.vmap(jax.random.PRNGKey)(jnp.arange(padded, dtype=jnp.uint32)),
+                                           sharding)
+                    hp = jax.tree.map(lambda v: T._global_array(jnp.repeat(jnp.asarray(v)[None], padded),
+                                                                sharding), cfg.hparams())
+                    t0 = time.perf_counter()
+                    T._programs(trainer, sharding, keys, hp, trainer.n_blocks)
+                    times[mode].append(time.perf_counter() - t0)
+            row_ = {k: min(v) for k, v in times.items()}
+            row_["speedup"] = row_["sequential"] / row_["threads"]
+            out[algo] = row_
+            print(f"{algo.upper()}: lower + compile, one after the other {row_['sequential']:.2f} s, "
+                  f"compiled in threads {row_['threads']:.2f} s ({row_['speedup']:.2f}x)", flush=True)
+    finally:
+        T.COMPILE_THREADS = saved[0]
+        jax.config.update("jax_enable_compilation_cache", saved[1])
+    return out
+
+
+def prl_layout(q):
+    """One PRL update with the sub-policies as separate MLPs (prl_jax's layout) against
+    one stacked network (benchmarks/prl_layouts.py), same parameters and outputs."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from prl_layouts import StackedPiecewiseActor
+    n = 100 if q else 300
+    out = {}
+    for plant, hid, runs in (("fo", 64, 5), ("fo", 128, 10), ("mr", 128, 10)):
+        cfg = Config(plant=plant, actor="prl", a_l=2, a_hid=hid, c_l=2, c_hid=hid, batch_size=hid)
+        base = make_trainer(cfg)
+        a = base.actor
+        stacked = make_trainer(cfg, actor=StackedPiecewiseActor(n_u=a.n_u, n_d=a.n_d, a_l=a.a_l, a_hid=a.a_hid,
+                                                                 head_scale=a.head_scale))
+        hp, bs, obs_dim = cfg.hparams(), cfg.batch_size, base.system.obs_dim
+        kb = jax.random.split(jax.random.PRNGKey(9), 3)
+        batch = nstep.NStepBatch(jax.random.normal(kb[0], (bs, obs_dim)),
+                                 jax.random.uniform(kb[1], (bs, 1), minval=-1, maxval=1), -jnp.ones((bs, 1)),
+                                 jax.random.normal(kb[2], (bs, obs_dim)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
+        keys = jax.random.split(jax.random.PRNGKey(0), runs)
+        row_ = {}
+        for name, tr in (("separate", base), ("stacked", stacked)):
+            rule = tr.rule
+            states = jax.vmap(lambda k, r=rule: r.init(k, hp))(keys)
+
+            def updates(state, key, rule=rule):
+                body = lambda s, k: (rule.update(s, batch, k, hp)[0], None)
+                return jax.lax.scan(body, state, jax.random.split(key, n))[0]
+
+            f = jax.jit(jax.vmap(updates))
+            jax.block_until_ready(f(states, keys))
+            best = float("inf")
+            for _ in range(1 if q else 2):
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(states, keys))
+                best = min(best, (time.perf_counter() - t0) / n / runs * 1e6)
+            row_[name] = best
+            u = jax.vmap(lambda s, r=rule, t=tr: t.actor.apply(r.actor_params(s), batch.obs, jax.random.PRNGKey(1),
+                                                                 0.01)[0])(states)
+            row_[f"u_{name}"] = np.asarray(u)
+        same = bool(np.allclose(row_.pop("u_separate"), row_.pop("u_stacked"), rtol=1e-5, atol=1e-6))
+        row_["same_outputs"] = same
+        out[f"{plant} (2, {hid}) x{runs}"] = row_
+        print(f"{plant} PRL (2, {hid}, {hid}), {runs} runs vmapped: one update {row_['separate']:.0f} us per run "
+              f"(separate MLPs), {row_['stacked']:.0f} us (stacked); same outputs: {same}", flush=True)
+    return out
+
+
 def memory(q):
     seeds, episodes = (20, 2) if q else (100, 10)
     code = (
@@ -357,15 +439,15 @@ def main():
                    help="small sizes; by default only the headline and flops sections (under a minute)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument("--only", help="comma-separated sections (headline,options,cache,torch,update_cost,"
-                                  "progress,seeds,n_envs,grid,baseline,flops,memory)")
+                                  "compile,prl_layout,progress,seeds,n_envs,grid,baseline,flops,memory)")
     args = p.parse_args()
     global REPEAT
     REPEAT = 1 if args.quick else REPEAT
     print(f"machine: {platform.processor() or platform.machine()}, {jax.device_count()} JAX devices "
           f"({jax.devices()[0].platform}), jax {jax.__version__}", flush=True)
     sections = (args.only.split(",") if args.only else ["headline", "cache", "flops"] if args.quick else
-                ["headline", "options", "cache", "torch", "update_cost", "progress", "seeds", "n_envs", "grid",
-                 "baseline", "flops", "memory"])
+                ["headline", "options", "cache", "torch", "update_cost", "compile", "prl_layout", "progress",
+                 "seeds", "n_envs", "grid", "baseline", "flops", "memory"])
     res, t0 = {}, time.perf_counter()
     for s in sections:
         print(f"\n== {s} ==", flush=True)
@@ -373,7 +455,7 @@ def main():
             res[s] = flops(args.quick, res.get("headline", {}))
         else:
             res[s] = {"headline": headline, "options": options, "cache": cache, "torch": torch_baseline,
-                      "update_cost": update_cost,
+                      "update_cost": update_cost, "compile": compile_threads, "prl_layout": prl_layout,
                       "progress": progress_overhead, "seeds": seeds_scaling, "n_envs": n_envs_scaling,
                       "grid": grid_scaling, "baseline": sequential_baseline, "memory": memory}[s](args.quick)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")

@@ -19,6 +19,7 @@ import os
 import time
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -355,10 +356,16 @@ def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=
     return entry[0]
 
 
+#: threads that compile a run's three programs side by side (1: one after the other)
+COMPILE_THREADS = 3
+
+
 def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int):
     """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
     this device layout, lowered and compiled before anything runs (so compile time is
-    measured apart from run time)."""
+    measured apart from run time). The three are lowered one after the other (tracing
+    holds the GIL) and compiled side by side in threads (XLA compiles without it), so
+    the compile costs about the largest of the three instead of their sum."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
     key = (id(trainer), per_chunk, tuple(d.id for d in sharding.mesh.devices.flat),
            str(shape_of(keys)), str(shape_of(hp)))
@@ -368,14 +375,17 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int):
         # every array carries the run axis first: one sharding for all of them, in and
         # out, so each chunk's carry is already where the next chunk wants it
         replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
-        start_c = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
-                          ).lower(keys, hp).compile()
-        state_shapes = start_c.out_info[0]
-        chunk_c = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
+        start_l = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
+                          ).lower(keys, hp)
+        state_shapes = start_l.out_info[0]
+        chunk_l = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
                           in_shardings=(sharding, sharding, replicated), out_shardings=sharding
-                          ).lower(state_shapes, hp, jnp.int32(0)).compile()
-        finish_c = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
-                           ).lower(state_shapes, hp).compile()
+                          ).lower(state_shapes, hp, jnp.int32(0))
+        finish_l = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
+                           ).lower(state_shapes, hp)
+        with ThreadPoolExecutor(COMPILE_THREADS) as pool:
+            start_c, chunk_c, finish_c = pool.map(lambda lowered: lowered.compile(),
+                                                  (start_l, chunk_l, finish_l))
         return start_c, chunk_c, finish_c, trainer
 
     return _remember(_PROGRAMS, key, build)[:3]
