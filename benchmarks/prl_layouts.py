@@ -11,7 +11,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from prl_jax.networks import PiecewiseActor, gumbel_softmax_st
+from prl_jax.networks import PiecewiseActor
 
 
 def _stacked_dense(layers, x, stacked_input: bool):
@@ -40,12 +40,4 @@ class StackedPiecewiseActor(PiecewiseActor):
         out = f"Dense_{self.a_l}"
         z = _stacked_dense([n[out] for n in nets[:-1]], h[..., :-1, :], True)  # (..., n_d, n_u)
         logits = h[..., -1, :] @ nets[-1][out]["kernel"] + nets[-1][out]["bias"]
-        self.sow("intermediates", "pre_tanh", z)
-        mus = jnp.tanh(z)
-        self.sow("intermediates", "selector_probs", jax.nn.softmax(logits, axis=-1))
-        if key is None:
-            w = jax.nn.one_hot(jnp.argmax(logits, axis=-1), self.n_d, dtype=mus.dtype)
-        else:
-            w = gumbel_softmax_st(logits, key, temperature)
-        u = jnp.einsum("...k,...ku->...u", w, mus)
-        return u, jnp.argmax(w, axis=-1).astype(jnp.int32)
+        return self.combine(z, logits, key, temperature)

@@ -80,10 +80,10 @@ class PiecewiseActor(nn.Module):
     (``key=None``) the sub-policy argmax(logits) acts, with no noise.
 
     The sub-policies are n_d MLP modules (``policy_0`` ...) in one traced program -- the
-    loop over the static n_d unrolls at trace time. Stacking their parameters on a leading
-    axis (one ``nn.vmap``-ed MLP) computes the same function, but its backward pass
-    (gradients scattered into the stacked arrays, under the vmap over runs) made one PRL
-    update 1.4x as expensive on XLA:CPU (``benchmarks/speed.py``, section update_cost).
+    loop over the static n_d unrolls at trace time. Stacking the networks computes the
+    same function but is slower on XLA:CPU under the vmap over runs: one ``nn.vmap``-ed
+    MLP made an update 1.4x as expensive, one stacked network with batched einsums
+    (``benchmarks/prl_layouts.py``) 1.5-1.8x (``benchmarks/speed.py --only prl_layout``).
     """
 
     n_u: int
@@ -97,9 +97,14 @@ class PiecewiseActor(nn.Module):
         hidden = (self.a_hid,) * self.a_l
         z = jnp.stack([MLP(hidden, self.n_u, self.head_scale, name=f"policy_{k}")(obs)
                        for k in range(self.n_d)], axis=-2)                     # (..., n_d, n_u)
+        logits = MLP(hidden, self.n_d, name="selector")(obs)  # (..., n_d)
+        return self.combine(z, logits, key, temperature)
+
+    def combine(self, z, logits, key, temperature):
+        """(u, choice) from the sub-policies' pre-tanh outputs z (..., n_d, n_u) and the
+        selector's logits (..., n_d); sows both for the optional loss terms."""
         self.sow("intermediates", "pre_tanh", z)
         mus = jnp.tanh(z)
-        logits = MLP(hidden, self.n_d, name="selector")(obs)  # (..., n_d)
         self.sow("intermediates", "selector_probs", jax.nn.softmax(logits, axis=-1))
         if key is None:
             w = jax.nn.one_hot(jnp.argmax(logits, axis=-1), self.n_d, dtype=mus.dtype)

@@ -361,6 +361,25 @@ def test_a_second_identical_run_reuses_its_compiled_programs():
     assert run(config.replace(n_step=3), seeds=[5, 6]).compile_s > 0.5  # static: a new program
 
 
+def test_programs_compiled_in_threads_equal_programs_compiled_one_by_one(monkeypatch):
+    import prl_jax.train as T
+    config = Config(actor="prl", **SMALL)
+    threaded = run(config, seeds=[5, 6])  # COMPILE_THREADS = 3, as every run
+    monkeypatch.setattr(T, "COMPILE_THREADS", 1)
+    monkeypatch.setattr(T, "_PROGRAMS", type(T._PROGRAMS)())  # nothing compiled yet
+    monkeypatch.setattr(T, "_TRAINERS", type(T._TRAINERS)())
+    saved = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)  # no programs from the disk either
+    try:
+        one_by_one = run(config, seeds=[5, 6])
+    finally:
+        jax.config.update("jax_enable_compilation_cache", saved)
+    assert one_by_one.compile_s > 0.5  # compiled again, not taken from a cache
+    np.testing.assert_array_equal(threaded.train_J, one_by_one.train_J)
+    np.testing.assert_array_equal(threaded.eval_C, one_by_one.eval_C)
+    chex.assert_trees_all_equal(threaded.actor_params, one_by_one.actor_params)
+
+
 def test_cache_directory_choice(monkeypatch, tmp_path):
     from prl_jax.train import cache_dir
     monkeypatch.setenv("PRL_JAX_CACHE", "off")
