@@ -258,6 +258,27 @@ def sequential_baseline(q):
     return out
 
 
+def update_scan(rule, batch, hp, n: int):
+    """``(state, key) -> state`` after n learning-rule updates on one fixed batch."""
+    def updates(state, key):
+        body = lambda s, k: (rule.update(s, batch, k, hp)[0], None)
+        return jax.lax.scan(body, state, jax.random.split(key, n))[0]
+    return updates
+
+
+def seconds_per_step(fn, states, keys, n: int, repeat: int = 1) -> float:
+    """Seconds per step of ``jit(vmap(fn))`` (fn scans n steps), compiled and run once
+    first; the best of ``repeat`` timed calls."""
+    f = jax.jit(jax.vmap(fn))
+    jax.block_until_ready(f(states, keys))
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(f(states, keys))
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best
+
+
 def update_cost(q):
     """Where PRL's extra time goes: one learning-rule update alone (a scan of updates on a
     fixed batch) and one acting step alone, RL against PRL, 5 runs vmapped."""
@@ -273,24 +294,14 @@ def update_cost(q):
         batch = nstep.NStepBatch(jnp.ones((bs, obs_dim)), jnp.zeros((bs, 1)), -jnp.ones((bs, 1)),
                                  jnp.ones((bs, obs_dim)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
 
-        def updates(state, key):
-            def body(s, k):
-                return rule.update(s, batch, k, hp)[0], None
-            return jax.lax.scan(body, state, jax.random.split(key, n))[0]
-
         def acts(state, key):
             def body(c, k):
                 u, _ = trainer.actor.apply(rule.actor_params(state), jnp.ones((1, obs_dim)), k, hp["temperature"])
                 return c + u.sum(), None
             return jax.lax.scan(body, 0.0, jax.random.split(key, n))[0]
 
-        row_ = {}
-        for name, fn in (("update", updates), ("act", acts)):
-            f = jax.jit(jax.vmap(fn))
-            jax.block_until_ready(f(states, keys))
-            t0 = time.perf_counter()
-            jax.block_until_ready(f(states, keys))
-            row_[name] = (time.perf_counter() - t0) / n * 1e6
+        row_ = {name: seconds_per_step(fn, states, keys, n) * 1e6
+                for name, fn in (("update", update_scan(rule, batch, hp, n)), ("act", acts))}
         out[algo] = row_
         print(f"{algo.upper()}: one update {row_['update']:.0f} us, one acting step {row_['act']:.0f} us "
               f"(5 runs vmapped, one device)", flush=True)
@@ -341,26 +352,22 @@ def flops(q, headline_rates):
 
 def compile_threads(q):
     """A run's three programs (start, chunk, finish) compiled side by side in threads, as
-    ``run`` does, against one after the other: fresh trainers, persistent cache off."""
+    ``run`` does, against one after the other: the in-process caches emptied before each
+    call and the persistent cache off, so every call compiles; ``RunResult.compile_s``."""
     import prl_jax.train as T
     out, saved = {}, (T.COMPILE_THREADS, jax.config.jax_enable_compilation_cache)
     jax.config.update("jax_enable_compilation_cache", False)
     try:
         for algo in ("rl", "prl"):
-            cfg = Config(plant="fo", actor=algo, episodes=40 if q else 200, **NET)
+            # the programs' size does not depend on the episode count: train briefly
+            cfg = Config(plant="fo", actor=algo, episodes=20, eval_every=10, **NET)
             times = {"threads": [], "sequential": []}
             for _ in range(1 if q else 2):
                 for mode, n in (("sequential", 1), ("threads", 3)):
                     T.COMPILE_THREADS = n
-                    trainer = make_trainer(cfg)  # a new trainer: nothing cached in the process
-                    sharding, padded = T.run_sharding(5)
-                    keys = T._global_array(jax.vmap(jax.random.PRNGKey)(jnp.arange(padded, dtype=jnp.uint32)),
-                                           sharding)
-                    hp = jax.tree.map(lambda v: T._global_array(jnp.repeat(jnp.asarray(v)[None], padded),
-                                                                sharding), cfg.hparams())
-                    t0 = time.perf_counter()
-                    T._programs(trainer, sharding, keys, hp, trainer.n_blocks)
-                    times[mode].append(time.perf_counter() - t0)
+                    T._TRAINERS.clear()
+                    T._PROGRAMS.clear()
+                    times[mode].append(run(cfg, seeds=5).compile_s)
             row_ = {k: min(v) for k, v in times.items()}
             row_["speedup"] = row_["sequential"] / row_["threads"]
             out[algo] = row_
@@ -395,19 +402,8 @@ def prl_layout(q):
         for name, tr in (("separate", base), ("stacked", stacked)):
             rule = tr.rule
             states = jax.vmap(lambda k, r=rule: r.init(k, hp))(keys)
-
-            def updates(state, key, rule=rule):
-                body = lambda s, k: (rule.update(s, batch, k, hp)[0], None)
-                return jax.lax.scan(body, state, jax.random.split(key, n))[0]
-
-            f = jax.jit(jax.vmap(updates))
-            jax.block_until_ready(f(states, keys))
-            best = float("inf")
-            for _ in range(1 if q else 2):
-                t0 = time.perf_counter()
-                jax.block_until_ready(f(states, keys))
-                best = min(best, (time.perf_counter() - t0) / n / runs * 1e6)
-            row_[name] = best
+            step = seconds_per_step(update_scan(rule, batch, hp, n), states, keys, n, repeat=1 if q else 2)
+            row_[name] = step / runs * 1e6
             u = jax.vmap(lambda s, r=rule, t=tr: t.actor.apply(r.actor_params(s), batch.obs, jax.random.PRNGKey(1),
                                                                  0.01)[0])(states)
             row_[f"u_{name}"] = np.asarray(u)

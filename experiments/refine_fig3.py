@@ -6,8 +6,8 @@ For each plant and actor, the runs of one setting (default (2, 64, 64); PRL at T
 are loaded from the sweep's ``params/`` (kept locally, not committed), refined together
 with ``make_refiner``'s defaults, and compared with the learned policy. Writes
 ``refined.json`` and ``refined.md`` into the sweep directory after every row, keeping the
-rows of earlier calls. The refinement uses the
-plant's model and gradients: its rows are labelled model-based.
+rows of earlier calls. The refinement uses the plant's model and gradients: its rows are
+labelled model-based.
 """
 
 from __future__ import annotations
@@ -95,6 +95,7 @@ def write(sweep_dir: Path, setting, temperature, results: dict):
         f"(`prl_jax.refine.make_refiner` defaults; the seeds of a row refined together in one call; "
         f"time on this project's 2-core CPU). Gaps against the plant's discrete optimum.\n\n"
         + "\n".join(table) + "\n")
+
 
 if __name__ == "__main__":
     main()
