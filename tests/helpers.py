@@ -3,7 +3,7 @@
 from prl_jax import systems as S
 
 #: a small, fast training config for tests (fo by default)
-SMALL = dict(plant="fo", episodes=20, eval_every=10, a_hid=16, c_hid=32, batch_size=16,
+SMALL = dict(plant="fo", episodes=20, eval_every=10, a_l=1, a_hid=16, c_l=1, c_hid=32, batch_size=16,
              buffer_size=2000)
 
 

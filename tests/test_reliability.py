@@ -194,7 +194,10 @@ def test_bad_out_directories(tmp_path, capsys):
 
 def test_sizes_that_cannot_fit_are_refused_up_front(tmp_path, capsys):
     t0 = time.perf_counter()
-    _fails(["--plant", "fo", "--seeds", "1000000", "--out", str(tmp_path / "big")], capsys, "needs about")
+    # 1000 runs x 5e6-transition buffers: hundreds of GB (a million seeds would say the same,
+    # after seconds of building their specs)
+    _fails(["--plant", "fo", "--seeds", "1000", "--buffer-size", "5000000", "--out", str(tmp_path / "big")],
+           capsys, "needs about")
     assert time.perf_counter() - t0 < 30 and not (tmp_path / "big").exists()
 
 

@@ -112,20 +112,26 @@ def _ddpg_parts(actor, n_step=1):
 def test_one_step_target_is_the_paper_formula():
     config, rule, ctx = _ddpg_parts(RLActor(n_u=1, a_hid=8))
     hp = config.hparams()
-    state = rule.init(jax.random.PRNGKey(0), hp)
-    k = jax.random.split(jax.random.PRNGKey(1), 5)
-    rec = replay.Transition(jax.random.normal(k[0], (40, 2)), jax.random.uniform(k[1], (40, 1), minval=-1),
-                            -jax.random.uniform(k[2], (40,)), jax.random.normal(k[3], (40, 2)),
-                            (jax.random.uniform(k[4], (40,)) < 0.3).astype(jnp.float32))
-    buf = replay.add(replay.init(64, jax.tree.map(lambda a: a[0], rec)), 0, rec)
-    batch = rule.sample(buf, jax.random.PRNGKey(2), jnp.int32(40))
-    # the same rows as plain uniform sampling with the same key
-    plain = replay.sample(buf, jax.random.PRNGKey(2), jnp.int32(40), 16)
-    np.testing.assert_array_equal(batch.obs, plain.obs)
-    _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
-    nu, _ = ctx.actor.apply(state.actor_target, plain.next_obs)
-    y = plain.reward + (1 - plain.done) * ctx.critic.apply(state.critic_target, plain.next_obs, nu)
-    q = ctx.critic.apply(state.critic, plain.obs, plain.action)
+
+    @jax.jit  # one program: eagerly, each of its ~200 operations would compile on its own
+    def rule_and_reference():
+        state = rule.init(jax.random.PRNGKey(0), hp)
+        k = jax.random.split(jax.random.PRNGKey(1), 5)
+        rec = replay.Transition(jax.random.normal(k[0], (40, 2)), jax.random.uniform(k[1], (40, 1), minval=-1),
+                                -jax.random.uniform(k[2], (40,)), jax.random.normal(k[3], (40, 2)),
+                                (jax.random.uniform(k[4], (40,)) < 0.3).astype(jnp.float32))
+        buf = replay.add(replay.init(64, jax.tree.map(lambda a: a[0], rec)), 0, rec)
+        batch = rule.sample(buf, jax.random.PRNGKey(2), jnp.int32(40))
+        # the reference: plain uniform sampling with the same key, and the paper's target
+        plain = replay.sample(buf, jax.random.PRNGKey(2), jnp.int32(40), 16)
+        _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
+        nu, _ = ctx.actor.apply(state.actor_target, plain.next_obs)
+        y = plain.reward + (1 - plain.done) * ctx.critic.apply(state.critic_target, plain.next_obs, nu)
+        q = ctx.critic.apply(state.critic, plain.obs, plain.action)
+        return batch.obs, plain.obs, m, y, q
+
+    obs, plain_obs, m, y, q = rule_and_reference()
+    np.testing.assert_array_equal(obs, plain_obs)  # the same rows as plain uniform sampling
     np.testing.assert_allclose(m["critic_loss"], jnp.mean((q - y) ** 2), rtol=1e-5)
     np.testing.assert_allclose(m["target_mean"], jnp.mean(y), rtol=1e-5)
 
@@ -182,17 +188,23 @@ def test_td3_target_is_the_min_of_twin_critics_at_a_smoothed_action():
     ctx = RuleContext(config, RLActor(n_u=1, a_hid=8), Critic(c_hid=8), 2, 1, 100)
     rule = make_rule(ctx)
     hp = {**config.hparams(), "target_noise": jnp.asarray(0.0)}
-    s = rule.init(jax.random.PRNGKey(0), hp)
-    chex.assert_tree_shape_prefix(s.critics, (2,))
     b = nstep.NStepBatch(obs=jnp.ones((8, 2)), action=jnp.zeros((8, 1)), rewards=jnp.full((8, 1), -1.0),
                          next_obs=jnp.ones((8, 2)) * 0.5, live=jnp.ones((8, 1), bool), done=jnp.zeros(8))
-    new, m = rule.update(s, b, jax.random.PRNGKey(1), hp)
-    nu, _ = ctx.actor.apply(s.actor_target, b.next_obs)
-    qs = [ctx.critic.apply(jax.tree.map(lambda a: a[i], s.critics_target), b.next_obs, nu) for i in range(2)]
+
+    @jax.jit  # one program instead of ~170 operations compiled one by one
+    def two_updates_and_reference():
+        s = rule.init(jax.random.PRNGKey(0), hp)
+        new, m = rule.update(s, b, jax.random.PRNGKey(1), hp)
+        newer, _ = rule.update(new, b, jax.random.PRNGKey(2), hp)
+        nu, _ = ctx.actor.apply(s.actor_target, b.next_obs)
+        qs = [ctx.critic.apply(jax.tree.map(lambda a: a[i], s.critics_target), b.next_obs, nu) for i in range(2)]
+        return s, new, newer, m, qs
+
+    s, new, newer, m, qs = two_updates_and_reference()
+    chex.assert_tree_shape_prefix(s.critics, (2,))
     np.testing.assert_allclose(m["target_mean"], jnp.mean(-1.0 + jnp.minimum(*qs)), rtol=1e-5)
     # the actor waits for policy_delay critic updates
     chex.assert_trees_all_equal(new.actor, s.actor)
-    newer, _ = rule.update(new, b, jax.random.PRNGKey(2), hp)
     assert not np.allclose(jax.tree.leaves(newer.actor)[0], jax.tree.leaves(s.actor)[0])
 
 

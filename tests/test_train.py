@@ -98,21 +98,25 @@ def _rule_and_batch(actor="rl"):
     actor = RLActor(n_u=1, a_hid=8) if actor == "rl" else PiecewiseActor(n_u=1, n_d=2, a_hid=8)
     ctx = RuleContext(config, actor, Critic(c_hid=8), obs_dim=2, n_u=1, n_updates=1000)
     rule = make_rule(ctx)
-    state = rule.init(jax.random.PRNGKey(0), hp)
-    k = jax.random.split(jax.random.PRNGKey(1), 5)
-    rec = replay.Transition(
-        obs=jax.random.normal(k[0], (16, 2)), action=jax.random.uniform(k[1], (16, 1), minval=-1),
-        reward=-jax.random.uniform(k[2], (16,)), next_obs=jax.random.normal(k[3], (16, 2)),
-        done=jnp.ones(16))
-    buf = replay.add(replay.init(16, jax.tree.map(lambda a: a[0], rec)), 0, rec)
-    return ctx, rule, state, rule.sample(buf, jax.random.PRNGKey(2), jnp.int32(16)), hp
+
+    @jax.jit  # one program: eagerly, each operation would compile on its own
+    def state_and_batch():
+        k = jax.random.split(jax.random.PRNGKey(1), 5)
+        rec = replay.Transition(
+            obs=jax.random.normal(k[0], (16, 2)), action=jax.random.uniform(k[1], (16, 1), minval=-1),
+            reward=-jax.random.uniform(k[2], (16,)), next_obs=jax.random.normal(k[3], (16, 2)),
+            done=jnp.ones(16))
+        buf = replay.add(replay.init(16, jax.tree.map(lambda a: a[0], rec)), 0, rec)
+        return rule.init(jax.random.PRNGKey(0), hp), rule.sample(buf, jax.random.PRNGKey(2), jnp.int32(16))
+
+    return ctx, rule, *state_and_batch(), hp
 
 
 def test_critic_target_does_not_bootstrap_on_terminal_steps():
     ctx, rule, state, batch, hp = _rule_and_batch()
     # with every step terminal, the critic loss is mean (Q - r)^2
-    _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
-    q = ctx.critic.apply(state.critic, batch.obs, batch.action)
+    _, m = jax.jit(rule.update)(state, batch, jax.random.PRNGKey(3), hp)
+    q = jax.jit(ctx.critic.apply)(state.critic, batch.obs, batch.action)
     np.testing.assert_allclose(m["critic_loss"], jnp.mean((q - batch.rewards[:, 0]) ** 2), rtol=1e-5)
 
 
@@ -133,20 +137,19 @@ def test_update_moves_targets_by_tau_and_is_traced_once():
 
 # ---- the trainer ------------------------------------------------------------------------
 
-def _vmapped_and_looped(algo, episodes, temperature):
-    """5 seeds vmapped, and the same single-seed program called per seed.
+@pytest.mark.slow
+def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical():
+    """The whole trainer, RL actor: 5 seeds vmapped, and the same single-seed program
+    called per seed (PRL's own parts, the acting step with its Gumbel noise and the update
+    through the selector, are checked the same way below).
 
     Batched and unbatched matmuls round differently and training amplifies rounding
     (on fo, whose trajectories slide along x = 1, a last-bit difference flips a mode and
     float32 runs part after 1-6 episodes). So the invariant is checked in float64 on a
-    smooth single-region plant: RL over 20 episodes, PRL over 10 at T = 1 (at T = 0.01
-    the straight-through gradient, scaled by 1/T at near-ties of the selector, lifts
-    float64 rounding to 1e-7 within one episode: a property of the algorithm)."""
+    smooth single-region plant, over 20 episodes."""
     with jax.enable_x64(True):
-        plant = lq_plant()
-        config = Config(actor=algo, n_d=2, temperature=temperature, **{**SMALL, "episodes": episodes,
-                                             "eval_every": min(10, episodes)})
-        train = make_train(config, plant=plant)
+        config = Config(actor="rl", **{**SMALL, "a_l": 2, "c_l": 2})
+        train = make_train(config, plant=lq_plant())
         hp = config.hparams()
         keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(5, dtype=jnp.uint32))
         _, vm = jax.jit(jax.vmap(train, (0, None)))(keys, hp)
@@ -154,19 +157,35 @@ def _vmapped_and_looped(algo, episodes, temperature):
         loop = [single(keys[i], hp)[1] for i in range(5)]
         again = single(keys[2], hp)[1]
         assert vm["episode"]["train_J"].dtype == jnp.float64
-    return vm, loop, again
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("algo,episodes,temperature", [("rl", 20, 0.01), ("prl", 10, 1.0)])
-def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical(algo, episodes, temperature):
-    vm, loop, again = _vmapped_and_looped(algo, episodes, temperature)
-    chex.assert_shape(vm["episode"]["train_J"], (5, episodes))
+    chex.assert_shape(vm["episode"]["train_J"], (5, 20))
     for i in range(5):
         np.testing.assert_allclose(vm["episode"]["train_J"][i], loop[i]["episode"]["train_J"], rtol=1e-6)
         np.testing.assert_allclose(vm["eval"]["C"][i], loop[i]["eval"]["C"], rtol=1e-6)
     assert len(set(np.round(np.asarray(vm["episode"]["train_J"][:, -1]), 6))) == 5  # seeds differ
     chex.assert_trees_all_equal(loop[2], again)
+
+
+def test_prl_acting_and_update_vmapped_equal_looped():
+    """The PRL parts of a training step over 5 seeds (own parameters, own keys), vmapped
+    and one seed at a time: the sub-policy each seed picks, its action, and one update
+    (critic, actor through the straight-through selector, targets, optimiser states)."""
+    ctx, rule, _, batch, hp = _rule_and_batch("prl")
+    seeds = jax.random.split(jax.random.PRNGKey(7), 5)
+    states = jax.jit(jax.vmap(lambda k: rule.init(k, hp)))(seeds)
+    obs = jax.random.normal(jax.random.PRNGKey(8), (5, 2))
+    act = lambda state, o, k: ctx.actor.apply(state.actor, o, k, 0.01)
+    step = lambda state, k: rule.update(state, batch, k, hp)
+    vm_act = jax.device_get(jax.jit(jax.vmap(act))(states, obs, seeds))
+    vm_step = jax.device_get(jax.jit(jax.vmap(step))(states, seeds))
+    states, obs, seeds = jax.device_get((states, obs, seeds))  # numpy: picking a seed compiles nothing
+    one_act, one_step = jax.jit(act), jax.jit(step)
+    for i in range(5):
+        pick = lambda tree: jax.tree.map(lambda a: a[i], tree)
+        u, choice = one_act(pick(states), obs[i], seeds[i])
+        np.testing.assert_array_equal(vm_act[1][i], choice)
+        np.testing.assert_allclose(vm_act[0][i], u, rtol=1e-6)
+        chex.assert_trees_all_close(pick(vm_step), one_step(pick(states), seeds[i]), rtol=1e-5, atol=1e-7)
+    assert len(set(np.asarray(vm_act[0][:, 0]).round(6).tolist())) == 5  # the seeds differ
 
 
 def test_same_seed_twice_is_identical_in_float32():
@@ -189,18 +208,20 @@ def test_short_fo_training_lowers_cost():
 
 @pytest.mark.slow
 def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
-    # float64 on a smooth plant, for the reason given in _vmapped_and_looped
+    # float64 on the LQ plant: the program of test_sharded_run_equals_single_device_run[4]
     with jax.enable_x64(True):
         base = Config(actor="rl", **SMALL)
         configs = [base, base.replace(sigma=0.2, actor_lr=3e-3)]
         grid = run(base, seeds=2, grid=stack_hparams(configs), plant=lq_plant())
         chex.assert_shape(grid.train_J, (2, 2, 20))
         for g, cfg in enumerate(configs):
-            single = run(cfg, seeds=2, plant=lq_plant())
-            # rounding differences of the batched matmuls grow ~3x per episode (training is
-            # chaotic): equal to 1e-6 over the first 15 episodes, 1e-15 at the first
-            np.testing.assert_allclose(grid.train_J[g, :, :15], single.train_J[:, :15], rtol=1e-6)
-            np.testing.assert_allclose(grid.train_J[g, :, 0], single.train_J[:, 0], rtol=1e-13)
+            # a single run of seeds (0, 1, 0, 1) has the grid's shapes, so it is the same
+            # compiled program, fed the config's own hyperparameters for every run
+            single = run(cfg, seeds=[0, 1, 0, 1], plant=lq_plant())
+            assert single.compile_s < 0.5
+            np.testing.assert_array_equal(grid.train_J[g], single.train_J[:2])
+            np.testing.assert_array_equal(grid.train_J[g], single.train_J[2:])
+            np.testing.assert_array_equal(grid.eval_C[g], single.eval_C[:2])
     assert not np.allclose(grid.train_J[0], grid.train_J[1])
 
 
