@@ -36,6 +36,7 @@ use_host_devices()
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+from prl_jax import buffer as replay  # noqa: E402
 from prl_jax import presets  # noqa: E402
 from prl_jax.sweep import runner  # noqa: E402
 from prl_jax.train import env_steps, make_trainer  # noqa: E402
@@ -96,7 +97,6 @@ def update_flops(config) -> float:
     state = rule.init(jax.random.PRNGKey(0), hp)
     record = rule.record(*(jnp.zeros(s) for s in ((trainer.system.obs_dim,), (trainer.system.n_u,), (),
                                                    (trainer.system.obs_dim,), ())))
-    from prl_jax import buffer as replay
     buf = replay.add(replay.init(config.buffer_size, record), 0,
                      jax.tree.map(lambda a: jnp.zeros((config.batch_size,) + a.shape, a.dtype), record))
     batch = rule.sample(buf, jax.random.PRNGKey(1), jnp.int32(config.batch_size))
@@ -120,6 +120,8 @@ def sweep_floor(name: str, options: str, rates: dict) -> dict:
         n_runs = len(g.configs) * len(g.seeds)
         updates = env_steps(c) // c.n_envs
         work = f * n_runs * updates
+        if (n_runs, c.a_hid) not in rates:  # a group size or width the table did not measure
+            rates[(n_runs, c.a_hid)] = shapes(n_runs, c.a_hid)
         rows.append({"group": g.label(), "runs": n_runs, "updates_per_run": updates, "mflop_per_update": f / 1e6,
                      "work_tflop": work / 1e12, "floor_peak_s": work / (rates["peak"] / n_dev),
                      "floor_shapes_s": work / (rates[(n_runs, c.a_hid)] / n_dev)})
@@ -171,7 +173,10 @@ def main():
     print(f"end to end (start-up + run at peak, no compile) >= {fo['end_to_end_floor_s']:.2f} s", flush=True)
     if args.torch:
         sys.path.insert(0, str(Path(__file__).parent))
-        import torch_ddpg
+        try:
+            import torch_ddpg
+        except ImportError:
+            sys.exit("roofline: --torch needs torch (pip install torch); run without --torch")
         t = torch_ddpg.run(5, 200)
         fo["torch_s"], fo["torch_50x_budget_s"] = t["run_s"], t["run_s"] / 50
         fo["speedup_bound"] = t["run_s"] / fo["end_to_end_floor_s"]
