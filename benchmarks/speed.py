@@ -312,21 +312,10 @@ def update_cost(q):
 
 
 def flops(q, headline_rates):
+    from roofline import update_flops  # the same cost analysis as the floors of roofline.py
     out = {}
-    system_obs, n_u, bs = 2, 1, 64
     for algo in ("rl", "prl"):
-        cfg = Config(plant="fo", actor=algo, **NET)
-        trainer = make_trainer(cfg)
-        hp = cfg.hparams()
-        rule = trainer.rule
-        state = rule.init(jax.random.PRNGKey(0), hp)
-        batch = nstep.NStepBatch(jnp.zeros((bs, system_obs)), jnp.zeros((bs, n_u)), jnp.zeros((bs, 1)),
-                                 jnp.zeros((bs, system_obs)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
-        compiled = jax.jit(lambda s, b, k: rule.update(s, b, k, hp)).lower(
-            state, batch, jax.random.PRNGKey(1)).compile()
-        ca = compiled.cost_analysis()
-        ca = ca[0] if isinstance(ca, (list, tuple)) else ca
-        f = float(ca.get("flops", float("nan")))
+        f = update_flops(Config(plant="fo", actor=algo, **NET))
         rate = headline_rates.get(f"{algo} all devices", {}).get("updates_per_s", float("nan"))
         out[algo] = {"flops_per_update": f, "achieved_flops_per_s": f * rate}
         print(f"{algo.upper()} update: {f / 1e6:.2f} MFLOP (XLA cost analysis); at "
