@@ -100,6 +100,12 @@ class Config:
     actor_head_scale: float = static(1.0, float, "initial scale of the actor's output layer "
                                      "(1: Flax's default; small: u ~ 0 at the start)", gt0)
     normalize_time: bool = static(False, bool, "feed t / t_f instead of t to the networks")
+    scaled_obs: bool = static(False, bool, "feed (x - x_center) / x_scale to the networks, the plant's own "
+                              "state scales (prl_jax.scales)")
+    scaled_reward: bool = static(False, bool, "divide the rewards, and so the critic's targets, by the "
+                                 "plant's cost scale (prl_jax.scales); V_pred stays in cost units")
+    scaled_x0_noise: bool = static(False, bool, "x0_noise is in units of the plant's state scale, per "
+                                   "coordinate (prl_jax.scales), instead of absolute")
     dt: float | None = static(None, float, "Euler step (None: the plant's own, 0.01 for the built-in plants)", gt0, nullable=True)
     # ---- traced hyperparameters ----------------------------------------------------
     actor_lr: float = traced(1e-3, "actor Adam learning rate", gt0)
@@ -126,6 +132,11 @@ class Config:
     policy_average: float = traced(0.0, "rate of a moving average of the actor's parameters that is "
                                    "evaluated and returned instead of the online actor (0: off)", unit)
     selector_balance: float = traced(0.0, "weight of the PRL selector load-balancing loss", ge0)
+    patience: float = traced(0.0, "stop a run's learning once this many episodes pass without a new best "
+                             "deterministic cost at the evaluations (0: never); the run ends when all of "
+                             "its runs have stopped", ge0)
+    patience_tol: float = traced(0.001, "a new best must lower the best deterministic cost by this "
+                                 "fraction to reset the patience", unit)
     target_noise: float = traced(0.2, "TD3 target policy smoothing std (normalised units)", ge0)
     target_noise_clip: float = traced(0.5, "TD3 clip of the target smoothing noise", ge0)
 

@@ -21,6 +21,7 @@ from .config import Config
 
 #: the fields an option set governs
 OPTION_FIELDS = ("rule", "n_step", "n_envs", "policy_delay", "normalize_time",
+                 "scaled_obs", "scaled_reward", "scaled_x0_noise", "patience", "patience_tol",
                  "actor_head_scale",
                  "actor_lr", "critic_lr", "actor_lr_decay", "critic_lr_decay", "tau", "sigma",
                  "noise_correlation", "sigma_decay", "gamma",

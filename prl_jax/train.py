@@ -63,6 +63,8 @@ class RunnerState(NamedTuple):
     best_cost: jax.Array    # lowest deterministic cost seen at an evaluation after training began
     best_episode: jax.Array
     best_actor: Any         # the actor parameters that had it
+    since_best: jax.Array   # episodes since the best deterministic cost last fell by patience_tol
+    stopped_at: jax.Array   # episode at which learning stopped (Config.patience), -1 if it has not
 
 
 class Trainer(NamedTuple):
@@ -111,9 +113,18 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
     lo, hi = params.u_low, params.u_high
     t_scale = 1.0 / system.t_f if config.normalize_time else 1.0
     obs0 = systems.observe(system, systems.EnvState(x=params.x0, k=jnp.int32(0)))
+    scales = None
+    if config.scaled_obs or config.scaled_reward or config.scaled_x0_noise:
+        from .scales import plant_scales
+        scales = plant_scales(system, params)
+    x_center, x_scale = (scales.x_center, scales.x_scale) if config.scaled_obs else (0.0, 1.0)
+    cost_scale = scales.cost_scale if config.scaled_reward else 1.0
+    noise_unit = scales.x_scale if config.scaled_x0_noise else 1.0
 
     def net_obs(obs):
-        return obs.at[..., -1].multiply(t_scale)
+        """What the networks see: (x, t), or the plant's scaled state and t / t_f."""
+        x = (obs[..., :-1] - x_center) / x_scale
+        return jnp.concatenate([x, obs[..., -1:] * t_scale], axis=-1)
 
     def to_plant(u):
         return lo + (u + 1.0) * 0.5 * (hi - lo)
@@ -126,7 +137,8 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         return to_plant(u), choice
 
     def q_value(critic_params, obs, u):
-        return critic.apply(critic_params, net_obs(obs), to_unit(u))
+        """Q in the plant's cost units (the critic learns Q / cost_scale when scaled_reward)."""
+        return critic.apply(critic_params, net_obs(obs), to_unit(u)) * cost_scale
 
     def evaluate(actor_params):
         return systems.rollout_policy(system, params, lambda o: policy(actor_params, o)[0])
@@ -159,15 +171,16 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         buf = replay.init(config.buffer_size, record)
         a = learning.actor_params(learner)
         state = RunnerState(learner, a, buf, key, jnp.int32(-1), jnp.asarray(jnp.inf, params.x0.dtype),
-                            jnp.int32(-1), a)
+                            jnp.int32(-1), a, jnp.zeros((), params.x0.dtype), jnp.int32(-1))
         return state, eval_metrics(state, hp)
 
     def episode(hp, carry: RunnerState, ep):
         learner, average, buf, key = carry.learner, carry.average, carry.buffer, carry.key
         key, k_reset = jax.random.split(key)
         progress = ep / max(episodes - 1, 1)  # 0 at the first episode, 1 at the last
-        x0_noise = jnp.where(hp["x0_noise"] > 0, hp["x0_noise"], params.x0_noise)
+        x0_noise = jnp.where(hp["x0_noise"] > 0, hp["x0_noise"] * noise_unit, params.x0_noise)
         plant_params = params.replace(x0_noise=x0_noise * (1.0 - hp["x0_noise_decay"] * progress))
+        learning_on = carry.stopped_at < 0  # Config.patience: a stopped run acts but learns no more
         obs, env_state = jax.vmap(system.reset, (0, None))(jax.random.split(k_reset, n_envs), plant_params)
         sigma = hp["sigma"] * (1.0 - hp["sigma_decay"] * progress)
         rho = hp["noise_correlation"]
@@ -185,7 +198,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
                 None, env_state, to_plant(a), params)
             count = (ep * n_steps + k) * n_envs  # transitions stored before this step
             buf = replay.add(buf, count, jax.vmap(learning.record)(
-                net_obs(obs), a, r, net_obs(next_obs), done.astype(r.dtype)))
+                net_obs(obs), a, r / cost_scale, net_obs(next_obs), done.astype(r.dtype)))
 
             def learn(learner):
                 batch = learning.sample(buf, k_sample, count + n_envs)
@@ -196,7 +209,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
             def wait(learner):
                 return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-            ready = count + n_envs >= bs
+            ready = (count + n_envs >= bs) & learning_on
             learner, m = jax.lax.cond(ready, learn, wait, learner)
             rate = jnp.where(ready, hp["policy_average"], 0.0)
             average = optax.incremental_update(learning.actor_params(learner), average, rate)
@@ -218,11 +231,18 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
                                       b * per_block + jnp.arange(per_block))
         ev = eval_metrics(state, hp)
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
+        # the convergence rule: episodes since the best cost last fell by a fraction
+        # patience_tol; past `patience` of them the run stops learning
+        gained = better & (ev["C"] < state.best_cost - hp["patience_tol"] * jnp.abs(state.best_cost))
+        since_best = jnp.where(gained, 0.0, state.since_best + per_block)
+        stop = (state.stopped_at < 0) & (hp["patience"] > 0) & (since_best >= hp["patience"])
+        stopped_at = jnp.where(stop, (b + 1) * per_block, state.stopped_at).astype(jnp.int32)
         pick = lambda new, old: jax.tree.map(lambda a, o: jnp.where(better, a, o), new, old)
         best_episode = jnp.where(better, (b + 1) * per_block, state.best_episode).astype(jnp.int32)
         state = state._replace(best_cost=jnp.where(better, ev["C"], state.best_cost), best_episode=best_episode,
-                               best_actor=pick(evaluated(state, hp), state.best_actor))
-        return state, (metrics, ev)
+                               best_actor=pick(evaluated(state, hp), state.best_actor),
+                               since_best=since_best.astype(state.since_best.dtype), stopped_at=stopped_at)
+        return state, (metrics, {**ev, "stopped": stopped_at >= 0})
 
     def blocks(state: RunnerState, hp: HParams, first_block, n_blocks: int):
         return jax.lax.scan(lambda c, b: block(hp, c, b), state, first_block + jnp.arange(n_blocks))
@@ -264,7 +284,7 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None, rule=None
         ep, ev = _join_blocks([add_axis(out)], add_axis(eval0))
         metrics = {"episode": jax.tree.map(lambda a: a[0], ep), "eval": jax.tree.map(lambda a: a[0], ev),
                    **{k: v for k, v in trainer.finish(state, hp).items() if k != "actor"},
-                   "diverged_at": state.diverged_at,
+                   "diverged_at": state.diverged_at, "stopped_at": state.stopped_at,
                    "best_episode": state.best_episode}
         return state, metrics
 
@@ -297,6 +317,8 @@ class RunResult:
     run_s: float
     n_devices: int = 1         # devices the run axis was sharded over (see prl_jax.devices)
     trainer: Trainer = dataclasses.field(repr=False, default=None)
+    stopped_at: np.ndarray | None = None  # (...,) episode at which learning stopped (Config.patience), -1 if never
+    episodes_run: int = 0      # episodes the program ran: config.episodes, or fewer when every run stopped
 
     @property
     def train_J(self) -> np.ndarray:
@@ -463,9 +485,14 @@ def check_seeds(seeds) -> list[int]:
 
 @dataclasses.dataclass
 class Launched:
-    """A run whose programs are compiled and whose every chunk is dispatched: JAX
-    executes them asynchronously, so the caller may compile and launch other runs (on
-    other devices) meanwhile. ``chunks_done()`` polls progress; ``result()`` blocks."""
+    """A run whose programs are compiled and whose chunks are dispatched: JAX executes
+    them asynchronously, so the caller may compile and launch other runs (on other
+    devices) meanwhile. ``chunks_done()`` polls progress; ``result()`` blocks.
+
+    Without a convergence rule every chunk is dispatched at launch. With one
+    (``Config.patience`` > 0 for some run) chunks go out one ahead of the last finished
+    one, and none is dispatched once every run has stopped learning: the run ends early,
+    with ``episodes_run`` < ``config.episodes``."""
 
     config: Config
     seeds: list[int]
@@ -479,37 +506,75 @@ class Launched:
     parts: list
     state: Any
     ends: Any
+    n_chunks: int = 1
+    programs: tuple = ()   # (chunk, finish) compiled programs and hp, for lazy dispatch
+    halted: bool = False   # every run stopped learning: no more chunks are dispatched
+
+    @property
+    def finished(self) -> bool:
+        """Everything this run will execute has been dispatched."""
+        return self.ends is not None
+
+    def _dispatch(self, block: bool) -> None:
+        """Dispatch chunks while the convergence rule allows (one ahead of the newest
+        finished chunk), then the finish program."""
+        while not self.finished:
+            done = len(self.parts) == self.n_chunks
+            if not done and len(self.parts) >= 2:
+                latest_known = self.parts[-2]
+                if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(latest_known)):
+                    return
+                stopped = _to_host(latest_known[1]["stopped"])[:self.n_runs, -1]
+                self.halted = done = bool(np.all(stopped))
+            chunk_c, finish_c, hp, per_chunk = self.programs
+            if done:
+                self.ends = finish_c(self.state, hp)
+                return
+            self.state, out = chunk_c(self.state, hp, jnp.int32(len(self.parts) * per_chunk))
+            self.parts.append(out)
 
     def chunks_done(self) -> int:
         """How many of the dispatched chunks have finished (without blocking)."""
+        self._dispatch(block=False)
         return sum(all(leaf.is_ready() for leaf in jax.tree.leaves(p)) for p in self.parts)
 
-    def wait_chunk(self, c: int) -> None:
+    def wait_chunk(self, c: int) -> bool:
+        """Block until chunk ``c`` has finished; False if it will never run (the run
+        converged before it)."""
+        while len(self.parts) <= c and not self.finished:
+            jax.block_until_ready(self.parts[-2])  # the next dispatch waits on this chunk's flags
+            self._dispatch(block=False)
+        if c >= len(self.parts):
+            return False
         jax.block_until_ready(self.parts[c])
+        return True
 
     def result(self) -> RunResult:
+        self._dispatch(block=True)
         jax.block_until_ready((self.state, self.ends))
         run_s = time.perf_counter() - self.t_launch
         unflat = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
         ep, ev = _join_blocks(self.parts, self.eval0)
         state, ends, config = self.state, self.ends, self.config
+        episodes_run = int(ep["train_J"].shape[1])
         return RunResult(
             config=config, seeds=self.seeds, episode_metrics=jax.tree.map(unflat, ep),
-            eval_episodes=np.arange(0, config.episodes + 1, config.eval_every),
+            eval_episodes=np.arange(0, episodes_run + 1, config.eval_every),
             eval_metrics=jax.tree.map(unflat, ev), final=jax.tree.map(unflat, ends["final"]),
             best=jax.tree.map(unflat, ends["best"]), best_episode=unflat(state.best_episode),
             diverged_at=unflat(state.diverged_at),
             actor_params=jax.tree.map(unflat, ends["actor"]),
             critic_params=jax.tree.map(unflat, self.trainer.rule.critic_params(state.learner)),
             best_actor_params=jax.tree.map(unflat, state.best_actor),
-            compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer)
+            compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer,
+            stopped_at=unflat(state.stopped_at), episodes_run=episodes_run)
 
 
 def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-           actor=None, critic=None, plant=None, rule=None, chunks: int = 1,
+           actor=None, critic=None, plant=None, rule=None, chunks: int | None = None,
            devices=None) -> Launched:
-    """Compile the programs of a run (or take them from the cache) and dispatch all of it
-    -- the start, every chunk, the finish -- without waiting; see ``run``."""
+    """Compile the programs of a run (or take them from the cache) and dispatch it -- the
+    start, the chunks, the finish -- without waiting; see ``run``."""
     seed_list = check_seeds(seeds)
     n_devices = use_host_devices() if devices is None else len(devices)
     use_compilation_cache()
@@ -523,10 +588,13 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
 def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices) -> Launched:
     trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
     n_blocks = trainer.n_blocks
+    hp = config.hparams() if grid is None else grid
+    converging = bool(np.any(np.asarray(hp["patience"]) > 0))
+    if chunks is None:  # with a convergence rule: a chance to stop after every evaluation
+        chunks = n_blocks if converging else 1
     if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
         raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
     per_chunk = n_blocks // chunks
-    hp = config.hparams() if grid is None else grid
     n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
     n_seeds = len(seed_list)
     n_runs = n_grid * n_seeds
@@ -544,18 +612,19 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     compile_s = time.perf_counter() - t0
     t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)
-    parts = []
-    for c in range(chunks):
-        state, out = chunk_c(state, hp_flat, jnp.int32(c * per_chunk))
-        parts.append(out)
-    ends = finish_c(state, hp_flat)
     lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
-    return Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
-                    eval0, parts, state, ends)
+    launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
+                        eval0, [], state, None, chunks, (chunk_c, finish_c, hp_flat, per_chunk))
+    if not converging:  # all of it at once
+        for c in range(chunks):
+            launched.state, out = chunk_c(launched.state, hp_flat, jnp.int32(c * per_chunk))
+            launched.parts.append(out)
+    launched._dispatch(block=False)
+    return launched
 
 
 def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-        actor=None, critic=None, plant=None, rule=None, chunks: int = 1, devices=None,
+        actor=None, critic=None, plant=None, rule=None, chunks: int | None = None, devices=None,
         progress: Callable[[int, int], None] | None = None) -> RunResult:
     """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
 
@@ -564,15 +633,18 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     runs (grid x seeds) form one vmapped run axis, sharded across ``devices`` (default:
     every device JAX sees), padded to a multiple of the device count. ``chunks`` > 1 runs
     the episodes in that many calls of the same compiled program (carry passed along,
-    results identical) and calls ``progress(episodes_done, episodes)`` after each.
-    Programs are compiled once per static configuration and reused (``cached_trainer``).
+    results identical) and calls ``progress(episodes_done, episodes)`` after each; the
+    default is 1, or one chunk per evaluation block when a convergence rule
+    (``Config.patience``) may end the run early. Programs are compiled once per static
+    configuration and reused (``cached_trainer``).
     """
     launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
                       chunks=chunks, devices=devices)
     if progress is not None:
-        per_chunk = launched.trainer.n_blocks // chunks
-        for c in range(chunks):
-            launched.wait_chunk(c)
+        per_chunk = launched.trainer.n_blocks // launched.n_chunks
+        for c in range(launched.n_chunks):
+            if not launched.wait_chunk(c):
+                break
             progress((c + 1) * per_chunk * config.eval_every, config.episodes)
     return launched.result()
 

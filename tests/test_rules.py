@@ -137,16 +137,18 @@ def test_one_step_target_is_the_paper_formula():
 
 
 def test_saturation_guard_brings_a_saturated_actor_back():
-    """An actor started at u = -1 (pre-tanh -8) under a critic that wants u = 0.5: without
-    the guard tanh' ~ 5e-7 and it stays saturated; with it, it leaves saturation and the
-    critic's gradient takes over."""
+    """An actor started at u = -1 (pre-tanh -8) under a critic that wants u = 0.5, with plain
+    gradient steps: without the guard tanh' ~ 5e-7 and it stays saturated; with it, it
+    leaves saturation and the critic's gradient takes over. (Adam rescales even a 5e-7
+    gradient to steps of about its learning rate, so whether the unguarded actor escapes
+    then depends on rounding: it did when XLA compiled for SSE4.2.)"""
     actor = RLActor(n_u=1, a_l=1, a_hid=8)
     obs = jax.random.normal(jax.random.PRNGKey(0), (64, 2))
     params = actor.init(jax.random.PRNGKey(1), obs)
     params["params"]["MLP_0"]["Dense_1"]["bias"] = jnp.array([-8.0])
     params["params"]["MLP_0"]["Dense_1"]["kernel"] *= 0.0
     q_fn = lambda o, u: -jnp.sum((u - 0.5) ** 2, axis=-1)
-    tx = optax.adam(1e-2)
+    tx = optax.sgd(0.1)
 
     @jax.jit
     def step(p, opt, guard):

@@ -146,7 +146,12 @@ def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical():
     Batched and unbatched matmuls round differently and training amplifies rounding
     (on fo, whose trajectories slide along x = 1, a last-bit difference flips a mode and
     float32 runs part after 1-6 episodes). So the invariant is checked in float64 on a
-    smooth single-region plant, over 20 episodes."""
+    smooth single-region plant, over 20 episodes, at the tolerance the arithmetic
+    supports: the relative difference starts at 1e-16 and grows about 10x every two
+    episodes, and how fast depends on the instruction set XLA:CPU compiles for (measured,
+    max over 5 seeds, episode 10 / 20: 2.0e-9 / 1.2e-6 with AVX2, 8.0e-10 / 2.7e-7 with
+    SSE4.2). A wrong vmap (a seed's key, buffer or parameters mixed up) shows as the seeds'
+    own spread, 1e-1 relative."""
     with jax.enable_x64(True):
         config = Config(actor="rl", **{**SMALL, "a_l": 2, "c_l": 2})
         train = make_train(config, plant=lq_plant())
@@ -159,8 +164,11 @@ def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical():
         assert vm["episode"]["train_J"].dtype == jnp.float64
     chex.assert_shape(vm["episode"]["train_J"], (5, 20))
     for i in range(5):
-        np.testing.assert_allclose(vm["episode"]["train_J"][i], loop[i]["episode"]["train_J"], rtol=1e-6)
-        np.testing.assert_allclose(vm["eval"]["C"][i], loop[i]["eval"]["C"], rtol=1e-6)
+        vm_J, loop_J = vm["episode"]["train_J"][i], loop[i]["episode"]["train_J"]
+        np.testing.assert_allclose(vm_J[:10], loop_J[:10], rtol=1e-7)
+        np.testing.assert_allclose(vm_J, loop_J, rtol=1e-4)
+        np.testing.assert_allclose(vm["eval"]["C"][i, :2], loop[i]["eval"]["C"][:2], rtol=1e-7)
+        np.testing.assert_allclose(vm["eval"]["C"][i], loop[i]["eval"]["C"], rtol=1e-4)
     assert len(set(np.round(np.asarray(vm["episode"]["train_J"][:, -1]), 6))) == 5  # seeds differ
     chex.assert_trees_all_equal(loop[2], again)
 
@@ -197,12 +205,16 @@ def test_same_seed_twice_is_identical_in_float32():
 
 @pytest.mark.slow
 def test_short_fo_training_lowers_cost():
-    # DDPG needs ~100 episodes on fo before the critic steers the actor; 150 episodes of
-    # 4 seeds are 60 000 steps, a few seconds
-    result = run(Config(plant="fo", actor="rl", episodes=150), seeds=4)
+    """Learning is judged on 8 seeds of the tuned set, not on one trajectory's luck: the
+    paper's DDPG at 150 episodes leaves some seeds worse than they started (one of 4 ended
+    at 21.4 from 8.5 under AVX2), and which ones depends on the instruction set's rounding.
+    Measured, 100 episodes: finals 6.91-7.96 (median 7.04) with AVX2, 7.01-7.26 (7.04)
+    with SSE4.2, from initial policies at 7.1-150."""
+    result = run(Config(plant="fo", actor="rl", episodes=100).with_options("tuned"), seeds=8)
     initial, final = result.eval_C[:, 0], result.final_cost
     assert np.median(final) < 0.7 * np.median(initial), (initial, final)
-    assert np.median(final) < 9.0, final  # u = 0 costs 25.5, the optimum 6.60
+    assert np.median(final) < 8.0, final  # the optimum 6.60: a median gap below 21 %
+    assert np.all(final < 9.0), final     # every seed far below u = 0's 25.5
     assert not result.diverged.any()
 
 
@@ -425,3 +437,37 @@ def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     assert long.chunks_done() < len(long.parts), "the run on device 1 waited for device 0"
     np.testing.assert_array_equal(quick.final_cost, run(short, seeds=2, devices=d[1:2]).final_cost)
     long.result()
+
+
+def _stops(eval_C, patience, tol, per_block):
+    """The convergence rule by hand: the episode at which a run stops learning, -1 if never."""
+    best, since = np.inf, 0.0
+    for b, c in enumerate(eval_C):
+        gained = np.isfinite(c) and c < best and c < best - tol * abs(best)
+        best = min(best, c) if np.isfinite(c) else best
+        since = 0.0 if gained else since + per_block
+        if patience > 0 and since >= patience:
+            return (b + 1) * per_block
+    return -1
+
+
+def test_convergence_rule_stops_learning_and_the_run():
+    """patience = 20 episodes with a 50 % improvement tolerance: each seed stops where the
+    rule computed by hand from its evaluations says; a stopped seed's deterministic cost
+    no longer changes (it learns no more); before its stop it is the run without the rule;
+    and the run ends one evaluation block after its last seed stopped."""
+    base = Config(actor="rl", **{**SMALL, "episodes": 80})
+    rule = base.replace(patience=20.0, patience_tol=0.5)
+    r, plain = run(rule, seeds=3), run(base, seeds=3)
+    per = base.eval_every
+    want = [_stops(r.eval_C[s, 1:], 20.0, 0.5, per) for s in range(3)]
+    np.testing.assert_array_equal(r.stopped_at, want)
+    assert all(w > 0 for w in want), want  # the case tested: every seed stops
+    assert r.episodes_run == min(80, max(want) + per) < 80
+    chex.assert_shape(r.train_J, (3, r.episodes_run))
+    np.testing.assert_array_equal(r.eval_episodes, np.arange(0, r.episodes_run + 1, per))
+    for s, stop in enumerate(want):
+        k = stop // per
+        np.testing.assert_array_equal(r.eval_C[s, k:], r.eval_C[s, k])  # frozen after the stop
+        np.testing.assert_array_equal(r.eval_C[s, :k + 1], plain.eval_C[s, :k + 1])
+    assert (plain.stopped_at == -1).all() and plain.episodes_run == 80

@@ -38,6 +38,8 @@ _P2 = dict(_P1, noise_correlation=0.99)
 _P3 = dict(_P2, policy_average=0.0005)
 _N = dict(n_step=10, n_envs=4)
 FO_MR = ("fo", "mr")
+ALL = tuple(PLANTS)
+_T = dict(_P3, x0_noise=0.25, x0_noise_decay=1.0)  # the tuned set's traced values
 ROUNDS = {
     "A": (FO_MR, _N, [("n10 e4 x0n.5 guard", _P0), ("lrdec.9", dict(_P0, actor_lr_decay=0.9, critic_lr_decay=0.9)),
                       ("sigdec1", dict(_P0, sigma_decay=1.0)), ("tau.02", dict(_P0, tau=0.02)),
@@ -65,6 +67,14 @@ ROUNDS = {
                                        ("x0n.25 dec1", dict(_P3, x0_noise=0.25, x0_noise_decay=1.0)),
                                        ("x0n1 dec1", dict(_P3, x0_noise=1.0, x0_noise_decay=1.0)),
                                        ("x0n.1", dict(_P3, x0_noise=0.1))]),
+    # scale-free options (issue: unseen plants), against tuned on the same seeds, all tuning plants
+    "S0": (ALL, _N, [("tuned", _T)]),
+    "S1": (ALL, dict(_N, scaled_obs=True, scaled_reward=True), [("obs+reward scaled, x0n.25 abs", _T)]),
+    "S2": (ALL, dict(_N, scaled_obs=True, scaled_reward=True, scaled_x0_noise=True),
+           [("all scaled, x0n.05", dict(_T, x0_noise=0.05)), ("all scaled, x0n.1", dict(_T, x0_noise=0.1)),
+            ("all scaled, x0n.25", _T)]),
+    "S3": (ALL, dict(_N, scaled_x0_noise=True),
+           [("x0 scaled only, x0n.05", dict(_T, x0_noise=0.05)), ("x0 scaled only, x0n.1", dict(_T, x0_noise=0.1))]),
 }
 
 

@@ -248,10 +248,13 @@ def _search(system, params, u, c, m, margin, max_rounds, log):
 # ---- 4. replay in the caller's precision ---------------------------------------------------
 
 def _replay_user(system, params, controls):
-    """``systems.rollout`` eagerly (what a user does) and jitted; do their modes agree?"""
-    u = jnp.asarray(np.asarray(controls), params.x0.dtype)
-    tr = rollout(system, params, u)
-    jitted = jax.jit(lambda c: rollout(system, params, c))(u)
+    """``systems.rollout`` eagerly (what a user does) and jitted; do their modes agree?
+    Run in the caller's mode too (x64 off for float32 params): a plant that makes its own
+    constants (``jnp.array([0.0, -0.5])``) gets the dtype it gets in training."""
+    with jax.enable_x64(np.dtype(params.x0.dtype) == np.float64):
+        u = jnp.asarray(np.asarray(controls), params.x0.dtype)
+        tr = rollout(system, params, u)
+        jitted = jax.jit(lambda c: rollout(system, params, c))(u)
     return tr, bool(np.array_equal(np.asarray(tr.modes), np.asarray(jitted.modes)))
 
 

@@ -121,6 +121,8 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                 "critic_bias": None if fc is None or vp is None else num(vp - fc),
                 "switch_times": [list(sw) for sw in systems.switch_times(final["modes"], system.dt)],
                 "selector": selector_report(final["choices"], final["modes"], n_d, system.n_regions),
+                "stopped_at": int(result.stopped_at[g, s]) if result.stopped_at[g, s] >= 0 else None,
+                "episodes_run": result.episodes_run,
                 "diverged": bool(result.diverged_at[g, s] >= 0),
                 "diverged_at": int(result.diverged_at[g, s]) if result.diverged_at[g, s] >= 0 else None,
                 "compile_s": result.compile_s, "run_s": result.run_s, "n_devices": result.n_devices,
@@ -242,8 +244,9 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
         finished = False
         for i, (g, job) in list(active.items()):
             n = job.chunks_done()
-            progress.show(g, n * g.configs[0].episodes // len(job.parts))
-            if n == len(job.parts) and all(leaf.is_ready() for leaf in jax.tree.leaves(job.ends)):
+            progress.show(g, n * g.configs[0].episodes // job.n_chunks)
+            if (job.finished and n == len(job.parts)
+                    and all(leaf.is_ready() for leaf in jax.tree.leaves(job.ends))):
                 del active[i]
                 finished = True
                 try:
