@@ -66,7 +66,17 @@ def _type_error(value, type_, nullable) -> str | None:
     if type_ is float:
         if not isinstance(value, (int, float)):
             return f"must be a number, got {value!r}"
-        return None if math.isfinite(value) else f"must be finite, got {value!r}"
+        if not math.isfinite(value):
+            return f"must be finite, got {value!r}"
+        # the programs run in float32 by default: a value it cannot hold would silently
+        # become inf or 0 (a temperature of 1e-300 would be T = 0, and the run NaN)
+        with np.errstate(over="ignore", under="ignore"):
+            as32 = float(np.float32(value))
+        if not math.isfinite(as32):
+            return f"overflows float32 (|value| <= {float(np.finfo(np.float32).max):.3g})"
+        if value != 0 and abs(as32) < float(np.finfo(np.float32).tiny):
+            return f"underflows float32 to {as32!r} (use 0 or |value| >= 1.2e-38)"
+        return None
     if type_ is str:
         return None if isinstance(value, str) and value else f"must be a non-empty string, got {value!r}"
     return None

@@ -61,8 +61,8 @@ def load_sweep_file(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"config file {str(path)!r} does not exist")
-    text = path.read_text()
     try:
+        text = path.read_text()
         if path.suffix == ".toml":
             data = tomllib.loads(text)
         elif path.suffix == ".json":
@@ -71,6 +71,8 @@ def load_sweep_file(path: str | Path) -> dict[str, Any]:
             raise ValueError(f"config file {str(path)!r}: use a .toml or .json file")
     except (tomllib.TOMLDecodeError, json.JSONDecodeError, UnicodeDecodeError) as e:
         raise ValueError(f"config file {str(path)!r} is malformed: {e}") from None
+    except RecursionError:
+        raise ValueError(f"config file {str(path)!r} is nested too deeply to be a sweep description") from None
     if not isinstance(data, dict):
         raise ValueError(f"config file {str(path)!r}: expected a table of sweep keys at the top, "
                          f"got a {type(data).__name__}")
@@ -118,6 +120,12 @@ def validate_sweep(sweep: dict[str, Any]) -> dict[str, Any]:
         isinstance(s, (list, tuple)) and len(s) == 3
         and all(isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in s)
         for s in settings), f"settings: need a list of [a_l, a_hid, bs] positive integers, got {settings!r}")
+    for key, flag in (("plants", "--plant"), ("actors", "--actor"), ("temperatures", "--temperature"),
+                      ("settings", "--setting")):
+        values = [tuple(v) if isinstance(v, list) else v for v in sweep[key]]
+        repeated = sorted({str(list(v) if isinstance(v, tuple) else v) for v in values if values.count(v) > 1})
+        need(not repeated, f"{key} ({flag}): {', '.join(repeated)} given more than once; each value once "
+             f"(a repeated value trains the same seeds again and counts them as more seeds)")
     eps = sweep.get("episodes")
     ok_int = lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1
     need(ok_int(eps) or (isinstance(eps, dict) and eps and all(ok_int(v) for v in eps.values())),

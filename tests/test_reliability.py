@@ -225,9 +225,42 @@ def test_sizes_that_cannot_fit_are_refused_up_front(tmp_path, capsys):
     (["--seeds", "x"], "invalid int value"),
     (["--set", "warp=3"], "unknown Config fields ['warp']"),
     (["--config", "/nonexistent.toml"], "does not exist"),
+    # a repeated axis value would train the same seeds twice and count them as more seeds
+    (["--actor", "rl,rl"], "actors (--actor): rl given more than once"),
+    (["--plant", "fo,fo"], "plants (--plant): fo given more than once"),
+    (["--temperature", "0.01,0.01"], "temperatures (--temperature): 0.01 given more than once"),
+    (["--setting", "1,8,8", "--setting", "1,8,8"], "settings (--setting): [1, 8, 8] given more than once"),
+    # values float32 cannot hold
+    (["--actor", "prl", "--temperature", "1e-300"], "temperature"),
+    (["--set", "tau=1e-300"], "Config.tau: underflows float32 to 0.0"),
+    (["--sigma", "1e39"], "Config.sigma: overflows float32"),
+    (["--out", ""], "--out: an empty path"),
+    (["--out", "x" * 300], "is 300 bytes, more than the 255 a file name may have"),
 ])
 def test_bad_input_is_one_line_naming_the_problem(args, message, capsys):
     _fails(args, capsys, message)
+
+
+@pytest.mark.parametrize("value", ["abc", "0"])
+def test_a_bad_device_count_is_one_line(value, capsys, monkeypatch, tmp_path):
+    monkeypatch.setenv("PRL_JAX_HOST_DEVICES", value)
+    _fails(["--out", str(tmp_path / "o")] + TINY, capsys, "PRL_JAX_HOST_DEVICES must be")
+    assert not (tmp_path / "o").exists()
+
+
+def test_float32_range_is_checked_in_the_api():
+    with pytest.raises(ValueError, match="Config.temperature: underflows float32"):
+        Config(actor="prl", temperature=1e-300)
+    with pytest.raises(ValueError, match="Config.critic_lr: overflows float32"):
+        Config(critic_lr=1e39)
+    assert Config(sigma=0.0).sigma == 0.0 and Config(sigma=2e-38).sigma == 2e-38
+
+
+@pytest.mark.parametrize("suffix", [".json", ".toml"])
+def test_a_deeply_nested_sweep_file_is_one_line(tmp_path, capsys, suffix):
+    path = tmp_path / f"deep{suffix}"
+    path.write_text("[" * 100_000 + "]" * 100_000 if suffix == ".json" else "a = " + "[" * 100_000 + "]" * 100_000)
+    _fails(["--config", str(path)], capsys, "nested too deeply")
 
 
 @pytest.mark.parametrize("text,suffix,message", [
@@ -316,3 +349,25 @@ def test_summary_title_names_the_sweep_and_rl_only_has_no_temperature(tmp_path, 
     assert summary.startswith("# Sweep `quick + --plant --actor --seeds --episodes --setting")
     assert "## fo\n" in summary and "T = " not in summary
     assert systems.switch_times([0] * 82 + [1], 0.01) == [(0.82, 0, 1)]
+
+
+def test_refine_on_a_plant_without_margins_is_refused_before_training(tmp_path, user_module, capsys):
+    name = user_module()  # the user plant declares no margins
+    out = tmp_path / "o"
+    _fails(["--plant", name, "--refine", "--out", str(out)] + TINY, capsys,
+           f"--refine: plant '{name}' has no margins")
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_a_refinement_that_fails_after_training_keeps_the_trained_group(tmp_path, capsys, monkeypatch):
+    def broken(record, trainer, actor_params):
+        raise RuntimeError("schedule search blew up")
+    monkeypatch.setattr(runner, "refine_record", broken)
+    out = tmp_path / "o"
+    code, err = _main(["--plant", "fo", "--refine", "--no-reference", "--out", str(out)] + TINY, capsys)
+    assert code == 0, err
+    assert "refinement of fo RL (1,8,16) x1 seeds failed (RuntimeError: schedule search blew up)" in err
+    records = [json.loads(p.read_text()) for p in (out / "groups").glob("*.json")]
+    assert len(records) == 1 and all("refined" not in r for r in records[0]["runs"])
+    assert json.loads((out / "results.json").read_text())["runs"][0]["final_cost"] is not None

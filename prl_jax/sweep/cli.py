@@ -159,6 +159,10 @@ def sweep_from_args(args, parser) -> tuple[dict, str]:
 def out_dir_problem(path: Path) -> str | None:
     """Why ``path`` cannot hold a sweep (None if it can): a file, under a file, not
     writable. Checked before any work."""
+    long = [part for part in path.parts if len(part.encode()) > 255]
+    if long:
+        return (f"--out: the path component {long[0][:40]}... is {len(long[0].encode())} bytes, more than "
+                f"the 255 a file name may have")
     if path.exists() and not path.is_dir():
         return f"--out {path}: is a file, not a directory"
     p = path
@@ -232,11 +236,18 @@ def main(argv: list[str] | None = None) -> int:
     err = lambda msg: print(msg, file=sys.stderr, flush=True)  # errors print even with --quiet
     try:
         sweep, title = sweep_from_args(args, parser)
-        out_dir = Path(args.out) if args.out else Path("runs") / f"{title.split()[0]}-{datetime.now():%Y%m%d-%H%M%S}"
+        if args.out is not None and not args.out.strip():
+            parser.error("--out: an empty path; give the directory to write to")
+        out_dir = Path(args.out) if args.out is not None else Path("runs") / f"{title.split()[0]}-{datetime.now():%Y%m%d-%H%M%S}"
         problem = out_dir_problem(out_dir)
         if problem:
             parser.error(problem)
         plants = {p: systems.make(p) for p in sweep.get("plants") or []}
+        no_margins = [p for p, (system, _) in plants.items() if system.margins is None]
+        if args.refine and no_margins:
+            parser.error(f"--refine: plant {no_margins[0]!r} has no margins (HybridSystem(margins=...), smooth "
+                         f"surrogates of its guards), which the model-based refinement needs; drop --refine "
+                         f"or give the plant margins")
         specs = presets.expand(sweep)
         for config in {s.config for s in specs}:  # what would otherwise fail after the solve
             if config.dt is not None:  # a dt that does not divide t_f
@@ -248,7 +259,10 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(e).splitlines()[0])
 
     from ..devices import use_host_devices
-    n_devices = use_host_devices()
+    try:
+        n_devices = use_host_devices()
+    except ValueError as e:  # PRL_JAX_HOST_DEVICES=abc
+        parser.error(str(e))
     groups = runner.group_runs(specs)  # without fingerprints yet: for the sizes only
     available = memory_available()
     for g in groups:
@@ -301,7 +315,13 @@ def main(argv: list[str] | None = None) -> int:
     def done(g, result):
         record = runner.group_record(g, result)
         if args.refine:
-            runner.refine_record(record, result.trainer, result.actor_params)
+            try:
+                runner.refine_record(record, result.trainer, result.actor_params)
+            except KeyboardInterrupt:
+                raise
+            except Exception as e:  # the trained group is kept; only its refined rows are missing
+                err(f"refinement of {g.label()} failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}):"
+                    f" the trained group is kept without refined rows")
         results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params)
         results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
         progress.finish_group(g)

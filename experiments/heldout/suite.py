@@ -1,0 +1,188 @@
+"""The held-out plant suite: how the option sets do on plants nobody tuned for.
+
+    python experiments/heldout/suite.py            # optima, training, table.md (resumes)
+    python experiments/heldout/suite.py optima     # C* and its second opinion only
+    python experiments/heldout/suite.py table      # table.md from optima.json, results.json
+
+The plants (``plants.py``) were written before any option was measured on them, and no
+option was chosen on them: options are chosen on the tuning plants (fo, mr, spring, ice;
+``experiments/learning_quality``) and only reported here, on seeds 100-104. Every gap is
+(C - C*)/C* of the final deterministic policy against ``prl_jax.optimal``'s optimum of the
+same discretisation, which ``second_opinion.py`` checks by a method that shares no code
+with the solver. Rows are appended to ``results.json`` as each (plant, actor, variant)
+finishes, so an interrupted suite resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))  # the plants are experiments.heldout.plants:<name>
+
+from experiments.heldout import second_opinion  # noqa: E402
+from experiments.heldout.plants import PLANTS  # noqa: E402
+
+SEEDS = list(range(100, 105))
+EPISODES = 400
+#: variant -> (option set, overrides, episodes): the same for every plant
+VARIANTS = {
+    "paper": ("paper", {}, EPISODES),
+    "tuned": ("tuned", {}, EPISODES),
+    "scaled": ("scaled", {}, EPISODES),
+    "scaled+patience100": ("scaled", {"patience": 100.0}, 1000),  # stops when converged
+}
+#: the grid DP's box and resolution per plant (n_x <= 2): wide enough for every sensible path
+DP_GRIDS = {"tri": ([-1.0], [4.0], 2001, 241), "furnace": ([0.0], [100.0], 2001, 201),
+            "plane": ([-2.0, -1.5], [3.0, 3.0], 121, 15)}
+
+
+def path(name: str) -> str:
+    return f"experiments.heldout.plants:{name}"
+
+
+def optima(names) -> dict:
+    """C* of every plant (prl_jax.optimal), the second method's costs, and C(u = 0)."""
+    import jax.numpy as jnp
+
+    from prl_jax import optimal, systems
+    out_path = HERE / "optima.json"
+    rows = json.loads(out_path.read_text()) if out_path.is_file() else {}
+    for name in names:
+        if name in rows:
+            continue
+        system, params = PLANTS[name]()
+        t0 = time.perf_counter()
+        sol = optimal.solve(system, params)
+        row = {"c_star": sol.cost, "c_star64": sol.cost64, "method": sol.method,
+               "switch_times": [list(s) for s in sol.switch_times], "solve_s": time.perf_counter() - t0,
+               "zero_cost": float(systems.rollout(system, params, jnp.zeros((system.n_steps, system.n_u))).cost)}
+        t0 = time.perf_counter()
+        best, costs, best_u = second_opinion.shooting(system, params)
+        row["shooting"] = {"best": best, "n_starts": len(costs), "seconds": time.perf_counter() - t0}
+        found = [(best, best_u)]
+        if name in DP_GRIDS:
+            t0 = time.perf_counter()
+            v0, greedy, greedy_u = second_opinion.grid_dp(system, params, *DP_GRIDS[name])
+            row["grid_dp"] = {"value_x0": v0, "greedy_rollout": greedy, "grid": DP_GRIDS[name][2],
+                              "controls": DP_GRIDS[name][3], "seconds": time.perf_counter() - t0}
+            found.append((greedy, greedy_u))
+        upper, upper_u = min(found, key=lambda f: f[0])
+        # no second-method cost may beat C* beyond the float32 replay's rounding and margin
+        row["agrees"] = bool(upper >= sol.cost64 * (1 - 1e-4))
+        if not row["agrees"]:  # C* is the best cost known: solve again from the better controls
+            again = optimal.solve(system, params, init=upper_u)
+            row["first_c_star"] = row["c_star"]
+            row.update(c_star=again.cost, c_star64=again.cost64, method=again.method + " (init: second method)",
+                       switch_times=[list(s) for s in again.switch_times])
+        rows[name] = row
+        out_path.write_text(json.dumps(rows, indent=1))
+        print(f"{name}: C* = {sol.cost:.6g} ({sol.method}), shooting {best:.6g}"
+              + (f", grid DP {row['grid_dp']['value_x0']:.6g} (greedy {row['grid_dp']['greedy_rollout']:.6g})"
+                 if "grid_dp" in row else "") + f", agrees: {row['agrees']}", flush=True)
+    return rows
+
+
+def train(names, variants, actors) -> None:
+    from prl_jax.metrics import selector_report
+    from prl_jax.train import Config, run
+    cstars = optima(names)
+    out_path = HERE / "results.json"
+    rows = json.loads(out_path.read_text()) if out_path.is_file() else []
+    done = {(r["plant"], r["actor"], r["variant"]) for r in rows}
+    for name in names:
+        cstar = cstars[name]["c_star"]
+        for actor in actors:
+            for variant in variants:
+                if (name, actor, variant) in done:
+                    continue
+                option_set, overrides, episodes = VARIANTS[variant]
+                config = Config(plant=path(name), actor=actor, episodes=episodes).with_options(option_set, **overrides)
+                t0 = time.perf_counter()
+                result = run(config, seeds=SEEDS)
+                gaps = (result.final_cost - cstar) / cstar
+                best = (result.best_cost - cstar) / cstar
+                reports = [selector_report(c, m, int(c.max()) + 1, int(m.max()) + 1)
+                           for c, m in zip(result.final["choices"], result.final["modes"])]
+                row = {"plant": name, "actor": actor, "variant": variant, "options": config.option_set,
+                       "seeds": SEEDS, "c_star": cstar, "costs": result.final_cost.tolist(),
+                       "gap_median": float(np.median(gaps)), "gap_worst": float(np.max(gaps)),
+                       "best_gap_median": float(np.median(best)),
+                       "below_zero": int(np.sum(result.final_cost < cstars[name]["zero_cost"])),
+                       "multi_region": int(sum(len(r["regions_visited"]) >= 2 for r in reports)),
+                       "diverged": int(result.diverged.sum()),
+                       "episodes_max": episodes, "episodes_run": result.episodes_run,
+                       "stopped_at": result.stopped_at.tolist(),
+                       "compile_s": result.compile_s, "run_s": result.run_s,
+                       "wall_s": time.perf_counter() - t0}
+                rows.append(row)
+                out_path.write_text(json.dumps(rows, indent=1))
+                print(f"{name} {actor} {variant}: median {100 * row['gap_median']:.2f} %, worst "
+                      f"{100 * row['gap_worst']:.2f} %, {row['episodes_run']} episodes, run {row['run_s']:.1f} s",
+                      flush=True)
+
+
+def table() -> None:
+    pct = lambda v: f"{100 * v:.1f} %"
+    lines = ["# Held-out plants: seeds 100-104, final deterministic policy", "",
+             "Generated by `python experiments/heldout/suite.py table`; no option was chosen on these plants.", "",
+             "## Optima and their second opinion", "",
+             "| plant | n_x | C* (`prl_jax.optimal`) | switches | second method | agrees | C(u = 0) |",
+             "|---|---|---|---|---|---|---|"]
+    opt = json.loads((HERE / "optima.json").read_text())
+    for name, o in opt.items():
+        system = PLANTS[name]()[0]
+        second = f"shooting {o['shooting']['best']:.5g} ({o['shooting']['n_starts']} starts)"
+        if "grid_dp" in o:
+            g = o["grid_dp"]
+            second += (f"; grid DP {g['value_x0']:.5g}, its greedy rollout {g['greedy_rollout']:.5g} "
+                       f"({g['grid']}^{system.n_x} states, {g['controls']}^{system.n_u} controls)")
+        switches = ", ".join(f"{t:.2f}: {system.region_names[a]} → {system.region_names[b]}"
+                             for t, a, b in o["switch_times"]) or "none"
+        agrees = "yes" if o["agrees"] else f"**no**: the solver alone gave {o['first_c_star']:.5g}"
+        lines.append(f"| {name} | {system.n_x} | {o['c_star']:.5g} ({o['method']}) | {switches} | {second} | "
+                     f"{agrees} | {o['zero_cost']:.4g} |")
+    res_path = HERE / "results.json"
+    if res_path.is_file():
+        lines += ["", "## Training", "",
+                  "| plant | actor | variant | gap median | gap worst | kept-best gap | ≥ 2 regions | C < C(u = 0) "
+                  "| episodes run | run time |", "|---|---|---|---|---|---|---|---|---|---|"]
+        rows = json.loads(res_path.read_text())
+        order = {v: i for i, v in enumerate(VARIANTS)}
+        for r in sorted(rows, key=lambda r: (list(PLANTS).index(r["plant"]), r["actor"] != "prl",
+                                             order.get(r["variant"], 99))):
+            n = len(r["seeds"])
+            lines.append(f"| {r['plant']} | {r['actor'].upper()} | {r['variant']} | {pct(r['gap_median'])} | "
+                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {r['multi_region']}/{n} | "
+                         f"{r['below_zero']}/{n} | {r['episodes_run']} of {r['episodes_max']} | {r['run_s']:.0f} s |")
+    (HERE / "table.md").write_text("\n".join(lines) + "\n")
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("stage", nargs="?", choices=("all", "optima", "train", "table"), default="all")
+    p.add_argument("--plants", default=",".join(PLANTS), help="comma-separated subset of the suite")
+    p.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of VARIANTS")
+    p.add_argument("--actors", default="prl,rl")
+    args = p.parse_args()
+    from prl_jax.devices import use_host_devices
+    use_host_devices()
+    names = [n for n in args.plants.split(",") if n]
+    unknown = [n for n in names if n not in PLANTS] + [v for v in args.variants.split(",") if v not in VARIANTS]
+    if unknown:
+        p.error(f"unknown plants or variants: {unknown}")
+    if args.stage in ("all", "optima"):
+        optima(names)
+    if args.stage in ("all", "train"):
+        train(names, args.variants.split(","), args.actors.split(","))
+    table()
+
+
+if __name__ == "__main__":
+    main()
