@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -509,6 +510,8 @@ class Launched:
     n_chunks: int = 1
     programs: tuple = ()   # (chunk, finish) compiled programs and hp, for lazy dispatch
     halted: bool = False   # every run stopped learning: no more chunks are dispatched
+    watcher: Any = None    # a thread that notes when the run's last program has finished
+    t_done: float | None = None
 
     @property
     def finished(self) -> bool:
@@ -529,9 +532,17 @@ class Launched:
             chunk_c, finish_c, hp, per_chunk = self.programs
             if done:
                 self.ends = finish_c(self.state, hp)
+                # run_s is this run's own time: noted when it finishes, not when the caller
+                # (a sweep busy compiling its next group) asks for the result
+                self.watcher = threading.Thread(target=self._note_done, daemon=True)
+                self.watcher.start()
                 return
             self.state, out = chunk_c(self.state, hp, jnp.int32(len(self.parts) * per_chunk))
             self.parts.append(out)
+
+    def _note_done(self) -> None:
+        jax.block_until_ready((self.state, self.ends))
+        self.t_done = time.perf_counter()
 
     def chunks_done(self) -> int:
         """How many of the dispatched chunks have finished (without blocking)."""
@@ -552,7 +563,8 @@ class Launched:
     def result(self) -> RunResult:
         self._dispatch(block=True)
         jax.block_until_ready((self.state, self.ends))
-        run_s = time.perf_counter() - self.t_launch
+        self.watcher.join()
+        run_s = self.t_done - self.t_launch
         unflat = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
         ep, ev = _join_blocks(self.parts, self.eval0)
         state, ends, config = self.state, self.ends, self.config

@@ -10,7 +10,7 @@ import pytest
 from helpers import lq_plant
 
 from prl_jax import systems as S
-from prl_jax.optimal import Solution, solve
+from prl_jax.optimal import Solution, solve, solver
 from prl_jax.optimal import __main__ as cli
 from prl_jax.optimal.solver import _neighbours
 
@@ -223,3 +223,17 @@ def test_cli_prints_optimum_switches_and_method(solved, monkeypatch, capsys, tmp
     with pytest.raises(SystemExit) as e:
         cli.main(["no-such-plant"])
     assert e.value.code == 2 and "unknown plant" in capsys.readouterr().err
+
+
+def test_the_replay_in_the_callers_precision_takes_plants_that_make_their_own_constants():
+    """``solve`` works in float64 and replays in the caller's precision: a plant whose
+    vector field builds an array (``jnp.array([0.0, -0.5])``, JAX's default float) must get
+    float32 there, as in training (it used to get float64 and break the float32 scan)."""
+    system = S.HybridSystem(
+        name="consts", n_x=2, n_u=1, t_f=0.1, dt=0.01, guards=(),
+        vector_fields=(lambda p, x, u: jnp.array([0.0, -0.5]) + u[0],), stage_costs=lambda p, x, u: x @ x)
+    params = S.make_params([1.0, 0.0], -1.0, 1.0)
+    with jax.enable_x64(True):
+        tr, same = solver._replay_user(system, params, np.zeros((10, 1)))
+    assert tr.states.dtype == np.float32 and same
+    np.testing.assert_allclose(tr.states[-1], [1.0, -0.05], rtol=1e-6)

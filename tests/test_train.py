@@ -471,3 +471,21 @@ def test_convergence_rule_stops_learning_and_the_run():
         np.testing.assert_array_equal(r.eval_C[s, k:], r.eval_C[s, k])  # frozen after the stop
         np.testing.assert_array_equal(r.eval_C[s, :k + 1], plain.eval_C[s, :k + 1])
     assert (plain.stopped_at == -1).all() and plain.episodes_run == 80
+
+
+@pytest.mark.slow
+def test_run_s_is_the_runs_own_time():
+    """A sweep asks for a group's result when its loop comes round, possibly after it
+    compiled and ran other work: ``run_s`` ends when the run finished, not when it is read."""
+    import time
+
+    from prl_jax.train import launch
+    short = Config(actor="rl", **SMALL)
+    run(short, seeds=2)  # compiled: the launch below only dispatches
+    job = launch(short, seeds=2)
+    jax.block_until_ready(job.ends)
+    t_ready = time.perf_counter()
+    run(short.replace(c_hid=24), seeds=2)  # other work: another program compiled and run
+    t_after = time.perf_counter()
+    result = job.result()
+    assert result.run_s <= t_ready - job.t_launch + 0.25 < t_after - job.t_launch - 1.0

@@ -79,11 +79,12 @@ def optima(names) -> dict:
         if not row["agrees"]:  # C* is the best cost known: solve again from the better controls
             again = optimal.solve(system, params, init=upper_u)
             row["first_c_star"] = row["c_star"]
-            row.update(c_star=again.cost, c_star64=again.cost64, method=again.method + " (init: second method)",
+            row.update(c_star=again.cost, c_star64=again.cost64,
+                       method=f"{again.method}: polished from the second method's controls",
                        switch_times=[list(s) for s in again.switch_times])
         rows[name] = row
         out_path.write_text(json.dumps(rows, indent=1))
-        print(f"{name}: C* = {sol.cost:.6g} ({sol.method}), shooting {best:.6g}"
+        print(f"{name}: C* = {row['c_star']:.6g} ({row['method']}), shooting {best:.6g}"
               + (f", grid DP {row['grid_dp']['value_x0']:.6g} (greedy {row['grid_dp']['greedy_rollout']:.6g})"
                  if "grid_dp" in row else "") + f", agrees: {row['agrees']}", flush=True)
     return rows
@@ -136,7 +137,7 @@ def table() -> None:
              "| plant | n_x | C* (`prl_jax.optimal`) | switches | second method | agrees | C(u = 0) |",
              "|---|---|---|---|---|---|---|"]
     opt = json.loads((HERE / "optima.json").read_text())
-    for name, o in opt.items():
+    for name, o in sorted(opt.items(), key=lambda item: list(PLANTS).index(item[0])):
         system = PLANTS[name]()[0]
         second = f"shooting {o['shooting']['best']:.5g} ({o['shooting']['n_starts']} starts)"
         if "grid_dp" in o:
