@@ -6,6 +6,9 @@
 * ``tuned`` -- the improved set measured in ``experiments/learning_quality``: model-free,
   and chosen without any knowledge of the optimal trajectory (no shaping toward an
   interface, no region labels for the selector).
+* ``scaled`` -- ``tuned`` in the plant's own units (``prl_jax.scales``): the networks see
+  scaled states, the critic learns costs over the plant's cost scale, and the start
+  perturbation is a fraction of each state coordinate's scale.
 
 An option set fixes only *how* a run learns; the plant, the actor, the network shapes
 (the sweep's settings), the episode count and the Gumbel temperature stay the caller's.
@@ -33,6 +36,10 @@ OPTION_SETS: dict[str, dict] = {
     "tuned": {"n_step": 10, "n_envs": 4, "noise_correlation": 0.99, "tau": 0.01, "policy_average": 0.0005,
               "sat_guard": 1.0, "x0_noise": 0.25, "x0_noise_decay": 1.0},
 }
+# tuned in the plant's own units (prl_jax.scales): observations, rewards and the start
+# perturbation, which is fo's tuned 0.25 expressed in fo's state scale (2.98)
+OPTION_SETS["scaled"] = {**OPTION_SETS["tuned"], "scaled_obs": True, "scaled_reward": True,
+                         "scaled_x0_noise": True, "x0_noise": 0.1}
 
 
 def names() -> list[str]:

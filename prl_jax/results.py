@@ -60,13 +60,30 @@ def load_params(path: Path) -> tuple[dict, dict]:
     return tu.unflatten_dict(nets["actor"]), tu.unflatten_dict(nets["critic"])
 
 
-def read_groups(out_dir: Path) -> dict[str, dict]:
+def _group_problem(record) -> str | None:
+    """Why a parsed group file is not a group record (None if it is one)."""
+    if not isinstance(record, dict) or not isinstance(record.get("runs"), list) or not record["runs"]:
+        return "holds no runs"
+    if not all(isinstance(r, dict) and isinstance(r.get("key"), list) for r in record["runs"]):
+        return "has runs without keys"
+    return None
+
+
+def read_groups(out_dir: Path, log=None) -> dict[str, dict]:
+    """The finished groups of a sweep directory. A file that cannot be read or is not a
+    group record (torn, not UTF-8, ``{}``, ``[]``) is skipped, with one line through
+    ``log``, so its group is trained again and the file rewritten."""
     groups = {}
     for path in sorted((out_dir / "groups").glob("*.json")):
         try:
-            groups[path.stem] = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            continue  # a torn file cannot happen with atomic_write; ignore foreign ones
+            record = json.loads(path.read_text())
+            problem = _group_problem(record)
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+            problem = "is not readable JSON"
+        if problem is None:
+            groups[path.stem] = record
+        elif log is not None:
+            log(f"group file {path.name} {problem}: its group is trained again")
     return groups
 
 

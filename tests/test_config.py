@@ -96,6 +96,11 @@ def test_option_sets():
     # the paper set is the declared defaults, field by field
     for name, value in options.values("paper").items():
         assert value == Config.__dataclass_fields__[name].default
+    # the scaled set is tuned in the plant's own units, and names itself
+    scaled = base.with_options("scaled")
+    assert scaled.option_set == "scaled" and tuned.replace(x0_noise=0.1).option_set == "tuned + x0_noise=0.1"
+    assert {k for k in options.OPTION_FIELDS if getattr(scaled, k) != getattr(tuned, k)} == {
+        "scaled_obs", "scaled_reward", "scaled_x0_noise", "x0_noise"}
 
 
 def test_cli_options_flag_and_config_table_axes():

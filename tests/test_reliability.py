@@ -371,3 +371,29 @@ def test_a_refinement_that_fails_after_training_keeps_the_trained_group(tmp_path
     records = [json.loads(p.read_text()) for p in (out / "groups").glob("*.json")]
     assert len(records) == 1 and all("refined" not in r for r in records[0]["runs"])
     assert json.loads((out / "results.json").read_text())["runs"][0]["final_cost"] is not None
+
+
+@pytest.mark.slow
+def test_corrupted_files_in_out_are_redone_with_one_line(tmp_path, capsys):
+    """A group file or cached optimum that cannot be read, or is not what it should be, is
+    trained or solved again (one line says so) and rewritten; an unreadable sweep.json is
+    refused in one line. Nothing crashes, and the redone results are the same."""
+    from prl_jax.optimal import Solution
+    out = tmp_path / "o"
+    args = ["--plant", "fo", "--out", str(out)] + [a for a in TINY if a != "--quiet"]
+    assert _main(args, capsys)[0] == 0
+    group, ref = next((out / "groups").glob("*.json")), next((out / "reference").glob("*.json"))
+    final = lambda: json.loads((out / "results.json").read_text())["runs"][0]["final_cost"]
+    want, c_star = final(), json.loads(ref.read_text())["cost"]
+    for content in (b"\xff\xfe not utf-8", b"{}", b"[]", b'{"runs": [1, 2]}'):
+        group.write_bytes(content)
+        code, err = _main(args, capsys)
+        assert code == 0 and f"group file {group.name}" in err and "its group is trained again" in err, err
+        assert "Traceback" not in err and final() == want and json.loads(group.read_text())["runs"]
+    for content in (ref.read_bytes()[:40], b"\x00garbage", b'{"cost": "cheap", "controls": []}'):
+        ref.write_bytes(content)
+        code, err = _main(args, capsys)
+        assert code == 0 and f"the cached file {ref.name} is unreadable; solving again" in err, err
+        assert Solution.from_dict(json.loads(ref.read_text())).cost == c_star
+    (out / "sweep.json").write_bytes(b"\xff\xfe")
+    _fails(args, capsys, "its sweep.json is unreadable (not JSON)")

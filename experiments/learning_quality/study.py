@@ -70,9 +70,9 @@ ROUNDS = {
     # scale-free options (issue: unseen plants), against tuned on the same seeds, all tuning plants
     "S0": (ALL, _N, [("tuned", _T)]),
     "S1": (ALL, dict(_N, scaled_obs=True, scaled_reward=True), [("obs+reward scaled, x0n.25 abs", _T)]),
+    # x0n .1 in the plant's state scale is fo's tuned perturbation in its own units (0.25 / 2.98)
     "S2": (ALL, dict(_N, scaled_obs=True, scaled_reward=True, scaled_x0_noise=True),
-           [("all scaled, x0n.05", dict(_T, x0_noise=0.05)), ("all scaled, x0n.1", dict(_T, x0_noise=0.1)),
-            ("all scaled, x0n.25", _T)]),
+           [("all scaled, x0n.1 (the scaled set)", dict(_T, x0_noise=0.1))]),
     "S3": (ALL, dict(_N, scaled_x0_noise=True),
            [("x0 scaled only, x0n.05", dict(_T, x0_noise=0.05)), ("x0 scaled only, x0n.1", dict(_T, x0_noise=0.1))]),
 }

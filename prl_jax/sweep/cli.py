@@ -193,7 +193,10 @@ def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | N
     if manifest.is_file():
         try:
             old = json.loads(manifest.read_text())
-        except json.JSONDecodeError:
+        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+            return (f"--out {out_dir}: its {MANIFEST} is unreadable (not JSON), so which sweep the directory "
+                    f"holds is unknown: delete {manifest} to claim it for this sweep, or give a new --out")
+        if not isinstance(old, dict):
             old = {}
         if old.get("identity") == ident:
             return None
@@ -290,7 +293,7 @@ def main(argv: list[str] | None = None) -> int:
     if problem:
         parser.error(problem)
 
-    finished = {k: v for k, v in results.read_groups(out_dir).items() if k in {g.id for g in groups}}
+    finished = {k: v for k, v in results.read_groups(out_dir, err).items() if k in {g.id for g in groups}}
     todo = [g for g in groups if g.id not in finished]
     steps = sum(g.work for g in todo)
     # seconds per env step, weighted by each group's share of the work

@@ -303,11 +303,14 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         system = system if dt is None else system.replace(dt=dt)
         path = out_dir / "reference" / f"{_safe(plant)}_dt{system.dt:g}.json"
         if path.is_file():
-            cached = json.loads(path.read_text())
-            if cached.get("fingerprint") == fingerprints.get(plant):
+            cached = _read_reference(path)
+            if cached is None:
+                log(f"reference optimum of {plant}: the cached file {path.name} is unreadable; solving again")
+            elif cached.get("fingerprint") == fingerprints.get(plant):
                 out[plant] = cached
                 continue
-            log(f"reference optimum of {plant}: the cached one is for another version of the plant; solving again")
+            else:
+                log(f"reference optimum of {plant}: the cached one is for another version of the plant; solving again")
         t0 = time.perf_counter()
         try:
             solution = optimal.solve(system, params)
@@ -323,6 +326,20 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
             f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
     return out
+
+
+def _read_reference(path: Path) -> dict | None:
+    """A cached optimum, or None if the file is torn, not JSON or not a solution."""
+    from ..optimal import Solution
+    try:
+        cached = json.loads(path.read_text())
+        Solution.from_dict(cached)
+        if not (isinstance(cached, dict) and isinstance(cached["cost"], (int, float))
+                and np.isfinite(cached["cost"])):
+            return None
+    except (ValueError, TypeError, KeyError, UnicodeDecodeError, RecursionError, AttributeError):
+        return None  # json.JSONDecodeError is a ValueError
+    return cached
 
 
 def assemble(out_dir: Path, groups: list[Group], specs: list[RunSpec], title: str,
