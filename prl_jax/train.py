@@ -146,9 +146,12 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
 
     def evaluated(state: RunnerState, hp):
         """The policy that is evaluated and returned: the online actor, or its moving
-        average when ``policy_average`` > 0 (Polyak-Ruppert averaging of the iterates)."""
+        average when ``policy_average`` > 0 (Polyak-Ruppert averaging of the iterates);
+        once the convergence rule has stopped a run, the best one it evaluated (keep-best:
+        it stopped because nothing later beat it)."""
         online = learning.actor_params(state.learner)
-        return jax.tree.map(lambda a, o: jnp.where(hp["policy_average"] > 0, a, o), state.average, online)
+        current = jax.tree.map(lambda a, o: jnp.where(hp["policy_average"] > 0, a, o), state.average, online)
+        return jax.tree.map(lambda b, c: jnp.where(state.stopped_at >= 0, b, c), state.best_actor, current)
 
     def eval_metrics(state: RunnerState, hp):
         """Deterministic cost C of the evaluated policy and the critic's V(x0, 0) for it."""

@@ -453,9 +453,10 @@ def _stops(eval_C, patience, tol, per_block):
 
 def test_convergence_rule_stops_learning_and_the_run():
     """patience = 20 episodes with a 50 % improvement tolerance: each seed stops where the
-    rule computed by hand from its evaluations says; a stopped seed's deterministic cost
-    no longer changes (it learns no more); before its stop it is the run without the rule;
-    and the run ends one evaluation block after its last seed stopped."""
+    rule computed by hand from its evaluations says; before its stop it is the run without
+    the rule; after it the seed learns no more and returns its best evaluated policy (its
+    evaluations and final cost are its best cost); and the run ends one evaluation block
+    after its last seed stopped."""
     base = Config(actor="rl", **{**SMALL, "episodes": 80})
     rule = base.replace(patience=20.0, patience_tol=0.5)
     r, plain = run(rule, seeds=3), run(base, seeds=3)
@@ -468,8 +469,10 @@ def test_convergence_rule_stops_learning_and_the_run():
     np.testing.assert_array_equal(r.eval_episodes, np.arange(0, r.episodes_run + 1, per))
     for s, stop in enumerate(want):
         k = stop // per
-        np.testing.assert_array_equal(r.eval_C[s, k:], r.eval_C[s, k])  # frozen after the stop
         np.testing.assert_array_equal(r.eval_C[s, :k + 1], plain.eval_C[s, :k + 1])
+        best = np.min(r.eval_C[s, 1:k + 1])
+        np.testing.assert_allclose(r.eval_C[s, k + 1:], best, rtol=1e-6)  # its best policy, frozen
+        np.testing.assert_allclose(r.final_cost[s], best, rtol=1e-6)
     assert (plain.stopped_at == -1).all() and plain.episodes_run == 80
 
 

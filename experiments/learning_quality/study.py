@@ -3,6 +3,7 @@ optimum, chosen on seeds 0-4 and confirmed on fresh seeds 100-109.
 
     python experiments/learning_quality/study.py confirm            # paper vs tuned (+ refine)
     python experiments/learning_quality/study.py screen --round F   # one screening round
+    python experiments/learning_quality/study.py converge           # the convergence rule, mr and fo
     python experiments/learning_quality/study.py table              # rebuild table.md
 
 ``screen`` trains the variants of a round (a static base and traced changes, all in one
@@ -73,8 +74,6 @@ ROUNDS = {
     # x0n .1 in the plant's state scale is fo's tuned perturbation in its own units (0.25 / 2.98)
     "S2": (ALL, dict(_N, scaled_obs=True, scaled_reward=True, scaled_x0_noise=True),
            [("all scaled, x0n.1 (the scaled set)", dict(_T, x0_noise=0.1))]),
-    "S3": (ALL, dict(_N, scaled_x0_noise=True),
-           [("x0 scaled only, x0n.05", dict(_T, x0_noise=0.05)), ("x0 scaled only, x0n.1", dict(_T, x0_noise=0.1))]),
 }
 
 
@@ -161,6 +160,28 @@ def confirm(plants=tuple(PLANTS), refine=True) -> None:
                       f"{100 * row['gap_worst']:.2f} %, run {row['run_s']:.1f} s", flush=True)
 
 
+def converge(plants=("mr", "fo"), patience=100.0, max_episodes=1000) -> None:
+    """The convergence rule: tuned PRL on seeds 0-4 with a generous budget; where it stops,
+    and the gap and wall time against the fixed-length screening row (S0) of the same seeds."""
+    from prl_jax.train import Config, run
+    out_path = HERE / "converge.json"
+    rows = json.loads(out_path.read_text()) if out_path.is_file() else []
+    for plant in plants:
+        cstar = c_star(plant)
+        config = Config(plant=plant, actor="prl", episodes=max_episodes).with_options("tuned", patience=patience)
+        t0 = time.perf_counter()
+        result = run(config, seeds=SCREEN_SEEDS)
+        row = {"plant": plant, "actor": "prl", "options": config.option_set, "seeds": SCREEN_SEEDS,
+               "episodes_max": max_episodes, "episodes_run": result.episodes_run,
+               "stopped_at": result.stopped_at.tolist(), **summarise(result, (), cstar),
+               "compile_s": result.compile_s, "run_s": result.run_s, "wall_s": time.perf_counter() - t0}
+        rows.append(row)
+        out_path.write_text(json.dumps(rows, indent=1))
+        print(f"converge {plant}: stopped at {row['stopped_at']}, ran {row['episodes_run']} of {max_episodes}, "
+              f"median {100 * row['gap_median']:.2f} %, worst {100 * row['gap_worst']:.2f} %, run {row['run_s']:.0f} s",
+              flush=True)
+
+
 def table() -> None:
     lines = []
     confirm_rows = json.loads((HERE / "confirm.json").read_text()) if (HERE / "confirm.json").is_file() else []
@@ -183,6 +204,15 @@ def table() -> None:
                          + (f"{pct(ref['gap_median'])} / {pct(ref['gap_worst'])}" if ref else "not run")
                          + f" | {r['run_s']:.1f} s |")
         lines.append("")
+    converge_path = HERE / "converge.json"
+    if converge_path.is_file():
+        lines += ["## Convergence rule: tuned PRL, seeds 0-4, patience 100 episodes", "",
+                  "| plant | episodes run (budget) | stopped at | gap median | gap worst | run time |",
+                  "|---|---|---|---|---|---|"]
+        for r in json.loads(converge_path.read_text()):
+            lines.append(f"| {r['plant']} | {r['episodes_run']} ({r['episodes_max']}) | {r['stopped_at']} | "
+                         f"{pct(r['gap_median'])} | {pct(r['gap_worst'])} | {r['run_s']:.0f} s |")
+        lines.append("")
     screen_path = HERE / "screen.jsonl"
     if screen_path.is_file():
         lines += ["## Screening: seeds 0-4 (round 0: 0-9), PRL, final deterministic policy", "",
@@ -198,7 +228,7 @@ def table() -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("stage", choices=("screen", "confirm", "table"))
+    p.add_argument("stage", choices=("screen", "confirm", "converge", "table"))
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
     p.add_argument("--no-refine", action="store_true")
@@ -210,6 +240,8 @@ def main():
         screen(args.round, plants)
     elif args.stage == "confirm":
         confirm(plants or tuple(PLANTS), refine=not args.no_refine)
+    elif args.stage == "converge":
+        converge(plants or ("mr", "fo"))
     table()
 
 
