@@ -33,3 +33,13 @@ def source_digest(path: str) -> str:
     file = getattr(module, "__file__", None)
     data = Path(file).read_bytes() if file and Path(file).is_file() else repr(module).encode()
     return hashlib.sha1(data).hexdigest()[:12]
+
+
+def call_user(fn, where: str, *args):
+    """``fn(*args)`` for a user's factory, with anything it raises turned into a ValueError
+    of one line naming ``where`` (the module and attribute) and the error."""
+    try:
+        return fn(*args)
+    except Exception as e:
+        detail = str(e).splitlines()[0] if str(e) else ""
+        raise ValueError(f"{where}: calling it raised {type(e).__name__}: {detail}") from None

@@ -21,7 +21,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from .attributes import load_attribute
+from .attributes import call_user, load_attribute
 
 ACTORS = ("rl", "prl")
 
@@ -140,7 +140,7 @@ def make_actor(config, system) -> nn.Module:
         raise ValueError(f"Config.actor: unknown actor {config.actor!r}; choose one of "
                          f"{', '.join(ACTORS)}, give 'package.module:attribute', or pass actor=")
     obj = load_attribute(config.actor, "actor")
-    module = obj if isinstance(obj, nn.Module) else obj(config, system)
+    module = obj if isinstance(obj, nn.Module) else call_user(obj, f"actor {config.actor!r}", config, system)
     if not isinstance(module, nn.Module):
         raise ValueError(f"actor {config.actor!r}: expected a Flax module or a function "
                          f"(config, system) -> module, got {type(module).__name__}")

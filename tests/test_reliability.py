@@ -287,12 +287,17 @@ def test_a_user_module_that_does_not_import(user_module, capsys):
     (["fo", "--dt", "0.3"], "is not a multiple of dt=0.3"), (["fo", "--seed", "-1"], "must be >= 0"),
     (["fo", "hopper"], "unknown plant 'hopper'"), (["fo", "--json", "/proc/x/y.json"], "does not exist"),
 ])
-def test_optimal_cli_rejects_bad_input_before_solving(args, message, capsys):
-    t0 = time.perf_counter()
+def test_optimal_cli_rejects_bad_input_before_solving(args, message, capsys, monkeypatch):
+    from prl_jax.optimal import solver
+
+    def no_solve(*a, **k):
+        raise AssertionError("a solve ran before the input was checked")
+    monkeypatch.setattr(solver, "solve", no_solve)
+    monkeypatch.setattr(solver, "solve_continuation", no_solve)
     with pytest.raises(SystemExit) as e:
         optimal_cli.main(args)
-    assert e.value.code == 2 and message in capsys.readouterr().err
-    assert time.perf_counter() - t0 < 5  # no solve ran
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and message in err[0], err
 
 
 def _interrupt_after(seconds, args):
@@ -397,3 +402,25 @@ def test_corrupted_files_in_out_are_redone_with_one_line(tmp_path, capsys):
         assert Solution.from_dict(json.loads(ref.read_text())).cost == c_star
     (out / "sweep.json").write_bytes(b"\xff\xfe")
     _fails(args, capsys, "its sweep.json is unreadable (not JSON)")
+
+
+def test_user_code_that_raises_is_one_line(user_module, capsys, tmp_path):
+    name = user_module(name="raising_plant", text="def plant():\n    raise RuntimeError('no such valve')\n")
+    message = f"plant '{name}': calling it raised RuntimeError: no such valve"
+    _fails(["--plant", name, "--out", str(tmp_path / "o")] + TINY, capsys, message)
+    with pytest.raises(SystemExit) as e:
+        optimal_cli.main([name])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and message in err[0], err
+    actor = user_module(name="raising_actor", text="def actor(config, system):\n    raise KeyError('width')\n")
+    _fails(["--actor", actor.replace(":plant", ":actor"), "--out", str(tmp_path / "o")] + TINY[2:], capsys,
+           "actor 'raising_actor:actor': calling it raised KeyError: 'width'")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_combination_the_rule_refuses_is_caught_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "o"
+    _fails(["--policy-delay", "2", "--out", str(out)] + TINY, capsys,
+           "Config.policy_delay=2: rule 'ddpg' updates the actor at every critic update")
+    assert not out.exists()  # no claim left behind: the corrected command is not "a different sweep"
+    assert _main(["--policy-delay", "2", "--rule", "td3", "--out", str(out)] + TINY, capsys)[0] == 0

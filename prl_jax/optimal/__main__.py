@@ -64,8 +64,15 @@ def _json_problem(path: Path) -> str | None:
     return None
 
 
+class _Parser(argparse.ArgumentParser):
+    """Errors as one line and exit code 2 (``--help`` shows the usage)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m prl_jax.optimal", description=__doc__.split("\n\n")[1])
+    ap = _Parser(prog="python -m prl_jax.optimal", description=__doc__.split("\n\n")[1])
     ap.add_argument("plants", nargs="+", help="registered name (fo, ex1, mr, spring, ...) or module:attr")
     ap.add_argument("--dt", type=_dt, default=None, help="Euler step (default: the plant's)")
     ap.add_argument("--json", default=None, help="write the solutions (Solution.to_dict) here")

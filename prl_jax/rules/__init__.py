@@ -66,14 +66,14 @@ def make_rule(ctx: RuleContext) -> LearningRule:
     """The rule ``ctx.config.rule`` names, built for ``ctx``."""
     name = ctx.config.rule
     if ":" in name:
-        from ..attributes import load_attribute
+        from ..attributes import call_user, load_attribute
         factory = load_attribute(name, "rule")
+        rule = call_user(factory, f"rule {name!r}", ctx)
     elif name in RULES:
-        factory = _builtin()[name]
+        rule = _builtin()[name](ctx)
     else:
         raise ValueError(f"Config.rule: unknown learning rule {name!r}; choose one of "
                          f"{', '.join(RULES)}, give 'package.module:attribute', or pass rule=")
-    rule = factory(ctx)
     if not isinstance(rule, LearningRule):
         raise ValueError(f"rule {name!r}: the factory must return a LearningRule, got "
                          f"{type(rule).__name__}")

@@ -19,6 +19,8 @@ from .. import options as option_sets
 from .. import presets, results, systems
 from ..attributes import load_attribute, source_digest
 from ..config import Config
+from ..networks import Critic, make_actor
+from ..rules import RuleContext, make_rule
 from . import runner
 
 
@@ -258,6 +260,12 @@ def main(argv: list[str] | None = None) -> int:
             for what, name in (("actor", config.actor), ("rule", config.rule)):
                 if ":" in name:
                     load_attribute(name, what)
+            # the actor and the rule built as the trainer builds them: a combination the rule
+            # refuses (ddpg with --policy-delay 2) or a factory that raises is refused now
+            system = plants[config.plant][0]
+            actor = make_actor(config, system)
+            make_rule(RuleContext(config, actor, Critic(c_l=config.c_l, c_hid=config.c_hid), system.obs_dim,
+                                  system.n_u, 1))
     except (ValueError, TypeError) as e:
         parser.error(str(e).splitlines()[0])
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..attributes import load_attribute
+from ..attributes import call_user, load_attribute
 from .core import HybridSystem, PlantParams, validate_params
 
 Plant = tuple[HybridSystem, PlantParams]
@@ -31,7 +31,7 @@ def names() -> list[str]:
 
 def _from_object(obj, where: str) -> Plant:
     if callable(obj) and not isinstance(obj, HybridSystem):
-        obj = obj()
+        obj = call_user(obj, where)
     if (isinstance(obj, tuple) and len(obj) == 2 and isinstance(obj[0], HybridSystem)
             and isinstance(obj[1], PlantParams)):
         return obj
