@@ -329,16 +329,14 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
 
 
 def _read_reference(path: Path) -> dict | None:
-    """A cached optimum, or None if the file is torn, not JSON or not a solution."""
-    from ..optimal import Solution
+    """A cached optimum, or None if the file is torn, not JSON, or has no finite cost."""
     try:
         cached = json.loads(path.read_text())
-        Solution.from_dict(cached)
-        if not (isinstance(cached, dict) and isinstance(cached["cost"], (int, float))
-                and np.isfinite(cached["cost"])):
-            return None
-    except (ValueError, TypeError, KeyError, UnicodeDecodeError, RecursionError, AttributeError):
-        return None  # json.JSONDecodeError is a ValueError
+    except (ValueError, RecursionError):  # json.JSONDecodeError and UnicodeDecodeError are ValueErrors
+        return None
+    cost = cached.get("cost") if isinstance(cached, dict) else None
+    if isinstance(cost, bool) or not isinstance(cost, (int, float)) or not np.isfinite(cost):
+        return None
     return cached
 
 
