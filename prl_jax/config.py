@@ -91,7 +91,7 @@ class Config:
     plant: str = static("fo", str, "plant: a registered name or package.module:attribute")
     actor: str = static("prl", str, "actor: 'rl' (MLP), 'prl' (piecewise) or package.module:attribute "
                                     "(any label when run(actor=module) is given)")
-    rule: str = static("ddpg", str, "learning rule: 'ddpg', 'td3' or package.module:attribute "
+    rule: str = static("ddpg", str, "learning rule: 'ddpg', 'td3', 'sac' or package.module:attribute "
                                     "(any label when run(rule=factory) is given)")
     episodes: int = static(200, int, "training episodes per run", positive)
     # ---- shapes --------------------------------------------------------------------
@@ -147,6 +147,19 @@ class Config:
                              "its runs have stopped", ge0)
     patience_tol: float = traced(0.001, "a new best must lower the best deterministic cost by this "
                                  "fraction to reset the patience", unit)
+    population_every: int = static(0, int, "population-based training over the run axis (prl_jax.population): "
+                                   "every this many episodes the worst members copy the best and perturb "
+                                   "their traced values (0: off, independent runs)", ge0)
+    population_fraction: float = static(0.25, float, "fraction of the population that copies, and that is "
+                                        "copied from, at a population step",
+                                        lambda v: None if 0 < v <= 0.5 else "must be in (0, 0.5]")
+    population_perturb: float = static(1.2, float, "a copier's explored values are multiplied by this or its "
+                                       "inverse", lambda v: None if v > 1 else "must be > 1")
+    population_fields: str = static("actor_lr,critic_lr,sigma", str, "the traced fields a population "
+                                    "explores (comma-separated)")
+    alpha_init: float = traced(0.01, "SAC: initial entropy temperature alpha (then tuned)", gt0)
+    entropy_target: float = traced(-1.0, "SAC: target entropy of the policy per action dimension")
+    log_std_init: float = traced(-2.3, "SAC: initial log std of the policy's Gaussian, pre-tanh units")
     target_noise: float = traced(0.2, "TD3 target policy smoothing std (normalised units)", ge0)
     target_noise_clip: float = traced(0.5, "TD3 clip of the target smoothing noise", ge0)
 
@@ -171,6 +184,17 @@ class Config:
              f"must not exceed buffer_size={self.buffer_size} (one step's transitions must fit)")
         need(self.episodes % self.eval_every == 0, "episodes",
              f"must be a multiple of eval_every={self.eval_every}")
+        need(self.population_every % self.eval_every == 0, "population_every",
+             f"must be a multiple of eval_every={self.eval_every} (a population step ranks evaluations)")
+        if self.population_every:
+            need(self.patience == 0, "patience", "must be 0 with population_every > 0 (a population "
+                 "member that stopped learning would still be copied and ranked)")
+            from .population import field_bounds
+            for name in self.population_fields.split(","):
+                try:
+                    field_bounds(type(self), name.strip())
+                except ValueError as e:
+                    raise ValueError(f"Config.population_fields: {e}") from None
         from . import systems
         need(":" in self.plant or self.plant in systems.names(), "plant",
              f"unknown plant; known plants: {', '.join(systems.names())} "

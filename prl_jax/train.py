@@ -34,7 +34,7 @@ from .config import Config, HParams, stack_hparams
 from .devices import use_host_devices
 from .metrics import best_label_agreement, selector_report
 from .networks import Critic, make_actor
-from .rules import LearningRule, RuleContext, make_rule
+from .rules import LearningRule, RuleContext, exploration, make_rule
 
 __all__ = ["Config", "HParams", "stack_hparams", "make_trainer", "make_train", "run", "launch", "evaluate",
            "load_policy",
@@ -111,6 +111,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
     n_updates = max(env_steps(config, system) // n_envs - -(-bs // n_envs) + 1, 1)
     ctx = RuleContext(config, actor, critic, obs_dim, n_u, n_updates)
     learning = make_rule(ctx) if rule is None else rule(ctx)
+    explore = learning.explore or exploration.gaussian(actor, learning.actor_params)
     lo, hi = params.u_low, params.u_high
     t_scale = 1.0 / system.t_f if config.normalize_time else 1.0
     obs0 = systems.observe(system, systems.EnvState(x=params.x0, k=jnp.int32(0)))
@@ -186,18 +187,11 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         plant_params = params.replace(x0_noise=x0_noise * (1.0 - hp["x0_noise_decay"] * progress))
         learning_on = carry.stopped_at < 0  # Config.patience: a stopped run acts but learns no more
         obs, env_state = jax.vmap(system.reset, (0, None))(jax.random.split(k_reset, n_envs), plant_params)
-        sigma = hp["sigma"] * (1.0 - hp["sigma_decay"] * progress)
-        rho = hp["noise_correlation"]
 
         def env_step(c, k):
             learner, average, buf, env_state, obs, noise, key = c
             key, k_act, k_noise, k_upd, k_sample = jax.random.split(key, 5)
-            u, _ = actor.apply(learning.actor_params(learner), net_obs(obs), k_act, hp["temperature"])
-            # AR(1) exploration noise of unit stationary variance, started stationary
-            # (rho = 0: the white noise of the paper, bit for bit)
-            xi = jax.random.normal(k_noise, u.shape, u.dtype)
-            noise = jnp.where(k > 0, rho * noise + jnp.sqrt(1.0 - rho ** 2) * xi, xi)
-            a = jnp.clip(u + sigma * noise, -1.0, 1.0)
+            a, noise = explore(learner, net_obs(obs), noise, k, (k_act, k_noise), hp, progress)
             next_obs, env_state, r, done, _ = jax.vmap(system.step, (None, 0, 0, None))(
                 None, env_state, to_plant(a), params)
             count = (ep * n_steps + k) * n_envs  # transitions stored before this step
@@ -323,6 +317,9 @@ class RunResult:
     trainer: Trainer = dataclasses.field(repr=False, default=None)
     stopped_at: np.ndarray | None = None  # (...,) episode at which learning stopped (Config.patience), -1 if never
     episodes_run: int = 0      # episodes the program ran: config.episodes, or fewer when every run stopped
+    population: dict | None = None  # Config.population_every > 0: per run and evaluation block,
+                               # "source" (the run it copied at that block's step, -1 if none) and
+                               # each explored field's value after the block, (..., n_blocks)
 
     @property
     def train_J(self) -> np.ndarray:
@@ -386,27 +383,37 @@ def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=
 COMPILE_THREADS = 3
 
 
-def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int):
+def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int):
     """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
     this device layout, lowered and compiled before anything runs (so compile time is
     measured apart from run time). The three are lowered one after the other (tracing
     holds the GIL) and compiled side by side in threads (XLA compiles without it), so
-    the compile costs about the largest of the three instead of their sum."""
+    the compile costs about the largest of the three instead of their sum.
+
+    ``chunk(states, hp, first_block, key) -> (states, hp, outputs)``: the traced values
+    come back because a population (``Config.population_every``, over the ``n_members``
+    real runs) changes them; ``key`` draws its steps."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
-    key = (id(trainer), per_chunk, tuple(d.id for d in sharding.mesh.devices.flat),
+    key = (id(trainer), per_chunk, n_members, tuple(d.id for d in sharding.mesh.devices.flat),
            str(shape_of(keys)), str(shape_of(hp)))
 
     def build():
-        chunk = lambda s, h, b: trainer.blocks(s, h, b, per_chunk)
+        if trainer.config.population_every:
+            from .population import population_blocks
+            pop_blocks = population_blocks(trainer, n_members)
+            chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
+        else:
+            per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
+            chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
         # every array carries the run axis first: one sharding for all of them, in and
         # out, so each chunk's carry is already where the next chunk wants it
         replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
         start_l = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
                           ).lower(keys, hp)
         state_shapes = start_l.out_info[0]
-        chunk_l = jax.jit(jax.vmap(chunk, (0, 0, None)), donate_argnums=0,
-                          in_shardings=(sharding, sharding, replicated), out_shardings=sharding
-                          ).lower(state_shapes, hp, jnp.int32(0))
+        chunk_l = jax.jit(chunk, donate_argnums=0,
+                          in_shardings=(sharding, sharding, replicated, replicated), out_shardings=sharding
+                          ).lower(state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0))
         finish_l = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
                            ).lower(state_shapes, hp)
         with ThreadPoolExecutor(COMPILE_THREADS) as pool:
@@ -511,7 +518,8 @@ class Launched:
     state: Any
     ends: Any
     n_chunks: int = 1
-    programs: tuple = ()   # (chunk, finish) compiled programs and hp, for lazy dispatch
+    programs: tuple = ()   # (chunk, finish) compiled programs, chunk length, population key
+    hp: Any = None         # the runs' traced values (a population changes them chunk by chunk)
     halted: bool = False   # every run stopped learning: no more chunks are dispatched
     watcher: Any = None    # a thread that notes when the run's last program has finished
     t_done: float | None = None
@@ -532,15 +540,16 @@ class Launched:
                     return
                 stopped = _to_host(latest_known[1]["stopped"])[:self.n_runs, -1]
                 self.halted = done = bool(np.all(stopped))
-            chunk_c, finish_c, hp, per_chunk = self.programs
+            chunk_c, finish_c, per_chunk, pop_key = self.programs
             if done:
-                self.ends = finish_c(self.state, hp)
+                self.ends = finish_c(self.state, self.hp)
                 # run_s is this run's own time: noted when it finishes, not when the caller
                 # (a sweep busy compiling its next group) asks for the result
                 self.watcher = threading.Thread(target=self._note_done, daemon=True)
                 self.watcher.start()
                 return
-            self.state, out = chunk_c(self.state, hp, jnp.int32(len(self.parts) * per_chunk))
+            self.state, self.hp, out = chunk_c(self.state, self.hp, jnp.int32(len(self.parts) * per_chunk),
+                                               pop_key)
             self.parts.append(out)
 
     def _note_done(self) -> None:
@@ -572,6 +581,10 @@ class Launched:
         ep, ev = _join_blocks(self.parts, self.eval0)
         state, ends, config = self.state, self.ends, self.config
         episodes_run = int(ep["train_J"].shape[1])
+        population = None
+        if config.population_every:
+            population = {k: unflat(jnp.concatenate([p[2][k] for p in self.parts], axis=1))
+                          for k in self.parts[0][2]}
         return RunResult(
             config=config, seeds=self.seeds, episode_metrics=jax.tree.map(unflat, ep),
             eval_episodes=np.arange(0, episodes_run + 1, config.eval_every),
@@ -579,10 +592,12 @@ class Launched:
             best=jax.tree.map(unflat, ends["best"]), best_episode=unflat(state.best_episode),
             diverged_at=unflat(state.diverged_at),
             actor_params=jax.tree.map(unflat, ends["actor"]),
-            critic_params=jax.tree.map(unflat, self.trainer.rule.critic_params(state.learner)),
+            # per run: a rule's critic_params sees one run's state (td3 and sac pick a critic
+            # from a stacked pair, which on the batched state would pick a run)
+            critic_params=jax.tree.map(unflat, jax.vmap(self.trainer.rule.critic_params)(state.learner)),
             best_actor_params=jax.tree.map(unflat, state.best_actor),
             compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer,
-            stopped_at=unflat(state.stopped_at), episodes_run=episodes_run)
+            stopped_at=unflat(state.stopped_at), episodes_run=episodes_run, population=population)
 
 
 def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
@@ -605,12 +620,19 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     n_blocks = trainer.n_blocks
     hp = config.hparams() if grid is None else grid
     converging = bool(np.any(np.asarray(hp["patience"]) > 0))
+    n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
+    if config.population_every:
+        if converging:
+            raise ValueError("run: a population (Config.population_every > 0) cannot use the convergence "
+                             "rule: the grid gives patience > 0")
+        if n_grid * len(seed_list) < 2:
+            raise ValueError(f"run: a population (Config.population_every={config.population_every}) needs "
+                             f"at least 2 runs (grid x seeds), got {n_grid * len(seed_list)}")
     if chunks is None:  # with a convergence rule: a chance to stop after every evaluation
         chunks = n_blocks if converging else 1
     if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
         raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
     per_chunk = n_blocks // chunks
-    n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
     n_seeds = len(seed_list)
     n_runs = n_grid * n_seeds
     sharding, padded = run_sharding(n_runs, devices)
@@ -622,17 +644,20 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
                                                 n_seeds)[take], hp)
     keys, hp_flat = jax.tree.map(lambda a: _global_array(a, sharding), (keys, hp_flat))
 
+    # a population's steps draw from their own key, fixed by the seeds (same seeds, same run)
+    pop_key = jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs)
     t0 = time.perf_counter()
-    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk)
+    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs)
     compile_s = time.perf_counter() - t0
     t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)
     lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
-                        eval0, [], state, None, chunks, (chunk_c, finish_c, hp_flat, per_chunk))
+                        eval0, [], state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat)
     if not converging:  # all of it at once
         for c in range(chunks):
-            launched.state, out = chunk_c(launched.state, hp_flat, jnp.int32(c * per_chunk))
+            launched.state, launched.hp, out = chunk_c(launched.state, launched.hp,
+                                                       jnp.int32(c * per_chunk), pop_key)
             launched.parts.append(out)
     launched._dispatch(block=False)
     return launched

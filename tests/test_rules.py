@@ -234,3 +234,97 @@ def test_a_user_rule_by_module_path_plugs_in_without_touching_the_trainer():
     np.testing.assert_allclose(result.eval_C[0], result.eval_C[0, 0], rtol=1e-6)
     with pytest.raises(ValueError, match="rule 'test_rules:nothing_here'.*no attribute"):
         make_trainer(Config(rule="test_rules:nothing_here"))
+
+
+def test_sac_squashed_gaussian_log_prob_is_the_change_of_variables_density():
+    from prl_jax.rules.sac import pre_tanh_mean, squashed_sample
+    mean = jnp.array([[0.3, -1.2], [2.5, 0.0]])
+    log_std = jnp.array([-1.0, 0.4])
+    eps = jnp.array([[0.7, -1.1], [-2.0, 0.05]])
+    a, logp = squashed_sample(mean, log_std, eps)
+    # numpy float64: p(a) = prod_i N(atanh a_i; m_i, s_i) / (1 - a_i^2)
+    m, s, e = (np.asarray(v, np.float64) for v in (mean, np.exp(log_std), eps))
+    z = m + s * e
+    want_a = np.tanh(z)
+    want = np.sum(-0.5 * ((z - m) / s) ** 2 - np.log(s * np.sqrt(2 * np.pi)) - np.log(1 - want_a ** 2), -1)
+    np.testing.assert_allclose(a, want_a, rtol=1e-6)
+    np.testing.assert_allclose(logp, want, rtol=1e-5)
+    # a saturated actor still has a finite mean
+    assert np.all(np.isfinite(pre_tanh_mean(jnp.array([-1.0, 1.0]))))
+    np.testing.assert_allclose(pre_tanh_mean(jnp.tanh(jnp.array([0.5, -2.0]))), [0.5, -2.0], rtol=1e-5)
+
+
+def test_sac_update_soft_target_and_alpha_step_by_hand():
+    from prl_jax.rules.sac import pre_tanh_mean, squashed_sample
+    config = Config(rule="sac", batch_size=8)
+    ctx = RuleContext(config, RLActor(n_u=1, a_hid=8), Critic(c_hid=8), 2, 1, 100)
+    rule = make_rule(ctx)
+    hp = config.hparams()
+    k = jnp.arange(8.0)[:, None]
+    b = nstep.NStepBatch(obs=jnp.concatenate([k / 8, 1 - k / 8], 1), action=jnp.linspace(-0.5, 0.5, 8)[:, None],
+                         rewards=jnp.stack([jnp.full(8, -1.0), jnp.full(8, -0.5)], 1),
+                         next_obs=jnp.concatenate([k / 4, k / 8], 1), live=jnp.ones((8, 2), bool),
+                         done=jnp.zeros(8))
+    key = jax.random.PRNGKey(1)
+
+    @jax.jit
+    def update_and_pieces():
+        s = rule.init(jax.random.PRNGKey(0), hp)
+        new, m = rule.update(s, b, key, hp)
+        # the draws the update makes for the next states: keys split as in sac.update
+        k_next, _ = jax.random.split(key)
+        k_act, k_eps = jax.random.split(k_next)
+        u, _ = ctx.actor.apply(s.actor["net"], b.next_obs, k_act, hp["temperature"])
+        eps = jax.random.normal(k_eps, u.shape, u.dtype)
+        return s, new, m, u, eps
+
+    s, new, m, u, eps = update_and_pieces()
+    # the soft target, by hand in numpy: y = r0 + r1 + min_i Q'_i(s', a') - alpha log pi(a'|s')
+    a_next, logp_next = squashed_sample(pre_tanh_mean(u), s.actor["log_std"], eps)
+    q1, q2 = (np.asarray(ctx.critic.apply(jax.tree.map(lambda p: p[i], s.critics_target), b.next_obs, a_next))
+              for i in range(2))
+    alpha = float(config.alpha_init)
+    y = -1.5 + np.minimum(q1, q2) - alpha * np.asarray(logp_next)
+    np.testing.assert_allclose(m["target_mean"], y.mean(), rtol=1e-5)
+    np.testing.assert_allclose(m["alpha"], alpha, rtol=1e-6)
+    # log_alpha: Adam's first step is lr * sign(gap), gap = mean log pi + entropy_target * n_u
+    # (entropy below the target: alpha grows)
+    gap = -float(m["entropy"]) + config.entropy_target * 1
+    step = float(new.log_alpha - s.log_alpha)
+    np.testing.assert_allclose(step, config.critic_lr * np.sign(gap), rtol=1e-4)
+    # the policy's std is learned with the actor; no target actor exists
+    assert float(s.actor["log_std"][0]) == pytest.approx(config.log_std_init)
+    assert float(new.actor["log_std"][0]) != float(s.actor["log_std"][0])
+    assert not hasattr(new, "actor_target")
+
+
+def test_sac_explores_by_sampling_its_policy_and_evaluates_its_mean():
+    config = Config(actor="rl", rule="sac", **{**SMALL, "episodes": 10})
+    trainer = make_trainer(config, plant=lq_plant())
+    state, _ = trainer.start(jax.random.PRNGKey(0), config.hparams())
+    learner = state.learner
+    obs = jnp.zeros((4096, trainer.system.obs_dim))
+    a, noise = trainer.rule.explore(learner, obs, jnp.zeros((4096, 1)), 0,
+                                    (jax.random.PRNGKey(1), jax.random.PRNGKey(2)), config.hparams(), 0.0)
+    mu, _ = trainer.actor.apply(trainer.rule.actor_params(learner), obs)
+    z = np.arctanh(np.asarray(a))
+    # the samples are N(atanh mu, exp(log_std)^2) before the squash, and no AR(1) carry is used
+    np.testing.assert_allclose(z.mean(), np.arctanh(np.asarray(mu)).mean(), atol=4 * np.exp(config.log_std_init) / 64)
+    np.testing.assert_allclose(z.std(), np.exp(config.log_std_init), rtol=0.05)
+    np.testing.assert_array_equal(noise, 0.0)
+    with pytest.raises(ValueError, match="rule 'sac' updates the actor at every critic update"):
+        make_trainer(config.replace(policy_delay=2), plant=lq_plant())
+
+
+@pytest.mark.parametrize("rule", ["td3", "sac"])
+def test_twin_critic_rules_return_each_runs_own_critic(rule):
+    # critic_params picks the first of a stacked pair: applied per run, not to the batch
+    config = Config(actor="rl", rule=rule, **{**SMALL, "episodes": 10})
+    r = run(config, seeds=3, plant=lq_plant())
+    chex.assert_tree_shape_prefix(r.critic_params, (3,))
+    obs0 = jnp.array([1.0, 0.0])  # x0 = 1 at t = 0
+    for s in range(3):
+        pick = lambda tree: jax.tree.map(lambda a: a[s], tree)
+        u0 = r.trainer.policy(pick(r.actor_params), obs0)[0]
+        v = -r.trainer.q_value(pick(r.critic_params), obs0, u0)
+        np.testing.assert_allclose(v, r.eval_metrics["V_pred"][s, -1], rtol=1e-4)

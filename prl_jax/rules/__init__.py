@@ -15,10 +15,13 @@ new rule (TD3, SAC, your own) is one module and no edit to ``make_trainer``:
   is a dict of scalars, averaged per episode into the run's metrics;
 * ``actor_params(state)``: the parameters that act (and are evaluated);
 * ``critic_params(state)``: parameters for ``ctx.critic.apply(params, obs, u)``, used for
-  the critic's prediction V(x0, 0) = -Q(obs0, mu(obs0)) at every evaluation.
+  the critic's prediction V(x0, 0) = -Q(obs0, mu(obs0)) at every evaluation;
+* ``explore(state, obs, noise, k, keys, hp, progress) -> (actions, noise)``: how it acts
+  while learning (``exploration``); None: Gaussian noise around the deterministic actor.
 
 Built in: ``ddpg`` (the paper's rule; with the n-step, saturation-guard and
-load-balancing options) and ``td3``. ``Config.rule`` may also name
+load-balancing options), ``td3`` and ``sac`` (a stochastic actor with entropy tuning,
+which explores by sampling it). ``Config.rule`` may also name
 ``package.module:attribute``, a factory with the signature above.
 """
 
@@ -52,14 +55,15 @@ class LearningRule(NamedTuple):
     actor_params: Callable[[Any], Any]
     critic_params: Callable[[Any], Any]
     record: Callable[..., Any] = default_record
+    explore: Callable[..., Any] | None = None
 
 
 def _builtin():
-    from . import ddpg, td3
-    return {"ddpg": ddpg.make, "td3": td3.make}
+    from . import ddpg, sac, td3
+    return {"ddpg": ddpg.make, "td3": td3.make, "sac": sac.make}
 
 
-RULES = ("ddpg", "td3")
+RULES = ("ddpg", "td3", "sac")
 
 
 def make_rule(ctx: RuleContext) -> LearningRule:

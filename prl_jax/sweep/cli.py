@@ -275,6 +275,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # PRL_JAX_HOST_DEVICES=abc
         parser.error(str(e))
     groups = runner.group_runs(specs)  # without fingerprints yet: for the sizes only
+    for g in groups:
+        if g.configs[0].population_every and len(g.configs) * len(g.seeds) < 2:
+            parser.error(f"--population-every: group {g.label()} has a single run; a population needs at "
+                         f"least 2 (more --seeds, or a grid of traced values)")
     available = memory_available()
     for g in groups:
         need = runner.estimate_bytes(g, plants[g.configs[0].plant][0])

@@ -123,6 +123,10 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                 "selector": selector_report(final["choices"], final["modes"], n_d, system.n_regions),
                 "stopped_at": int(result.stopped_at[g, s]) if result.stopped_at[g, s] >= 0 else None,
                 "episodes_run": result.episodes_run,
+                # a population member: whom it copied at each evaluation block (-1: nobody)
+                # and its explored values after each block
+                "population": None if result.population is None else
+                {k: [num(v) if k != "source" else int(v) for v in pick(a)] for k, a in result.population.items()},
                 "diverged": bool(result.diverged_at[g, s] >= 0),
                 "diverged_at": int(result.diverged_at[g, s]) if result.diverged_at[g, s] >= 0 else None,
                 "compile_s": result.compile_s, "run_s": result.run_s, "n_devices": result.n_devices,

@@ -1,0 +1,157 @@
+"""Population-based training over the run axis (Jaderberg et al. 2017, "truncation").
+
+The runs of one program (grid x seeds) are the members of a population, each with its
+own traced hyperparameters. Every ``Config.population_every`` episodes, at an
+evaluation, the members are ranked by their latest deterministic cost C from x0 -- the
+model-free signal kept-best already uses, nothing of the optimum -- and
+
+* *exploit*: each of the worst ``population_fraction`` copies the learner (parameters,
+  target networks, optimiser states) and the parameter average of a member drawn
+  uniformly from the best ``population_fraction``;
+* *explore*: it multiplies each of ``population_fields`` by ``population_perturb`` or its
+  inverse (a fair coin per field), clipped to the field's declared range.
+
+A member keeps its own replay buffer, random key and kept-best record, so its best
+policy is one it evaluated itself. Everything here is a pure function of arrays with the
+population axis first; ``population_blocks`` puts them between the trainer's blocks.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .config import Config, HParams
+
+
+class Exploit(NamedTuple):
+    """One population step's outcome: who copies whom, and the explored values."""
+
+    source: jax.Array   # (P,) int32: the member whose learner each member now holds (itself if kept)
+    hp: HParams          # the traced values after explore
+
+
+def field_bounds(config_cls, name: str) -> tuple[float, float]:
+    """[lo, hi] an explored value is clipped to: 0 and +inf, or the 1 that the field's
+    declared check enforces (``unit`` fields, tau), just below it if 1 itself is refused."""
+    field = next((f for f in config_cls.fields_of("traced") if f.name == name), None)
+    if field is None:
+        raise ValueError(f"population: {name!r} is not a traced field of {config_cls.__name__}; "
+                         f"choose from {', '.join(config_cls.traced_names())}")
+    check = field.metadata["check"] or (lambda v: None)
+    if check(2.0) is None:
+        return 0.0, math.inf
+    return 0.0, 1.0 if check(1.0) is None else 1.0 - 1e-6
+
+
+def select(key: jax.Array, costs: jax.Array, n_members: int, fraction: float) -> jax.Array:
+    """Truncation selection: the source member of each of ``costs``' first ``n_members``
+    (the rest are padding, kept as they are). The ``floor(fraction * n)`` (at least 1)
+    highest costs copy a member drawn from as many lowest; a non-finite cost ranks worst."""
+    n_pad = costs.shape[0]
+    k = max(1, int(fraction * n_members))
+    c = jnp.where(jnp.isfinite(costs[:n_members]), costs[:n_members], jnp.inf)
+    order = jnp.argsort(c, stable=True)               # best first; ties by member index
+    best, worst = order[:k], order[n_members - k:]
+    donors = best[jax.random.randint(key, (k,), 0, k)]
+    source = jnp.arange(n_pad, dtype=jnp.int32)
+    return source.at[worst].set(donors.astype(jnp.int32))
+
+
+def explore(key: jax.Array, hp: HParams, replaced: jax.Array, fields: tuple[str, ...],
+            perturb: float, bounds: dict[str, tuple[float, float]]) -> HParams:
+    """Each replaced member's ``fields`` times ``perturb`` or ``1 / perturb``, clipped to
+    ``bounds``; every other value unchanged (bit for bit)."""
+    out = dict(hp)
+    for name, k in zip(fields, jax.random.split(key, len(fields))):
+        v = hp[name]
+        up = jax.random.bernoulli(k, 0.5, v.shape)
+        lo, hi = bounds[name]
+        moved = jnp.clip(v * jnp.where(up, perturb, 1.0 / perturb).astype(v.dtype), lo, hi)
+        out[name] = jnp.where(replaced, moved, v)
+    return out
+
+
+def exploit_explore(key: jax.Array, costs: jax.Array, hp: HParams, n_members: int, fraction: float,
+                    fields: tuple[str, ...], perturb: float, bounds: dict) -> Exploit:
+    """One population step on the ranking ``costs``: ``select``, then ``explore`` the
+    copiers. The copiers take their donor's values before perturbing them (PBT copies
+    hyperparameters with the weights)."""
+    k_sel, k_exp = jax.random.split(key)
+    source = select(k_sel, costs, n_members, fraction)
+    inherited = jax.tree.map(lambda v: v[source], hp)
+    replaced = source != jnp.arange(source.shape[0])
+    return Exploit(source, explore(k_exp, inherited, replaced, fields, perturb, bounds))
+
+
+def copy_members(state, source: jax.Array):
+    """``state`` (a ``RunnerState`` with the population axis first) in which every member
+    holds its source's learner and parameter average; buffer, key, divergence and
+    kept-best records stay the member's own."""
+    take = lambda tree: jax.tree.map(lambda a: a[source], tree)
+    return state._replace(learner=take(state.learner), average=take(state.average))
+
+
+def settings(config: Config) -> dict[str, Any]:
+    """The population step's static settings from ``config``."""
+    fields = tuple(f.strip() for f in config.population_fields.split(",") if f.strip())
+    return {"fraction": config.population_fraction, "perturb": config.population_perturb,
+            "fields": fields, "bounds": {f: field_bounds(type(config), f) for f in fields}}
+
+
+def population_blocks(trainer, n_members: int):
+    """``(states, hp, first_block, n_blocks, key) -> (states, hp, (metrics, evals, steps))``
+    over a whole population: each block trains every member (``vmap`` of the trainer's
+    block), then at every ``population_every`` episodes but the last a population step
+    runs. ``steps`` holds per member and block the ``source`` it copied (-1: none, or no
+    step) and the value of every explored field after the block."""
+    config = trainer.config
+    s = settings(config)
+    every_blocks = config.population_every // config.eval_every
+    one_block = jax.vmap(lambda st, h, b: trainer.blocks(st, h, b, 1), (0, 0, None))
+
+    def step(carry, b):
+        states, hp, key = carry
+        states, (metrics, ev) = one_block(states, hp, b)
+        due = ((b + 1) % every_blocks == 0) & (b + 1 < trainer.n_blocks)
+        ex = exploit_explore(jax.random.fold_in(key, b), ev["C"][:, 0], hp, n_members,
+                             s["fraction"], s["fields"], s["perturb"], s["bounds"])
+        states = jax.lax.cond(due, lambda st: copy_members(st, ex.source), lambda st: st, states)
+        hp = jax.tree.map(lambda new, old: jnp.where(due, new, old), ex.hp, hp)
+        moved = due & (ex.source != jnp.arange(ex.source.shape[0]))
+        steps = {"source": jnp.where(moved, ex.source, -1), **{f: hp[f] for f in s["fields"]}}
+        return (states, hp, key), (metrics, ev, steps)
+
+    def blocks(states, hp, first_block, n_blocks: int, key):
+        (states, hp, _), outs = jax.lax.scan(step, (states, hp, key), first_block + jnp.arange(n_blocks))
+        # (n_blocks, P, 1, ...) -> (P, n_blocks, ...), the layout of the trainer's blocks
+        first = lambda a: jnp.moveaxis(a[:, :, 0], 0, 1)
+        metrics, ev, steps = outs
+        return states, hp, (jax.tree.map(first, metrics), jax.tree.map(first, ev),
+                            jax.tree.map(lambda a: jnp.moveaxis(a, 0, 1), steps))
+
+    return blocks
+
+
+def make_train(config: Config, n_members: int, **modules):
+    """``train(keys, hp, key) -> (states, hp, outputs)``, pure and jit-able: a whole
+    population of ``n_members`` (``keys``: (P, 2), ``hp``: traced values stacked to (P,)),
+    the PureJaxRL form of what ``run`` does for a config with ``population_every`` > 0.
+    ``outputs``: the initial evaluation and ``population_blocks``' (metrics, evals, steps).
+    ``modules``: ``actor``, ``critic``, ``plant``, ``rule`` as for ``make_trainer``."""
+    from .train import make_trainer
+    if not config.population_every:
+        raise ValueError("population.make_train: Config.population_every must be > 0")
+    trainer = make_trainer(config, **modules)
+    blocks = population_blocks(trainer, n_members)
+
+    def train(keys, hp: HParams, key):
+        states, eval0 = jax.vmap(trainer.start)(keys, hp)
+        states, hp, outs = blocks(states, hp, 0, trainer.n_blocks, key)
+        return states, hp, {"eval0": eval0, "blocks": outs}
+
+    train.trainer = trainer
+    return train
