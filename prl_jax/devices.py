@@ -11,10 +11,12 @@ device), ``jax.config.update("jax_num_cpu_devices", N)`` or ``XLA_FLAGS`` yourse
 ``use_host_devices(N)``. Once the backend has started (e.g. a ``jnp`` array made before
 the first ``run``) the count cannot change; ``use_host_devices`` then says so once.
 
-Reproducibility: a run's numbers depend on how many runs share a device (batched
-matmuls round differently for other batch sizes, and training amplifies rounding), so
-results are bit-identical for the same seeds, config, machine type and device count;
-``RunResult.n_devices`` and every sweep record say which count produced them.
+Reproducibility: a run's numbers depend on the device layout (how many devices, and so
+how many runs share one: batched matmuls round differently for other batch sizes, and
+training amplifies rounding), so results are bit-identical for the same seeds, config,
+machine type and device count, and other layouts may or may not agree;
+``RunResult.n_devices`` and every sweep record say which count produced them, and the
+sweep refuses to resume an ``--out`` under another device count.
 """
 
 from __future__ import annotations
@@ -61,8 +63,9 @@ def use_host_devices(n: int | None = None) -> int:
         _warned = True
         warnings.warn(
             f"prl_jax: JAX started with {have} CPU device(s) before prl_jax could ask for {want} "
-            f"(a JAX operation ran first), so runs use {have} core(s) and are not bit-identical "
-            f"to runs made with {want} devices (e.g. by the sweep CLI). Call "
+            f"(a JAX operation ran first), so runs use {have} core(s), and their results may differ "
+            f"from those of the same seeds laid out over {want} devices (e.g. by the sweep CLI): "
+            f"rounding depends on the device layout. Call "
             f"prl_jax.devices.use_host_devices() before any JAX operation, or set "
             f"PRL_JAX_HOST_DEVICES.", stacklevel=3)
     return have

@@ -159,6 +159,8 @@ def make_refiner(trainer, *, rounds: int = 4, steps: int = 300, lr: float = 1e-2
     inspect_all = jax.vmap(inspect)
 
     def refine(thetas) -> RefineResult:
+        from .train import check_policy
+        check_policy(trainer, thetas, "refine", batched=True)
         cost, modes, scale = (np.asarray(a) for a in inspect_all(thetas))
         c0 = cost.copy()
         delta = jnp.asarray(1e-3 * (1.0 + scale), cost.dtype)

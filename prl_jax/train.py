@@ -494,6 +494,62 @@ def check_seeds(seeds) -> list[int]:
     return [int(s) for s in seeds]
 
 
+def check_grid(config: Config, grid) -> int:
+    """The grid's length; ValueError naming the problem unless ``grid`` maps every traced
+    field of ``config`` (and nothing else) to a 1-D array of one common length."""
+    if not isinstance(grid, dict):
+        raise TypeError(f"run: grid must be a dict of traced values (e.g. stack_hparams(configs)), "
+                        f"got {type(grid).__name__}")
+    names = set(type(config).traced_names())
+    unknown, missing = sorted(set(grid) - names), sorted(names - set(grid))
+    if unknown or missing:
+        raise ValueError(f"run: grid keys must be the traced fields of {type(config).__name__} "
+                         f"(stack_hparams builds them): " + "; ".join(
+                             p for p in (f"unknown {unknown}" if unknown else "",
+                                         f"missing {missing}" if missing else "") if p))
+    shapes = {k: np.shape(v) for k, v in grid.items()}
+    bad = sorted(k for k, sh in shapes.items() if len(sh) != 1 or sh[0] < 1)
+    if bad:
+        raise ValueError(f"run: grid[{bad[0]!r}] has shape {shapes[bad[0]]}; every grid value must be a "
+                         f"non-empty 1-D array")
+    lengths = {sh[0] for sh in shapes.values()}
+    if len(lengths) > 1:
+        by = {n: sorted(k for k, sh in shapes.items() if sh[0] == n) for n in sorted(lengths)}
+        raise ValueError(f"run: grid arrays have different lengths: " +
+                         ", ".join(f"{n} ({', '.join(ks[:3])}{', ...' if len(ks) > 3 else ''})" for n, ks in by.items()))
+    nonfinite = sorted(k for k, v in grid.items() if not np.all(np.isfinite(np.asarray(v, float))))
+    if nonfinite:
+        raise ValueError(f"run: grid[{nonfinite[0]!r}] is not finite")
+    return lengths.pop()
+
+
+def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> int | None:
+    """The policy count of ``actor_params`` (None for one policy) after checking it has the
+    trainer's actor parameter structure, with a leading policy axis when ``batched``."""
+    obs = jnp.zeros((1, trainer.system.obs_dim), trainer.params.x0.dtype)
+    one = jax.eval_shape(lambda: trainer.actor.init(jax.random.PRNGKey(0), obs))
+    try:
+        pairs = jax.tree.map(lambda want, got: (want.shape, np.shape(got)), one, actor_params)
+    except (ValueError, TypeError):
+        raise ValueError(f"{where}: the parameters are not this trainer's actor's (their tree "
+                         f"structure differs)") from None
+    pairs = jax.tree.leaves(pairs, is_leaf=lambda x: isinstance(x, tuple) and len(x) == 2
+                            and isinstance(x[0], tuple))
+    if not batched:
+        if any(w != g for w, g in pairs):
+            lead = {g[:len(g) - len(w)] for w, g in pairs if g[len(g) - len(w):] == w}
+            hint = f" (they have leading axes {lead.pop()}: pick one policy, e.g. a[0])" if len(lead) == 1 else ""
+            raise ValueError(f"{where}: expected one policy's actor parameters{hint}")
+        return None
+    if all(w == g for w, g in pairs):
+        raise ValueError(f"{where}: got one policy's actor parameters; give a batch with a leading policy "
+                         f"axis (e.g. jax.tree.map(lambda a: a[None], params))")
+    leads = {g[:1] for w, g in pairs if len(g) == len(w) + 1 and g[1:] == w}
+    if len(leads) != 1 or any(len(g) != len(w) + 1 or g[1:] != w for w, g in pairs):
+        raise ValueError(f"{where}: the actor parameters need one common leading policy axis")
+    return leads.pop()[0]
+
+
 @dataclasses.dataclass
 class Launched:
     """A run whose programs are compiled and whose chunks are dispatched: JAX executes
@@ -605,6 +661,8 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
            devices=None) -> Launched:
     """Compile the programs of a run (or take them from the cache) and dispatch it -- the
     start, the chunks, the finish -- without waiting; see ``run``."""
+    if not isinstance(config, Config):
+        raise TypeError(f"run: config must be a prl_jax Config, got {type(config).__name__}")
     seed_list = check_seeds(seeds)
     n_devices = use_host_devices() if devices is None else len(devices)
     use_compilation_cache()
@@ -616,6 +674,8 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
 
 
 def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices) -> Launched:
+    if grid is not None:
+        check_grid(config, grid)
     trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
     n_blocks = trainer.n_blocks
     hp = config.hparams() if grid is None else grid
@@ -678,6 +738,8 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     (``Config.patience``) may end the run early. Programs are compiled once per static
     configuration and reused (``cached_trainer``).
     """
+    if progress is not None and not callable(progress):
+        raise TypeError(f"run: progress must be a callable (episodes_done, episodes), got {progress!r}")
     launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
                       chunks=chunks, devices=devices)
     if progress is not None:
@@ -713,6 +775,10 @@ def load_policy(out_dir, run: dict) -> tuple[Trainer, Any, Any]:
                          f"(its fingerprint differs): replaying it would evaluate another plant")
     actor, critic = load_params(path)
     g, s = run["index_in_group"]
+    shape = np.shape(jax.tree.leaves(actor)[0])[:2]
+    if not (0 <= g < shape[0] and 0 <= s < shape[1]):
+        raise ValueError(f"load_policy: index_in_group {[g, s]} is outside {path}'s {shape[0]} configs x "
+                         f"{shape[1]} seeds (a record of another sweep?)")
     pick = lambda tree: jax.tree.map(lambda a: a[g, s], tree)
     return cached_trainer(config), pick(actor), pick(critic)
 
@@ -721,6 +787,7 @@ def evaluate(trainer: Trainer, actor_params) -> dict:
     """Deterministic evaluation of one policy: trajectory, modes, switching times, the
     acting sub-policy per step, and the selector report (regions visited; agreement with
     the plant's region when at least two are visited)."""
+    check_policy(trainer, actor_params, "evaluate", batched=False)
     t = jax.jit(trainer.trajectory)(actor_params)
     system = trainer.system
     choices, modes = np.asarray(t["choices"]), np.asarray(t["modes"])

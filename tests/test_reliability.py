@@ -151,7 +151,7 @@ def test_results_name_their_device_count_and_a_late_backend_start_is_announced()
         with warnings.catch_warnings(record=True) as w:
             warnings.simplefilter("always")
             n = use_host_devices()  # what train.run calls first, and records as n_devices
-        print(n, len(jax.devices()), any("not bit-identical" in str(x.message) for x in w))
+        print(n, len(jax.devices()), any("may differ from those of the same seeds" in str(x.message) for x in w))
     """)
     env = {**os.environ, "PRL_JAX_HOST_DEVICES": "2"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, env=env)
@@ -160,6 +160,22 @@ def test_results_name_their_device_count_and_a_late_backend_start_is_announced()
                             "print(use_host_devices(), len(jax.devices()))"],
                            capture_output=True, text=True, timeout=120, env=env)
     assert fresh.stdout.split() == ["2", "2"], fresh.stderr[-2000:]  # import jax first is harmless
+
+
+def test_a_resume_under_another_device_count_is_refused(tmp_path, capsys):
+    out = tmp_path / "s"
+    args = ["--plant", "fo", "--out", str(out), "--no-reference", "--setting", "1,8,8"] + TINY
+    assert _main(args, capsys)[0] == 0
+    groups = sorted((out / "groups").glob("*.json"))
+    assert len(groups) == 2
+    # as if the first attempt ran with 3 devices and stopped before its second group
+    record = json.loads(groups[0].read_text())
+    for r in record["runs"]:
+        r["n_devices"] = 3
+    groups[0].write_text(json.dumps(record))
+    groups[1].unlink()
+    _fails(args, capsys, "ran on 3 device(s) and this process has 2: resuming would mix device layouts")
+    assert sorted((out / "groups").glob("*.json")) == groups[:1]  # nothing trained, nothing removed
 
 
 @pytest.mark.parametrize("body,problem", [
@@ -342,6 +358,11 @@ def test_load_policy_says_what_is_missing(tmp_path):
     (tmp_path / "params" / "abc.npz").write_bytes(b"")
     with pytest.raises(ValueError, match="plant 'fo' changed since this run was trained"):
         load_policy(tmp_path, {**run_record, "fingerprint": "0123456789ab"})
+    from prl_jax.results import save_params
+    save_params(tmp_path / "params" / "abc.npz", {"params": {"w": np.zeros((1, 2, 3))}},
+                {"params": {"w": np.zeros((1, 2, 3))}})  # 1 config x 2 seeds
+    with pytest.raises(ValueError, match=r"index_in_group \[0, 5\] is outside .*1 configs x 2 seeds"):
+        load_policy(tmp_path, {**run_record, "index_in_group": [0, 5]})
 
 
 # ---- small things ---------------------------------------------------------------------------
@@ -424,3 +445,33 @@ def test_a_combination_the_rule_refuses_is_caught_before_anything_is_written(tmp
            "Config.policy_delay=2: rule 'ddpg' updates the actor at every critic update")
     assert not out.exists()  # no claim left behind: the corrected command is not "a different sweep"
     assert _main(["--policy-delay", "2", "--rule", "td3", "--out", str(out)] + TINY, capsys)[0] == 0
+
+
+def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
+    from prl_jax.config import stack_hparams
+    from prl_jax.refine import make_refiner
+    from prl_jax.train import evaluate
+    config = Config(**{**SMALL, "actor": "rl", "episodes": 10})
+    r = run(config, seeds=2)
+    one = jax.tree.map(lambda a: a[0], r.actor_params)
+    with pytest.raises(ValueError, match=r"refine: got one policy's actor parameters; give a batch"):
+        make_refiner(r.trainer)(one)
+    with pytest.raises(ValueError, match=r"evaluate: expected one policy's actor parameters \(they have "
+                                         r"leading axes \(2,\): pick one policy"):
+        evaluate(r.trainer, r.actor_params)
+    with pytest.raises(ValueError, match="evaluate: the parameters are not this trainer's actor's"):
+        evaluate(r.trainer, {"params": np.zeros(3)})
+    # caught before anything trains: none of these compiles or runs a program
+    grid = stack_hparams([config, config])
+    with pytest.raises(ValueError, match=r"grid arrays have different lengths: 2 \(actor_lr.*3 \(sigma\)"):
+        run(config, seeds=2, grid={**grid, "sigma": np.array([0.1, 0.2, 0.3])})
+    with pytest.raises(ValueError, match=r"grid keys must be the traced fields .*unknown \['warp'\]"):
+        run(config, seeds=2, grid={**grid, "warp": np.zeros(2)})
+    with pytest.raises(ValueError, match=r"missing \['tau'\]"):
+        run(config, seeds=2, grid={k: v for k, v in grid.items() if k != "tau"})
+    with pytest.raises(ValueError, match=r"grid\['sigma'\] has shape \(\)"):
+        run(config, seeds=2, grid={**grid, "sigma": np.float32(0.1)})
+    with pytest.raises(TypeError, match="progress must be a callable"):
+        run(config, seeds=2, progress="x")
+    with pytest.raises(TypeError, match="config must be a prl_jax Config, got str"):
+        run("fo")

@@ -307,6 +307,12 @@ def main(argv: list[str] | None = None) -> int:
 
     finished = {k: v for k, v in results.read_groups(out_dir, err).items() if k in {g.id for g in groups}}
     todo = [g for g in groups if g.id not in finished]
+    layouts = sorted({r.get("n_devices") for rec in finished.values() for r in rec.get("runs", [])} - {None})
+    if todo and layouts and layouts != [n_devices]:
+        parser.error(f"--out {out_dir}: its {len(finished)} finished group(s) ran on {', '.join(map(str, layouts))} "
+                     f"device(s) and this process has {n_devices}: resuming would mix device layouts (and so "
+                     f"rounding) in one results.json; rerun with PRL_JAX_HOST_DEVICES={layouts[-1]}, or give a "
+                     f"new --out")
     steps = sum(g.work for g in todo)
     # seconds per env step, weighted by each group's share of the work
     per_step = sum(g.work / STEPS_PER_CORE_S.get(g.configs[0].actor, 7_500) for g in todo) / max(steps, 1)
