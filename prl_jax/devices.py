@@ -69,3 +69,19 @@ def use_host_devices(n: int | None = None) -> int:
             f"prl_jax.devices.use_host_devices() before any JAX operation, or set "
             f"PRL_JAX_HOST_DEVICES.", stacklevel=3)
     return have
+
+
+def memory_available() -> int:
+    """Bytes of host memory available now (``MemAvailable``; total memory elsewhere)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def fmt_bytes(n: float) -> str:
+    return f"{n / 2 ** 30:.1f} GB" if n >= 2 ** 28 else f"{n / 2 ** 20:.0f} MB"

@@ -217,6 +217,37 @@ def test_sizes_that_cannot_fit_are_refused_up_front(tmp_path, capsys):
     assert time.perf_counter() - t0 < 30 and not (tmp_path / "big").exists()
 
 
+@pytest.mark.parametrize("flags,message", [
+    (["--dt", "1e-9"], "--dt: plant 'fo' would take 10 episodes x 1,000,000,000 steps x 1 rollouts"),
+    (["--episodes", "30000000"], "--episodes: plant 'fo' would take 30,000,000 episodes x 100 steps"),
+    (["--seeds", "3000000"], "--seeds/--buffer-size/--dt: each fo rl group of 3000000 seeds needs about"),
+    (["--dt", "1e-6", "--seeds", "200"], "group of 200 seeds needs about"),  # the per-step arrays
+])
+def test_plans_too_large_for_the_counters_or_memory_are_refused_before_work(flags, message, tmp_path, capsys,
+                                                                            monkeypatch):
+    # built as specs of one seed: a million seeds would otherwise take seconds and GBs first
+    monkeypatch.setattr("prl_jax.devices.memory_available", lambda: 16 * 2 ** 30)
+    from prl_jax.sweep import cli
+    monkeypatch.setattr(cli, "memory_available", lambda: 16 * 2 ** 30)
+    base = ["--plant", "fo", "--actor", "rl", "--seeds", "1", "--episodes", "10", "--setting", "1,8,8",
+            "--no-reference", "--no-figures", "--out", str(tmp_path / "o")]
+    _fails(base + flags, capsys, message)
+    assert not (tmp_path / "o").exists()
+
+
+def test_optimal_cli_refuses_a_dt_too_fine_for_memory(capsys, monkeypatch):
+    monkeypatch.setattr("prl_jax.devices.memory_available", lambda: 16 * 2 ** 30)
+    with pytest.raises(SystemExit) as e:
+        optimal_cli.main(["fo", "--dt", "1e-9"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1
+    assert "dt=1e-09: plant 'fo' has 1,000,000,000 steps, and a solve needs about" in err[0]
+    from prl_jax.optimal import solve
+    system, params = systems.make("fo")
+    with pytest.raises(ValueError, match="use a coarser dt"):
+        solve(system.replace(dt=1e-7), params)
+
+
 @pytest.mark.parametrize("args,message", [
     (["--set", "c_hid=64.5"], "Config.c_hid: must be an integer"),
     (["--set", "c_hid=true"], "Config.c_hid: must be an integer"),

@@ -82,14 +82,14 @@ def main(argv=None) -> int:
     if args.json and (problem := _json_problem(Path(args.json))):
         ap.error(problem)
     from ..systems import make, require_ok
-    from .solver import solve, solve_continuation
+    from .solver import check_size, solve, solve_continuation
 
     plants = {}
     for name in args.plants:  # every plant and dt is checked before the first solve
         try:
             system, params = make(name)
             if args.dt is not None:
-                system.replace(dt=args.dt)  # validates: t_f must be a multiple of dt
+                check_size(system.replace(dt=args.dt))  # validates: t_f must be a multiple of dt
             require_ok(system, params)  # a broken plant: one line, before any solve
         except (ValueError, TypeError) as e:
             ap.error(str(e).splitlines()[0])

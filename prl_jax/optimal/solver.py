@@ -286,6 +286,25 @@ def _stages_on_stderr(on: bool):
         logger.setLevel(level)
 
 
+def estimate_bytes(system: HybridSystem, n_random: int = 8) -> int:
+    """Memory a solve holds, roughly: float64 controls and states of every start batch
+    (8 constants, ``n_random`` random, a DP and an init start) over the N steps, about 40
+    copies each (L-BFGS history, gradients through the rollout, temporaries)."""
+    n_starts = 8 + n_random + 2
+    return int(40 * 8 * n_starts * system.n_steps * (system.n_x + system.n_u + 2))
+
+
+def check_size(system: HybridSystem, n_random: int = 8, available: int | None = None) -> None:
+    """ValueError naming dt when a solve of ``system`` cannot fit in memory."""
+    from ..devices import fmt_bytes, memory_available
+    available = memory_available() if available is None else available
+    need = estimate_bytes(system, n_random)
+    if need > 0.8 * available:
+        raise ValueError(f"dt={system.dt:g}: plant {system.name!r} has {system.n_steps:,} steps, and a solve "
+                         f"needs about {fmt_bytes(need)} of memory, more than the {fmt_bytes(available)} "
+                         f"available; use a coarser dt")
+
+
 def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
           constants: bool = True, n_random: int = 8, n_iter: int = 100, n_polish: int = 6,
           max_search: int = 10, n_search_starts: int = 2, margin: float | None = None,
@@ -307,6 +326,7 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if not isinstance(system, HybridSystem):
         raise TypeError(f"system must be a HybridSystem, got {type(system).__name__}")
     validate_params(system, params)
+    check_size(system, n_random)
     require_ok(system, params)  # a broken plant is refused before the solve
     if dp not in ("auto", True, False):
         raise ValueError(f"dp must be 'auto', True or False, got {dp!r}")

@@ -19,6 +19,8 @@ from .. import options as option_sets
 from .. import presets, results, systems
 from ..attributes import load_attribute, source_digest
 from ..config import Config
+from ..devices import fmt_bytes as _gb
+from ..devices import memory_available
 from ..networks import Critic, make_actor
 from ..rules import RuleContext, make_rule
 from . import runner
@@ -214,19 +216,6 @@ def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | N
     return None
 
 
-def memory_available() -> int:
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-
-
-def _gb(n: float) -> str:
-    return f"{n / 2 ** 30:.1f} GB" if n >= 2 ** 28 else f"{n / 2 ** 20:.0f} MB"
 
 
 #: measured on this project's 2-core CPU (benchmarks/speed.py): env steps per second and
@@ -253,10 +242,29 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--refine: plant {no_margins[0]!r} has no margins (HybridSystem(margins=...), smooth "
                          f"surrogates of its guards), which the model-based refinement needs; drop --refine "
                          f"or give the plant margins")
+        # sizes first, on one seed per config: a million seeds is refused before a million
+        # specs are built
+        probe = presets.expand({**sweep, "seeds": 1})
+        available = memory_available()
+        for config in {s.config for s in probe}:
+            system = plants[config.plant][0]
+            if config.dt is not None:  # a dt that does not divide t_f is refused here too
+                system = system.replace(dt=config.dt)
+            steps = config.episodes * system.n_steps * config.n_envs  # train.env_steps
+            if steps >= 2 ** 31:
+                field = "--dt" if config.dt is not None and system.n_steps > plants[config.plant][0].n_steps \
+                    else "--episodes"
+                parser.error(f"{field}: plant {config.plant!r} would take {config.episodes:,} episodes x "
+                             f"{system.n_steps:,} steps x {config.n_envs} rollouts = {steps:,} transitions per "
+                             f"run, more than the replay buffer's int32 counter holds (2**31)")
+            need = runner.estimate_bytes(runner.Group([config], [0], ""), system, n_seeds=sweep["seeds"])
+            if need > 0.8 * available:
+                parser.error(f"--seeds/--buffer-size/--dt: each {config.plant} {config.actor} group of "
+                             f"{sweep['seeds']} seeds needs about {_gb(need)} of memory "
+                             f"({system.n_steps:,} steps per episode, {config.buffer_size}-transition buffers), "
+                             f"more than the {_gb(available)} available")
         specs = presets.expand(sweep)
         for config in {s.config for s in specs}:  # what would otherwise fail after the solve
-            if config.dt is not None:  # a dt that does not divide t_f
-                plants[config.plant][0].replace(dt=config.dt)
             for what, name in (("actor", config.actor), ("rule", config.rule)):
                 if ":" in name:
                     load_attribute(name, what)
@@ -275,13 +283,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # PRL_JAX_HOST_DEVICES=abc
         parser.error(str(e))
     groups = runner.group_runs(specs)  # without fingerprints yet: for the sizes only
+    dt_system = lambda c: plants[c.plant][0] if c.dt is None else plants[c.plant][0].replace(dt=c.dt)
     for g in groups:
         if g.configs[0].population_every and len(g.configs) * len(g.seeds) < 2:
             parser.error(f"--population-every: group {g.label()} has a single run; a population needs at "
                          f"least 2 (more --seeds, or a grid of traced values)")
-    available = memory_available()
     for g in groups:
-        need = runner.estimate_bytes(g, plants[g.configs[0].plant][0])
+        need = runner.estimate_bytes(g, dt_system(g.configs[0]))
         if need > 0.8 * available:
             parser.error(f"group {g.label()} needs about {_gb(need)} of memory ({len(g.configs) * len(g.seeds)} "
                          f"runs x {g.configs[0].buffer_size}-transition buffers), more than the {_gb(available)} "

@@ -149,11 +149,15 @@ def fmt_time(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
-def estimate_bytes(group: Group, system) -> int:
-    """Memory a group's program holds, roughly: per run its replay buffer and about ten
-    copies of the network parameters (online, targets, Adam moments, averages), times 2
-    for XLA's temporaries."""
+def estimate_bytes(group: Group, system, n_seeds: int | None = None) -> int:
+    """Memory a group's program holds, roughly: per run its replay buffer, about ten
+    copies of the network parameters (online, targets, Adam moments, averages), the
+    per-episode records and the per-step arrays of an episode and of the evaluation
+    rollouts (about eight (N, n_x + n_u + n_envs + 8) arrays: states, controls, rewards,
+    metrics, the final and best trajectories), times 2 for XLA's temporaries.
+    ``system`` with the config's dt applied; ``n_seeds`` overrides the group's count."""
     c = group.configs[0]
+    n_seeds = len(group.seeds) if n_seeds is None else n_seeds
     obs = system.n_x + 1
     per_transition = (2 * obs + system.n_u + 2) * 4
     mlp = lambda n_in, width, layers, n_out: (n_in * width + width + (layers - 1) * (width * width + width)
@@ -161,8 +165,10 @@ def estimate_bytes(group: Group, system) -> int:
     n_d = (c.n_d or system.n_regions) if c.actor == "prl" else 0
     actor = mlp(obs, c.a_hid, c.a_l, system.n_u) * max(n_d, 1) + (mlp(obs, c.a_hid, c.a_l, n_d) if n_d else 0)
     critic = mlp(obs + system.n_u, c.c_hid, c.c_l, 1)
-    per_run = c.buffer_size * per_transition + 10 * 4 * (actor + critic) + c.episodes * 40
-    return 2 * len(group.configs) * len(group.seeds) * per_run
+    per_step = 8 * (system.n_x + system.n_u + c.n_envs + 8) * 4
+    per_run = (c.buffer_size * per_transition + 10 * 4 * (actor + critic) + c.episodes * 40
+               + system.n_steps * per_step)
+    return 2 * len(group.configs) * n_seeds * per_run
 
 
 class Progress:
