@@ -3,8 +3,11 @@ rule of their own from the CLI or a sweep file."""
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import importlib
+import sys
+import sysconfig
 from pathlib import Path
 
 
@@ -25,14 +28,73 @@ def load_attribute(path: str, what: str):
     return getattr(module, attr)
 
 
+def _is_user_file(file: str | None) -> bool:
+    """A source file of the user's own: not the standard library, not an installed
+    package (site-packages), not prl_jax itself."""
+    if not file or not file.endswith(".py"):
+        return False
+    path = Path(file).resolve()
+    installed = {Path(p).resolve() for key in ("stdlib", "platstdlib", "purelib", "platlib")
+                 if (p := sysconfig.get_paths().get(key))}
+    if any(root in path.parents for root in installed) or "site-packages" in path.parts:
+        return False
+    return Path(__file__).resolve().parent not in path.parents
+
+
+def _imported(module) -> list[str]:
+    """Names of the modules ``module``'s source imports (``import a.b``, ``from a import
+    b``, relative imports), read from its syntax tree."""
+    try:
+        tree = ast.parse(Path(module.__file__).read_text())
+    except (OSError, SyntaxError, ValueError, TypeError):
+        return []
+    package = module.__package__ or ""
+    names = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names += [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                parts = package.split(".") if package else []
+                parts = parts[:len(parts) - node.level + 1]
+                base = ".".join(parts + ([base] if base else []))
+            names += [base] + [f"{base}.{a.name}" if base else a.name for a in node.names]
+    return names
+
+
+def user_sources(module) -> list[Path]:
+    """The source files of ``module`` and of every user module it imports, directly or
+    through other user modules (``_is_user_file``), sorted: what a digest must cover for
+    an edit of a helper module to count."""
+    seen, todo, files = set(), [module], {}
+    while todo:
+        m = todo.pop()
+        if m.__name__ in seen:
+            continue
+        seen.add(m.__name__)
+        file = getattr(m, "__file__", None)
+        if m is not module and not _is_user_file(file):
+            continue
+        if file and Path(file).is_file():
+            files[m.__name__] = Path(file)
+        todo += [sys.modules[n] for n in _imported(m) if n in sys.modules and n not in seen]
+    return [files[n] for n in sorted(files)]
+
+
 def source_digest(path: str) -> str:
-    """A hash of the source file of the module that ``package.module:attribute`` names:
-    what a sweep's group ids include for a user's actor or rule, so that an edited module
+    """A hash of the source of the module that ``package.module:attribute`` names and of
+    the user modules it imports (``user_sources``): what a sweep's group ids include for
+    a user's actor or rule, so that an edited module -- or an edited helper it imports --
     is trained again rather than resumed."""
     module = importlib.import_module(path.partition(":")[0])
-    file = getattr(module, "__file__", None)
-    data = Path(file).read_bytes() if file and Path(file).is_file() else repr(module).encode()
-    return hashlib.sha1(data).hexdigest()[:12]
+    sources = user_sources(module)
+    if not sources:
+        return hashlib.sha1(repr(module).encode()).hexdigest()[:12]
+    h = hashlib.sha1()
+    for file in sources:
+        h.update(str(file.name).encode() + b"\0" + file.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def call_user(fn, where: str, *args):

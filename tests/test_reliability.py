@@ -112,6 +112,33 @@ def test_an_edited_user_actor_or_rule_changes_the_group_id(user_module):
     assert before != after and runner.group_runs(specs, {"fo": "f"})[0].id not in (before, after)
 
 
+def test_an_edited_helper_module_of_a_user_actor_changes_its_digest(tmp_path, monkeypatch):
+    from prl_jax.attributes import source_digest, user_sources
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "actor_helper.py").write_text("SCALE = 1.0\n")
+    (tmp_path / "my_pkg").mkdir()
+    (tmp_path / "my_pkg" / "__init__.py").write_text("")
+    (tmp_path / "my_pkg" / "consts.py").write_text("WIDTH = 8\n")
+    (tmp_path / "my_pkg" / "actors.py").write_text(
+        "import numpy as np\nimport actor_helper\nfrom . import consts\nfrom .consts import WIDTH\n"
+        "def actor(config, system):\n    return actor_helper.SCALE * WIDTH\n")
+
+    def digest():
+        for name in ("actor_helper", "my_pkg", "my_pkg.consts", "my_pkg.actors"):
+            sys.modules.pop(name, None)
+        return source_digest("my_pkg.actors:actor")
+
+    first = digest()
+    files = {p.name for p in user_sources(sys.modules["my_pkg.actors"])}
+    assert files == {"actors.py", "actor_helper.py", "__init__.py", "consts.py"}  # not numpy's, not prl_jax's
+    assert digest() == first                              # nothing edited: the same group id
+    (tmp_path / "actor_helper.py").write_text("SCALE = 2.0\n")
+    second = digest()
+    assert second != first                                # a helper beside it
+    (tmp_path / "my_pkg" / "consts.py").write_text("WIDTH = 16\n")
+    assert digest() not in (first, second)                # a helper in its package (relative import)
+
+
 def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path):
     system, params = systems.make("fo")
     specs = [RunSpec(Config(plant="fo"), 0)]
