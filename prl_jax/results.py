@@ -11,6 +11,7 @@ Everything is assembled from groups/ alone, so a resumed sweep writes identical 
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import math
@@ -31,14 +32,31 @@ def num(v) -> float | None:
 
 
 def atomic_write(path: Path, data: bytes | str) -> None:
-    """Write via a temporary file and ``os.replace``: a kill leaves the old file or the new."""
+    """Write via a temporary file and ``os.replace``: a kill leaves the old file or the new,
+    and a failed write (a full disk) leaves the old file and no temporary one."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(data.encode() if isinstance(data, str) else data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data.encode() if isinstance(data, str) else data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def save_figure(fig, path: Path, dpi: int = 110) -> None:
+    """A matplotlib figure written as PNG through ``atomic_write`` (never a torn image)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    atomic_write(Path(path), buf.getvalue())
+
+
+def disk_full(error: BaseException) -> bool:
+    """``error`` says the disk (or the user's quota) is full."""
+    return isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
 def save_params(path: Path, actor_params, critic_params) -> None:

@@ -195,13 +195,19 @@ def test_a_resume_under_another_device_count_is_refused(tmp_path, capsys):
     assert _main(args, capsys)[0] == 0
     groups = sorted((out / "groups").glob("*.json"))
     assert len(groups) == 2
-    # as if the first attempt ran with 3 devices and stopped before its second group
+    # two groups on two devices: one device each
+    assert {r["n_devices"] for r in json.loads((out / "results.json").read_text())["runs"]} == {1}
+    groups[1].unlink()
+    assert _main(args, capsys)[0] == 0  # a resume under the same count: the same layout
+    # as if the first attempt ran with 3 devices (3 > 2 groups: each group on all 3) and
+    # stopped before its second group
     record = json.loads(groups[0].read_text())
     for r in record["runs"]:
         r["n_devices"] = 3
     groups[0].write_text(json.dumps(record))
     groups[1].unlink()
-    _fails(args, capsys, "ran on 3 device(s) and this process has 2: resuming would mix device layouts")
+    _fails(args, capsys, "ran on 3 device(s) each and this process (2 devices) would train the rest on 1: "
+                         "resuming would mix device layouts")
     assert sorted((out / "groups").glob("*.json")) == groups[:1]  # nothing trained, nothing removed
 
 
@@ -533,3 +539,43 @@ def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
         run(config, seeds=2, progress="x")
     with pytest.raises(TypeError, match="config must be a prl_jax Config, got str"):
         run("fo")
+
+
+def test_a_full_disk_is_one_line_and_leaves_whole_files_only(tmp_path, capsys, monkeypatch):
+    import builtins
+    import errno
+
+    from prl_jax import results as results_io
+    out = tmp_path / "full"
+    args = ["--plant", "fo", "--out", str(out), "--no-reference", "--setting", "1,8,8"] + TINY
+
+    class Full:
+        """A file that takes a few bytes and then reports a full disk."""
+        def __init__(self, f):
+            self.f = f
+        def write(self, data):
+            self.f.write(data[:10])
+            raise OSError(errno.ENOSPC, "No space left on device", self.f.name)
+        def __getattr__(self, name):
+            return getattr(self.f, name)
+        def __enter__(self):
+            return self
+        def __exit__(self, *exc):
+            self.f.close()
+
+    def open_(path, *a, **k):
+        f = builtins.open(path, *a, **k)
+        return Full(f) if str(path).endswith("results.json.tmp") else f
+
+    monkeypatch.setattr(results_io, "open", open_, raising=False)
+    code, err = _main(args, capsys)
+    lines = err.strip().splitlines()
+    assert code == 1 and len(lines) == 1, lines
+    assert "no space left on the device" in lines[0] and "1 finished group(s) are kept whole" in lines[0]
+    assert "Traceback" not in err
+    assert not list(out.rglob("*.tmp"))                      # no temporary file left behind
+    groups = list((out / "groups").glob("*.json"))
+    assert len(groups) == 1 and json.loads(groups[0].read_text())["runs"]  # the group written whole
+    monkeypatch.undo()
+    assert _main(args, capsys)[0] == 0                       # space again: the rest is trained
+    assert len(json.loads((out / "results.json").read_text())["runs"]) == 2

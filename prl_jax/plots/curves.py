@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..results import curve_groups
+from ..results import curve_groups, save_figure
 
 
 def _smooth(J: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -72,5 +72,5 @@ def fig3(runs: list[dict], path: Path, smooth: int = 5) -> Path:
                  f"{smooth}-episode moving average; diverged seeds left out", fontsize=9)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     return path

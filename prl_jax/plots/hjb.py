@@ -13,6 +13,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from .. import hjb
+from ..results import save_figure
 
 
 def interfaces_1d(system, params, lo: float, hi: float, n: int = 2001) -> list[float]:
@@ -70,5 +71,5 @@ def residual_map(value_fn, system, params, path, *, x_range, n_x: int = 121, n_t
     fig.suptitle(title or f"{system.name}: value function and {label.split(' (')[0]}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     return str(path)

@@ -10,6 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..metrics import best_relabelling
+from ..results import save_figure
 
 REGION_COLORS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
 
@@ -100,5 +101,5 @@ def plant_figure(runs: list[dict], reference: dict | None, path: Path, *, dt: fl
     axes[0].set_title(f"{runs[0]['plant']}: best seed of each actor")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path)
     return path

@@ -315,12 +315,16 @@ def main(argv: list[str] | None = None) -> int:
 
     finished = {k: v for k, v in results.read_groups(out_dir, err).items() if k in {g.id for g in groups}}
     todo = [g for g in groups if g.id not in finished]
+    # every group of a sweep gets the same number of devices (runner.device_slots, a function
+    # of the whole sweep and the device count): a resume under another count would not
+    import jax
+    per_group = len(runner.device_slots(len(groups), jax.devices())[0])
     layouts = sorted({r.get("n_devices") for rec in finished.values() for r in rec.get("runs", [])} - {None})
-    if todo and layouts and layouts != [n_devices]:
+    if todo and layouts and layouts != [per_group]:
         parser.error(f"--out {out_dir}: its {len(finished)} finished group(s) ran on {', '.join(map(str, layouts))} "
-                     f"device(s) and this process has {n_devices}: resuming would mix device layouts (and so "
-                     f"rounding) in one results.json; rerun with PRL_JAX_HOST_DEVICES={layouts[-1]}, or give a "
-                     f"new --out")
+                     f"device(s) each and this process ({n_devices} devices) would train the rest on "
+                     f"{per_group}: resuming would mix device layouts (and so rounding) in one results.json; "
+                     f"rerun with the first attempt's PRL_JAX_HOST_DEVICES, or give a new --out")
     steps = sum(g.work for g in todo)
     # seconds per env step, weighted by each group's share of the work
     per_step = sum(g.work / STEPS_PER_CORE_S.get(g.configs[0].actor, 7_500) for g in todo) / max(steps, 1)
@@ -368,6 +372,14 @@ def main(argv: list[str] | None = None) -> int:
         progress.skip(g)
 
     t_train = time.perf_counter()
+
+    def out_of_space(e) -> int:
+        kept = len(results.read_groups(out_dir, lambda m: None))
+        err(f"--out {out_dir}: no space left on the device ({e.filename or 'writing'}): {kept} finished "
+            f"group(s) are kept whole and nothing half-written is left; free space and rerun with "
+            f"--out {out_dir} to resume")
+        return 1
+
     try:
         for g in groups:
             if g.id in finished and args.refine and any("refined" not in r for r in finished[g.id]["runs"]):
@@ -384,10 +396,22 @@ def main(argv: list[str] | None = None) -> int:
             runner.assemble(out_dir, groups, specs, title, references, figures=False)
         except KeyboardInterrupt:
             pass
+        except OSError as e:
+            if not results.disk_full(e):
+                raise
         return 130
+    except OSError as e:
+        if not results.disk_full(e):
+            raise
+        return out_of_space(e)
     if todo:
         log(f"trained {len(todo) - len(failed)} group(s) in {runner.fmt_time(time.perf_counter() - t_train)}")
-    runs = runner.assemble(out_dir, groups, specs, title, references, figures=not args.no_figures)
+    try:
+        runs = runner.assemble(out_dir, groups, specs, title, references, figures=not args.no_figures)
+    except OSError as e:
+        if not results.disk_full(e):
+            raise
+        return out_of_space(e)
     log(f"wrote {len(runs)} runs: {out_dir}/results.json, curves.csv, summary.md"
         + ("" if args.no_figures else ", fig3.png, trajectories_*.png"))
     if not args.quiet:

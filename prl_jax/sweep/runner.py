@@ -250,6 +250,8 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                 except KeyboardInterrupt:
                     raise
                 except Exception as e:  # a broken group is reported; the others go on
+                    if results.disk_full(e):
+                        raise
                     failed(g, e)
         finished = False
         for i, (g, job) in list(active.items()):
@@ -264,6 +266,8 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                 except KeyboardInterrupt:
                     raise
                 except Exception as e:
+                    if results.disk_full(e):  # no later group could be written either
+                        raise
                     failed(g, e)
         if not finished:
             time.sleep(poll_s)
