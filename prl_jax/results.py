@@ -87,6 +87,15 @@ def _group_problem(record) -> str | None:
     return None
 
 
+def read_group(out_dir: Path, group_id: str) -> dict | None:
+    """One finished group's record, or None (missing, unreadable or ill-formed)."""
+    try:
+        record = json.loads((out_dir / "groups" / f"{group_id}.json").read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+        return None
+    return record if _group_problem(record) is None else None
+
+
 def read_groups(out_dir: Path, log=None) -> dict[str, dict]:
     """The finished groups of a sweep directory. A file that cannot be read or is not a
     group record (torn, not UTF-8, ``{}``, ``[]``) is skipped, with one line through

@@ -23,7 +23,7 @@ from ..devices import fmt_bytes as _gb
 from ..devices import memory_available
 from ..networks import Critic, make_actor
 from ..rules import RuleContext, make_rule
-from . import runner
+from . import claims, runner
 
 
 def _csv(kind):
@@ -194,28 +194,37 @@ def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | N
     changed since), or other files. A directory holding only cached optima (reference/)
     may be used by any sweep."""
     manifest = out_dir / MANIFEST
-    if manifest.is_file():
+    for _ in range(2):  # a second look when another process claimed it at the same instant
+        if manifest.is_file():
+            try:
+                old = json.loads(manifest.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
+                return (f"--out {out_dir}: its {MANIFEST} is unreadable (not JSON), so which sweep the "
+                        f"directory holds is unknown: delete {manifest} to claim it for this sweep, or give "
+                        f"a new --out")
+            if not isinstance(old, dict):
+                old = {}
+            if old.get("identity") == ident:
+                return None
+            return (f"--out {out_dir} holds a different sweep ({old.get('title', '?')!r}, "
+                    f"{old.get('n_runs', '?')} runs; or a plant's definition changed since): give a "
+                    f"new --out, or delete that directory to start over")
+        if out_dir.is_dir() and any(p.name != "reference" and not p.name.startswith(f".{MANIFEST}.")
+                                    for p in out_dir.iterdir()):
+            return (f"--out {out_dir} is not empty and holds no prl_jax sweep (no {MANIFEST}): "
+                    f"give a new or empty directory")
+        out_dir.mkdir(parents=True, exist_ok=True)
+        # whole or not at all, and only if no other process made it first (link fails then)
+        tmp = out_dir / f".{MANIFEST}.{os.getpid()}.{time.time_ns()}.tmp"
+        tmp.write_text(json.dumps({"title": title, "identity": ident, "n_runs": n_runs}, indent=1))
         try:
-            old = json.loads(manifest.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
-            return (f"--out {out_dir}: its {MANIFEST} is unreadable (not JSON), so which sweep the directory "
-                    f"holds is unknown: delete {manifest} to claim it for this sweep, or give a new --out")
-        if not isinstance(old, dict):
-            old = {}
-        if old.get("identity") == ident:
+            os.link(tmp, manifest)
             return None
-        return (f"--out {out_dir} holds a different sweep ({old.get('title', '?')!r}, "
-                f"{old.get('n_runs', '?')} runs; or a plant's definition changed since): give a "
-                f"new --out, or delete that directory to start over")
-    if out_dir.is_dir() and any(p.name != "reference" for p in out_dir.iterdir()):
-        return (f"--out {out_dir} is not empty and holds no prl_jax sweep (no {MANIFEST}): "
-                f"give a new or empty directory")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    results.atomic_write(manifest, json.dumps({"title": title, "identity": ident, "n_runs": n_runs},
-                                              indent=1))
-    return None
-
-
+        except FileExistsError:
+            continue
+        finally:
+            tmp.unlink(missing_ok=True)
+    return f"--out {out_dir}: {MANIFEST} changed while it was being claimed; try again"
 
 
 #: measured on this project's 2-core CPU (benchmarks/speed.py): env steps per second and
@@ -345,6 +354,47 @@ def main(argv: list[str] | None = None) -> int:
             progress.skip(g)
     failed = []
 
+    # one claim per group (claims.py): a second process on this --out trains other groups,
+    # waits for the ones this one holds, and takes over those of a process that died
+    claims_dir = out_dir / "claims"
+    mine: dict[str, claims.Claim] = {}
+    trained: list = []
+    told: set[str] = set()
+    last_beat = [time.monotonic()]
+
+    def claim(g) -> str:
+        if g.id in mine and claims.holds(mine[g.id]):
+            return "mine"
+        if results.read_group(out_dir, g.id) is not None:
+            if g.id in told:
+                log(f"group {g.label()} was trained by another process")
+            progress.skip(g)
+            return "done"
+        c = claims.try_claim(claims_dir, g.id)
+        if c is None:
+            if g.id not in told:
+                told.add(g.id)
+                log(f"group {g.label()} is being trained by {claims.holder_of(claims_dir, g.id) or 'another process'}"
+                    f": waiting for it (or to take it over if that process stops)")
+            return "held"
+        if results.read_group(out_dir, g.id) is not None:  # written between the two looks
+            claims.release(c)
+            progress.skip(g)
+            return "done"
+        mine[g.id] = c
+        return "mine"
+
+    def heartbeat() -> None:
+        if time.monotonic() - last_beat[0] >= claims.TTL_S / 4:
+            last_beat[0] = time.monotonic()
+            for c in mine.values():
+                claims.refresh(c)
+
+    def unclaim(g) -> None:
+        c = mine.pop(g.id, None)
+        if c is not None:
+            claims.release(c)
+
     def done(g, result):
         record = runner.group_record(g, result)
         if args.refine:
@@ -357,6 +407,8 @@ def main(argv: list[str] | None = None) -> int:
                     f" the trained group is kept without refined rows")
         results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params)
         results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
+        unclaim(g)
+        trained.append(g)
         progress.finish_group(g)
         n_div = sum(r["diverged"] for r in record["runs"])
         costs = [r["final_cost"] for r in record["runs"] if r["final_cost"] is not None]
@@ -367,6 +419,7 @@ def main(argv: list[str] | None = None) -> int:
         runner.assemble(out_dir, groups, specs, title, references, figures=False)
 
     def group_failed(g, e):
+        unclaim(g)
         failed.append(g)
         err(f"group {g.label()} failed: {type(e).__name__}: {str(e).splitlines()[0]}")
         progress.skip(g)
@@ -389,7 +442,12 @@ def main(argv: list[str] | None = None) -> int:
                 record = runner.refine_record(finished[g.id], cached_trainer(g.configs[0]), actor)
                 results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
         import jax
-        runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done, group_failed)
+        try:
+            runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done, group_failed,
+                              claim=claim, heartbeat=heartbeat)
+        finally:  # interrupted, a full disk, anything: the groups this process held are free
+            for c in list(mine.values()):
+                claims.release(c)
     except KeyboardInterrupt:
         err(f"interrupted: finished groups are kept in {out_dir}; rerun with --out {out_dir} to resume")
         try:
@@ -405,7 +463,9 @@ def main(argv: list[str] | None = None) -> int:
             raise
         return out_of_space(e)
     if todo:
-        log(f"trained {len(todo) - len(failed)} group(s) in {runner.fmt_time(time.perf_counter() - t_train)}")
+        log(f"trained {len(trained)} group(s) in {runner.fmt_time(time.perf_counter() - t_train)}"
+            + (f" ({len(todo) - len(trained) - len(failed)} by another process)"
+               if len(todo) - len(trained) - len(failed) else ""))
     try:
         runs = runner.assemble(out_dir, groups, specs, title, references, figures=not args.no_figures)
     except OSError as e:

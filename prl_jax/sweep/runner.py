@@ -233,17 +233,41 @@ def launch_group(group: Group, devices) -> Launched:
 
 
 def run_groups(groups: list[Group], slots: list[list], progress: Progress,
-               done: Callable, failed: Callable, poll_s: float = 0.05) -> None:
+               done: Callable, failed: Callable, poll_s: float = 0.05,
+               claim: Callable[[Group], str] | None = None, heartbeat: Callable[[], None] | None = None,
+               recheck_s: float = 1.0) -> None:
     """Train ``groups`` on the device ``slots``, one group per slot at a time, largest
     first: a free slot gets the next group, compiled and dispatched at once (JAX runs it
     asynchronously) while the other slots keep training. ``done(group, result)`` for
-    every group that finishes, ``failed(group, error)`` for one that raises."""
+    every group that finishes, ``failed(group, error)`` for one that raises.
+
+    ``claim(group)`` (a shared ``--out``, ``claims``): ``"mine"`` to train it, ``"held"``
+    while another process trains it (asked again every ``recheck_s`` until it is
+    ``"done"`` -- that process wrote it -- or ``"mine"`` -- that process died), ``"done"``
+    to skip it. ``heartbeat()`` is called on every pass (it refreshes the claims held)."""
     queue = sorted(groups, key=lambda g: -g.work)
+    waiting: list[Group] = []
+    last_check = time.perf_counter()
     active: dict[int, tuple[Group, Launched]] = {}
-    while queue or active:
+    while queue or active or waiting:
+        if heartbeat is not None:
+            heartbeat()
+        if waiting and time.perf_counter() - last_check >= recheck_s:
+            last_check = time.perf_counter()
+            for g in list(waiting):
+                state = claim(g)
+                if state != "held":
+                    waiting.remove(g)
+                    if state == "mine":
+                        queue.insert(0, g)
         for i, slot in enumerate(slots):
-            if i not in active and queue:
+            while i not in active and queue:
                 g = queue.pop(0)
+                state = "mine" if claim is None else claim(g)
+                if state != "mine":
+                    if state == "held":
+                        waiting.append(g)
+                    continue
                 try:
                     active[i] = (g, launch_group(g, slot))
                     progress.show(g, 0)
@@ -253,6 +277,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                     if results.disk_full(e):
                         raise
                     failed(g, e)
+                break
         finished = False
         for i, (g, job) in list(active.items()):
             n = job.chunks_done()

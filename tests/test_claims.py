@@ -1,0 +1,98 @@
+"""Claims on a shared --out (prl_jax.sweep.claims): one holder at a time, takeover from
+the dead, and two sweeps on one directory that train each group once."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from prl_jax import sweep
+from prl_jax.sweep import claims
+
+
+def _plant(claims_dir, name, owner, expires):
+    claims_dir.mkdir(parents=True, exist_ok=True)
+    (claims_dir / f"{name}.json").write_text(json.dumps({"owner": owner, "token": "t", "expires": expires}))
+
+
+def test_of_many_claimants_at_once_exactly_one_holds_the_claim(tmp_path):
+    with ThreadPoolExecutor(8) as pool:
+        got = list(pool.map(lambda _: claims.try_claim(tmp_path, "g"), range(8)))
+    winners = [c for c in got if c is not None]
+    assert len(winners) == 1 and claims.holds(winners[0])
+    assert claims.try_claim(tmp_path, "g") is None          # held by a live process (this one)
+    assert claims.holder_of(tmp_path, "g") == claims.owner()
+    claims.release(winners[0])
+    assert not (tmp_path / "g.json").exists() and claims.holder_of(tmp_path, "g") is None
+    assert not list(tmp_path.glob("*.tmp"))                  # nothing half-made is left
+
+
+def test_a_claim_of_a_dead_process_or_an_expired_one_is_taken_over(tmp_path):
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    pid = int(dead.stdout)                                   # a process of this host that has exited
+    _plant(tmp_path, "a", f"{socket.gethostname()}:{pid}", time.time() + 3600)
+    assert claims.holder_of(tmp_path, "a") is None
+    c = claims.try_claim(tmp_path, "a")
+    assert c is not None and claims.holds(c)
+    # another host's claim: alive until it expires
+    _plant(tmp_path, "b", "elsewhere:1", time.time() + 3600)
+    assert claims.try_claim(tmp_path, "b") is None and claims.holder_of(tmp_path, "b") == "elsewhere:1"
+    _plant(tmp_path, "b", "elsewhere:1", time.time() - 1)
+    assert claims.try_claim(tmp_path, "b") is not None
+    # a torn claim file is nobody's
+    (tmp_path / "c.json").write_text('{"own')
+    assert claims.try_claim(tmp_path, "c") is not None
+    assert not list(tmp_path.glob("*.stale"))
+
+
+def test_refresh_extends_a_claim_and_a_taken_over_claim_is_no_longer_held(tmp_path):
+    c = claims.try_claim(tmp_path, "g", ttl=5.0)
+    before = json.loads((tmp_path / "g.json").read_text())["expires"]
+    assert claims.refresh(c, ttl=100.0)
+    assert json.loads((tmp_path / "g.json").read_text())["expires"] > before + 90
+    _plant(tmp_path, "g", "elsewhere:1", time.time() + 100)   # someone else's now
+    assert not claims.holds(c) and not claims.refresh(c)
+    claims.release(c)                                           # releasing it leaves theirs alone
+    assert claims.holder_of(tmp_path, "g") == "elsewhere:1"
+
+
+TINY = ["--plant", "fo", "--actor", "rl", "--seeds", "1", "--episodes", "10", "--eval-every", "10",
+        "--setting", "1,8,16", "--setting", "1,8,8", "--c-hid", "16", "--buffer-size", "500", "--no-figures",
+        "--no-reference"]
+
+
+def test_a_group_claimed_by_a_stopped_job_elsewhere_is_taken_over_when_its_claim_expires(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert sweep.main(TINY + ["--out", str(out), "--quiet"]) == 0
+    groups = sorted((out / "groups").glob("*.json"))
+    groups[0].unlink()
+    # a job on another machine claimed that group and stopped refreshing: expires in 2 s
+    _plant(out / "claims", groups[0].stem, "elsewhere:1", time.time() + 2)
+    assert sweep.main(TINY + ["--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "is being trained by elsewhere:1: waiting for it" in err
+    assert "trained 1 group(s)" in err
+    assert groups[0].is_file() and not list((out / "claims").glob("*.json"))
+
+
+@pytest.mark.slow
+def test_two_sweeps_started_together_on_one_out_train_each_group_once(tmp_path):
+    out = tmp_path / "shared"
+    env = {**os.environ, "PRL_JAX_HOST_DEVICES": "1"}
+    cmd = [sys.executable, "-m", "prl_jax.sweep"] + TINY + ["--out", str(out)]
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], [e[-1500:] for _, e in outs]
+    errs = "\n".join(e for _, e in outs)
+    assert "holds no prl_jax sweep" not in errs and "different sweep" not in errs
+    # each of the two groups was trained by exactly one of the processes
+    assert sum(line.startswith("done ") for line in errs.splitlines()) == 2, errs[-3000:]
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    assert len(runs) == 2 and len({r["group"] for r in runs}) == 2
+    assert not list((out / "claims").glob("*.json"))
