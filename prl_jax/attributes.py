@@ -63,10 +63,9 @@ def _imported(module) -> list[str]:
     return names
 
 
-def user_sources(module) -> list[Path]:
-    """The source files of ``module`` and of every user module it imports, directly or
-    through other user modules (``_is_user_file``), sorted: what a digest must cover for
-    an edit of a helper module to count."""
+def _closure(module, include) -> list[Path]:
+    """The source files of ``module`` and of every module it imports, directly or through
+    modules that ``include(module)`` accepts, sorted by module name."""
     seen, todo, files = set(), [module], {}
     while todo:
         m = todo.pop()
@@ -74,12 +73,41 @@ def user_sources(module) -> list[Path]:
             continue
         seen.add(m.__name__)
         file = getattr(m, "__file__", None)
-        if m is not module and not _is_user_file(file):
+        if m is not module and not include(m):
             continue
         if file and Path(file).is_file():
             files[m.__name__] = Path(file)
-        todo += [sys.modules[n] for n in _imported(m) if n in sys.modules and n not in seen]
+        for n in _imported(m):
+            if n not in sys.modules and n.startswith("prl_jax."):
+                try:  # a lazily imported module of the package: import it to follow it
+                    importlib.import_module(n)
+                except ImportError:
+                    continue
+            if n in sys.modules and n not in seen:
+                todo.append(sys.modules[n])
     return [files[n] for n in sorted(files)]
+
+
+def user_sources(module) -> list[Path]:
+    """The source files of ``module`` and of every user module it imports, directly or
+    through other user modules (``_is_user_file``): what a digest must cover for an edit
+    of a helper module to count."""
+    return _closure(module, lambda m: _is_user_file(getattr(m, "__file__", None)))
+
+
+def package_sources(name: str, exclude: tuple[str, ...] = ()) -> list[Path]:
+    """The prl_jax source files that module ``name`` runs: it and the prl_jax modules it
+    imports, transitively (lazy imports inside functions included), except those whose
+    name starts with one of ``exclude``."""
+    keep = lambda m: m.__name__.startswith("prl_jax") and not m.__name__.startswith(exclude)
+    return _closure(importlib.import_module(name), keep)
+
+
+def digest_files(files) -> str:
+    h = hashlib.sha1()
+    for file in files:
+        h.update(str(file.name).encode() + b"\0" + file.read_bytes() + b"\0")
+    return h.hexdigest()[:12]
 
 
 def source_digest(path: str) -> str:
@@ -91,10 +119,7 @@ def source_digest(path: str) -> str:
     sources = user_sources(module)
     if not sources:
         return hashlib.sha1(repr(module).encode()).hexdigest()[:12]
-    h = hashlib.sha1()
-    for file in sources:
-        h.update(str(file.name).encode() + b"\0" + file.read_bytes() + b"\0")
-    return h.hexdigest()[:12]
+    return digest_files(sources)
 
 
 def call_user(fn, where: str, *args):

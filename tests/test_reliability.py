@@ -3,6 +3,7 @@
 import json
 import math
 import os
+from pathlib import Path
 import signal
 import subprocess
 import sys
@@ -579,3 +580,45 @@ def test_a_full_disk_is_one_line_and_leaves_whole_files_only(tmp_path, capsys, m
     monkeypatch.undo()
     assert _main(args, capsys)[0] == 0                       # space again: the rest is trained
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 2
+
+
+def test_group_ids_carry_the_code_each_group_runs(tmp_path):
+    import shutil
+
+    import prl_jax
+    from prl_jax.attributes import package_sources
+    core = {str(p).split("prl_jax/")[-1] for p in package_sources(
+        "prl_jax.train", exclude=("prl_jax.systems", "prl_jax.rules.ddpg", "prl_jax.rules.td3", "prl_jax.rules.sac"))}
+    assert {"train.py", "networks.py", "buffer.py", "population.py", "rules/exploration.py"} <= core
+    assert not any(f.startswith("systems/") for f in core)  # plants: their own fingerprints
+    # an isolated copy of the package, edited file by file
+    shutil.copytree(Path(prl_jax.__file__).parent, tmp_path / "prl_jax",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    probe = ("from prl_jax.sweep.runner import code_digest\n"
+             "print(code_digest('ddpg'), code_digest('td3'), code_digest('sac'))")
+
+    def digests():
+        env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+        proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120,
+                              cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-2000:]
+        return proc.stdout.split()
+
+    first = digests()
+    assert len(set(first)) == 3
+    with open(tmp_path / "prl_jax" / "rules" / "td3.py", "a") as f:
+        f.write("\n# edited\n")
+    second = digests()
+    assert second[0] == first[0] and second[2] == first[2] and second[1] != first[1]  # td3 groups only
+    with open(tmp_path / "prl_jax" / "rules" / "sac.py", "a") as f:
+        f.write("\n# edited\n")
+    third = digests()
+    assert third[:2] == second[:2] and third[2] != second[2]                        # sac groups only
+    with open(tmp_path / "prl_jax" / "rules" / "ddpg.py", "a") as f:
+        f.write("\n# edited\n")
+    fourth = digests()
+    assert all(a != b for a, b in zip(fourth, third))      # td3 and sac build on ddpg's pieces
+    third = fourth
+    with open(tmp_path / "prl_jax" / "train.py", "a") as f:
+        f.write("\n# edited\n")
+    assert all(a != b for a, b in zip(digests(), third))                           # the trainer: every group

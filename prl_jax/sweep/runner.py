@@ -35,6 +35,30 @@ from ..train import Launched, RunResult, env_steps, launch
 RECORD_FORMAT = 2
 
 
+@functools.lru_cache(maxsize=None)
+def code_digest(rule: str) -> str:
+    """A digest of the prl_jax code a group of ``rule`` runs: the trainer and everything it
+    imports (networks, buffer, config, options, population, scales, rules' seam), plus the
+    built-in rule's own module and what it imports. Part of every group id, so that editing
+    the trainer retrains every group and editing a rule retrains that rule's groups only.
+    Plants are left out (each group's plant fingerprint covers what its plant computes),
+    and so are user rules (their source digest is in the fingerprint)."""
+    import importlib
+
+    from ..attributes import _imported, digest_files, package_sources
+    from ..rules import RULES
+    rules = tuple(f"prl_jax.rules.{r}" for r in RULES)
+    files = package_sources("prl_jax.train", exclude=("prl_jax.systems",) + rules)
+    if rule in RULES:
+        # the rule's module and the rule modules it imports itself (td3 uses ddpg's
+        # pieces); not the others that the rules package names for lookup
+        own = f"prl_jax.rules.{rule}"
+        uses = set(_imported(importlib.import_module(own)))
+        others = tuple(r for r in rules if r != own and r not in uses and not any(u.startswith(r + ".") for u in uses))
+        files += package_sources(own, exclude=("prl_jax.systems",) + others)
+    return digest_files(sorted(set(files)))
+
+
 @dataclasses.dataclass
 class Group:
     """Shape-compatible configs (differing only in traced hyperparameters) x seeds.
@@ -45,9 +69,15 @@ class Group:
     fingerprint: str = ""  # the plant's (``systems.fingerprint``), + a user actor's or rule's source
 
     @functools.cached_property
+    def code(self) -> str:
+        """prl_jax's version and the digest of the code the group runs (``code_digest``)."""
+        from .. import __version__
+        return f"{__version__}+{code_digest(self.configs[0].rule)}"
+
+    @functools.cached_property
     def id(self) -> str:
-        blob = json.dumps([[c.to_dict() for c in self.configs], self.seeds, self.fingerprint, RECORD_FORMAT],
-                          sort_keys=True)
+        blob = json.dumps([[c.to_dict() for c in self.configs], self.seeds, self.fingerprint, RECORD_FORMAT,
+                           self.code], sort_keys=True)
         return hashlib.sha1(blob.encode()).hexdigest()[:12]
 
     @functools.cached_property
@@ -110,6 +140,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                 "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
                 "plant": config.plant, "actor": config.actor, "rule": config.rule,
                 "options": config.option_set, "seed": seed, "fingerprint": group.fingerprint,
+                "code": group.code,
                 "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
                 "temperature": spec.temperature, "config": config.to_dict(),
                 "train_J": [num(v) for v in pick(ep["train_J"])],
