@@ -35,6 +35,7 @@ from . import LearningRule, RuleContext, nstep
 from .actor_loss import balance_penalty, saturation_penalty, sown
 from .ddpg import init_nets, sampler
 from .optim import adam, polyak
+from .td3 import twin_update
 
 #: |mu| is clipped below 1 before atanh, so a saturated actor has a finite mean
 _EDGE = 1.0 - 1e-6
@@ -99,13 +100,7 @@ def make(ctx: RuleContext) -> LearningRule:
         soft = jnp.min(twin(s.critics_target, batch.next_obs, next_a), 0) - alpha * next_logp
         y = nstep.target(batch, hp["gamma"], soft)
 
-        def critic_loss(params):
-            q = twin(params, batch.obs, batch.action)
-            return jnp.mean(jnp.sum((q - y) ** 2, axis=0)), q
-
-        (c_loss, q), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(s.critics)
-        c_upd, critic_opt = critic_tx(hp).update(c_grad, s.critic_opt, s.critics)
-        critics = optax.apply_updates(s.critics, c_upd)
+        c_loss, q, critics, critic_opt = twin_update(twin, critic_tx(hp), s.critics, s.critic_opt, batch, y)
 
         def actor_loss(params):
             a, logp, inter = policy_sample(params, batch.obs, k_now, hp, mutable=True)

@@ -30,6 +30,18 @@ class TD3State(NamedTuple):
     step: jax.Array
 
 
+def twin_update(twin, tx, critics, opt, batch: nstep.NStepBatch, y):
+    """One Adam step of twin critics on sum_i mean (Q_i(s, a) - y)^2 (``twin(params, obs,
+    u) -> (2, B)``): (loss, Q of both, new critics, new optimiser state)."""
+    def loss(params):
+        q = twin(params, batch.obs, batch.action)
+        return jnp.mean(jnp.sum((q - y) ** 2, axis=0)), q
+
+    (c_loss, q), grad = jax.value_and_grad(loss, has_aux=True)(critics)
+    upd, opt = tx.update(grad, opt, critics)
+    return c_loss, q, optax.apply_updates(critics, upd), opt
+
+
 def make(ctx: RuleContext) -> LearningRule:
     actor, critic, delay = ctx.actor, ctx.critic, ctx.config.policy_delay
     actor_tx = lambda hp: adam(hp, "actor_lr", ctx.n_updates // delay)
@@ -48,13 +60,7 @@ def make(ctx: RuleContext) -> LearningRule:
         next_u = jnp.clip(next_u + noise, -1.0, 1.0)
         y = nstep.target(batch, hp["gamma"], jnp.min(twin(s.critics_target, batch.next_obs, next_u), 0))
 
-        def critic_loss(params):
-            q = twin(params, batch.obs, batch.action)
-            return jnp.mean(jnp.sum((q - y) ** 2, axis=0)), q
-
-        (c_loss, q), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(s.critics)
-        c_upd, critic_opt = critic_tx(hp).update(c_grad, s.critic_opt, s.critics)
-        critics = optax.apply_updates(s.critics, c_upd)
+        c_loss, q, critics, critic_opt = twin_update(twin, critic_tx(hp), s.critics, s.critic_opt, batch, y)
 
         first = jax.tree.map(lambda a: a[0], critics)
         q_fn = lambda o, u: critic.apply(first, o, u)
