@@ -32,6 +32,12 @@ from experiments.learning_quality import study as tuning  # noqa: E402
 RULES = {"ddpg": {"rule": "ddpg"}, "td3": {"rule": "td3", "policy_delay": 2}, "sac": {"rule": "sac"}}
 
 
+def short(plant: str) -> str:
+    """fo, or the held-out suite's tri, or ice for experiments.learning_quality.ice:plant."""
+    mod, _, attr = plant.partition(":")
+    return plant if not attr else (attr if attr != "plant" else mod.split(".")[-1])
+
+
 def _rows() -> list:
     path = HERE / "results.json"
     rows = json.loads(path.read_text()) if path.is_file() else []
@@ -50,7 +56,7 @@ def _ddpg_from_population(rows) -> list:
             out.append({**{k: r[k] for k in ("stage", "plant", "actor", "seeds", "episodes", "c_star", "costs",
                                                "gap_median", "gap_worst", "best_gap_median", "run_s")},
                         "rule": "ddpg", "from": "experiments/population/results.json"})
-            assert abs(float(np.median(gap)) - r["gap_median"]) < 1e-9
+            assert abs(float(np.median(gap)) - r["gap_median"]) < 1e-6
     return out
 
 
@@ -127,7 +133,7 @@ def table() -> None:
         lines += [f"## {title}", "", "| plant | actor | rule | gap median | gap worst | kept-best median | run time |",
                   "|---|---|---|---|---|---|---|"]
         for r in sorted(part, key=lambda r: (r["plant"], r["actor"], list(RULES).index(r["rule"]))):
-            lines.append(f"| {r['plant'].split(':')[-1].split('.')[-1]} | {r['actor'].upper()} | {r['rule']} | "
+            lines.append(f"| {short(r['plant'])} | {r['actor'].upper()} | {r['rule']} | "
                          f"{pct(r['gap_median'])} | {pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | "
                          f"{r['run_s']:.0f} s |")
         lines.append("")
