@@ -29,8 +29,8 @@ OPTION_FIELDS = ("rule", "n_step", "n_envs", "policy_delay", "normalize_time",
                  "actor_lr", "critic_lr", "actor_lr_decay", "critic_lr_decay", "tau", "sigma",
                  "noise_correlation", "sigma_decay", "gamma",
                  "x0_noise", "x0_noise_decay", "sat_guard", "sat_bound", "policy_average", "selector_balance", "target_noise",
-                 "target_noise_clip", "alpha_init", "entropy_target", "log_std_init", "population_every", "population_fraction", "population_perturb",
-                 "population_fields")
+                 "target_noise_clip", "alpha_init", "entropy_target", "log_std_init",
+                 "population_every", "population_fraction", "population_perturb", "population_fields")
 
 OPTION_SETS: dict[str, dict] = {
     "paper": {},

@@ -515,7 +515,7 @@ def check_grid(config: Config, grid) -> int:
     lengths = {sh[0] for sh in shapes.values()}
     if len(lengths) > 1:
         by = {n: sorted(k for k, sh in shapes.items() if sh[0] == n) for n in sorted(lengths)}
-        raise ValueError(f"run: grid arrays have different lengths: " +
+        raise ValueError("run: grid arrays have different lengths: " +
                          ", ".join(f"{n} ({', '.join(ks[:3])}{', ...' if len(ks) > 3 else ''})" for n, ks in by.items()))
     nonfinite = sorted(k for k, v in grid.items() if not np.all(np.isfinite(np.asarray(v, float))))
     if nonfinite:

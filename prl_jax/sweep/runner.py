@@ -35,7 +35,7 @@ from ..train import Launched, RunResult, env_steps, launch
 RECORD_FORMAT = 2
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def code_digest(rule: str) -> str:
     """A digest of the prl_jax code a group of ``rule`` runs: the trainer and everything it
     imports (networks, buffer, config, options, population, scales, rules' seam), plus the
