@@ -21,6 +21,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -559,7 +560,9 @@ class Launched:
     Without a convergence rule every chunk is dispatched at launch. With one
     (``Config.patience`` > 0 for some run) chunks go out one ahead of the last finished
     one, and none is dispatched once every run has stopped learning: the run ends early,
-    with ``episodes_run`` < ``config.episodes``."""
+    with ``episodes_run`` < ``config.episodes``. With a ``checkpoint`` path the carry is
+    written there after every ``checkpoint_every`` chunks (``prl_jax.checkpoints``), so
+    the chunk after a checkpoint goes out once it is written."""
 
     config: Config
     seeds: list[int]
@@ -579,6 +582,8 @@ class Launched:
     halted: bool = False   # every run stopped learning: no more chunks are dispatched
     watcher: Any = None    # a thread that notes when the run's last program has finished
     t_done: float | None = None
+    checkpoint: Any = None     # (path, every, fingerprint, chunks already on disk) or None
+    resumed_chunks: int = 0    # chunks restored from a checkpoint at launch
 
     @property
     def finished(self) -> bool:
@@ -590,6 +595,8 @@ class Launched:
         finished chunk), then the finish program."""
         while not self.finished:
             done = len(self.parts) == self.n_chunks
+            if not done and not self._checkpointed(block):
+                return
             if not done and len(self.parts) >= 2:
                 latest_known = self.parts[-2]
                 if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(latest_known)):
@@ -608,6 +615,22 @@ class Launched:
                                                pop_key)
             self.parts.append(out)
 
+    def _checkpointed(self, block: bool) -> bool:
+        """Before the next chunk is dispatched (it donates the carry): write the carry if a
+        checkpoint is due. False if it is due but the last chunk has not finished."""
+        if self.checkpoint is None:
+            return True
+        path, every, key, on_disk = self.checkpoint
+        n = len(self.parts)
+        if n == on_disk or n % every:
+            return True
+        if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(self.parts[-1])):
+            return False
+        from . import checkpoints
+        checkpoints.save(path, key=key, chunks_done=n, state=self.state, hp=self.hp, parts=self.parts)
+        self.checkpoint = (path, every, key, n)
+        return True
+
     def _note_done(self) -> None:
         jax.block_until_ready((self.state, self.ends))
         self.t_done = time.perf_counter()
@@ -621,11 +644,13 @@ class Launched:
         """Block until chunk ``c`` has finished; False if it will never run (the run
         converged before it)."""
         while len(self.parts) <= c and not self.finished:
-            jax.block_until_ready(self.parts[-2])  # the next dispatch waits on this chunk's flags
+            # the next dispatch waits on the last chunk (a checkpoint) or the one before (its flags)
+            jax.block_until_ready(self.parts[-1] if self.checkpoint is not None else self.parts[-2])
             self._dispatch(block=False)
         if c >= len(self.parts):
             return False
         jax.block_until_ready(self.parts[c])
+        self._dispatch(block=False)  # a checkpoint due after chunk c is on disk before this returns
         return True
 
     def result(self) -> RunResult:
@@ -658,11 +683,13 @@ class Launched:
 
 def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
            actor=None, critic=None, plant=None, rule=None, chunks: int | None = None,
-           devices=None) -> Launched:
+           devices=None, checkpoint=None, checkpoint_every: int = 1) -> Launched:
     """Compile the programs of a run (or take them from the cache) and dispatch it -- the
     start, the chunks, the finish -- without waiting; see ``run``."""
     if not isinstance(config, Config):
         raise TypeError(f"run: config must be a prl_jax Config, got {type(config).__name__}")
+    if not (isinstance(checkpoint_every, int) and not isinstance(checkpoint_every, bool) and checkpoint_every >= 1):
+        raise ValueError(f"run: checkpoint_every={checkpoint_every!r} must be a whole number of chunks >= 1")
     seed_list = check_seeds(seeds)
     n_devices = use_host_devices() if devices is None else len(devices)
     use_compilation_cache()
@@ -670,10 +697,12 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
     # this run's own first device: on the default device it would queue behind whatever
     # another run (a sweep's other group) is executing there, and wait for it to finish.
     with jax.default_device(list(jax.devices() if devices is None else devices)[0]):
-        return _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices)
+        return _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices,
+                       checkpoint, checkpoint_every)
 
 
-def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices) -> Launched:
+def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices,
+            checkpoint=None, checkpoint_every=1) -> Launched:
     if grid is not None:
         check_grid(config, grid)
     trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
@@ -712,9 +741,22 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)
     lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
+    parts, saved = [], None
+    if checkpoint is not None:
+        from . import checkpoints
+        custom = [None if x is None else f"{type(x).__module__}.{type(x).__qualname__}"
+                  for x in (actor, critic, plant, rule)]
+        key = checkpoints.fingerprint(config.to_dict(), seed_list, hp_flat, chunks, n_devices, custom,
+                                      [(str(a.dtype), a.shape) for a in jax.tree.leaves(state)])
+        if Path(checkpoint).is_file():
+            part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
+            state, hp_flat, parts = checkpoints.restore(checkpoint, key=key, state=state, hp=hp_flat,
+                                                        part_tree=part_tree)[:3]
+        saved = (Path(checkpoint), checkpoint_every, key, len(parts))
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
-                        eval0, [], state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat)
-    if not converging:  # all of it at once
+                        eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,
+                        checkpoint=saved, resumed_chunks=len(parts))
+    if not converging and checkpoint is None:  # all of it at once
         for c in range(chunks):
             launched.state, launched.hp, out = chunk_c(launched.state, launched.hp,
                                                        jnp.int32(c * per_chunk), pop_key)
@@ -725,7 +767,8 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
 
 def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
         actor=None, critic=None, plant=None, rule=None, chunks: int | None = None, devices=None,
-        progress: Callable[[int, int], None] | None = None) -> RunResult:
+        progress: Callable[[int, int], None] | None = None, checkpoint=None,
+        checkpoint_every: int = 1) -> RunResult:
     """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
 
     With ``grid`` (traced hyperparameters as 1-D arrays, e.g. from ``stack_hparams``) the
@@ -737,25 +780,31 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     default is 1, or one chunk per evaluation block when a convergence rule
     (``Config.patience``) may end the run early. Programs are compiled once per static
     configuration and reused (``cached_trainer``).
+
+    ``checkpoint`` (a file path) keeps the run's carry there after every
+    ``checkpoint_every`` chunks: a run killed midway and started again with the same
+    arguments resumes from it, with results bit-identical to an uninterrupted run, and
+    the file is deleted once the result is in hand (``prl_jax.checkpoints``).
     """
     if progress is not None and not callable(progress):
         raise TypeError(f"run: progress must be a callable (episodes_done, episodes), got {progress!r}")
     launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
-                      chunks=chunks, devices=devices)
+                      chunks=chunks, devices=devices, checkpoint=checkpoint, checkpoint_every=checkpoint_every)
     if progress is not None:
         per_chunk = launched.trainer.n_blocks // launched.n_chunks
-        for c in range(launched.n_chunks):
+        for c in range(launched.resumed_chunks, launched.n_chunks):
             if not launched.wait_chunk(c):
                 break
             progress((c + 1) * per_chunk * config.eval_every, config.episodes)
-    return launched.result()
+    result = launched.result()
+    if checkpoint is not None:
+        Path(checkpoint).unlink(missing_ok=True)
+    return result
 
 
 def load_policy(out_dir, run: dict) -> tuple[Trainer, Any, Any]:
     """The trainer of a sweep's run (a record of its ``results.json``) and its trained
     (actor_params, critic_params): ``evaluate(trainer, actor_params)`` replays it."""
-    from pathlib import Path
-
     from .results import load_params
     out_dir = Path(out_dir)
     missing = [k for k in ("group", "index_in_group", "config") if k not in run]

@@ -110,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refine", action="store_true",
                    help="also refine every final policy by gradient on its rollout cost over "
                         "mode schedules (prl_jax.refine; reported apart, labelled model-based)")
+    p.add_argument("--checkpoint-every", type=int, default=1, metavar="K",
+                   help="keep each running group's carry in --out/checkpoints/ every K chunks (a group "
+                        "runs in up to 10), so a killed sweep resumes mid-group; 0 turns it off (default 1)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-reference", action="store_true",
                    help="skip the reference optimum (no gap, no J* line)")
@@ -235,6 +238,8 @@ STEPS_PER_CORE_S = {"rl": 14_000, "prl": 7_500}
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.checkpoint_every < 0:
+        parser.error(f"--checkpoint-every {args.checkpoint_every}: give a number of chunks >= 1, or 0 for none")
     log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     err = lambda msg: print(msg, file=sys.stderr, flush=True)  # errors print even with --quiet
     try:
@@ -407,6 +412,7 @@ def main(argv: list[str] | None = None) -> int:
                     f" the trained group is kept without refined rows")
         results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params)
         results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
+        (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
         unclaim(g)
         trained.append(g)
         progress.finish_group(g)
@@ -417,6 +423,14 @@ def main(argv: list[str] | None = None) -> int:
                 + (f", {n_div} of {len(record['runs'])} seed(s) DIVERGED" if n_div else ""))
         (err if n_div else log)(line)
         runner.assemble(out_dir, groups, specs, title, references, figures=False)
+
+    def checkpoint_of(g) -> Path | None:
+        if not args.checkpoint_every:
+            return None
+        path = out_dir / "checkpoints" / f"{g.id}.npz"
+        if path.is_file():
+            log(f"group {g.label()} resumes from its checkpoint ({path.relative_to(out_dir)})")
+        return path
 
     def group_failed(g, e):
         unclaim(g)
@@ -444,7 +458,8 @@ def main(argv: list[str] | None = None) -> int:
         import jax
         try:
             runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done, group_failed,
-                              claim=claim, heartbeat=heartbeat)
+                              claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
+                              checkpoint_every=max(args.checkpoint_every, 1))
         finally:  # interrupted, a full disk, anything: the groups this process held are free
             for c in list(mine.values()):
                 claims.release(c)

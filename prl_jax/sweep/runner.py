@@ -256,17 +256,21 @@ def device_slots(n_groups: int, devices) -> list[list]:
     return [[d] for d in devices] if n_groups >= len(devices) else [devices]
 
 
-def launch_group(group: Group, devices) -> Launched:
-    """Compile a group's programs and dispatch all of its training on ``devices``."""
+def launch_group(group: Group, devices, checkpoint: Path | None = None, checkpoint_every: int = 1) -> Launched:
+    """Compile a group's programs and dispatch its training on ``devices``; with a
+    ``checkpoint`` path its carry is kept there every ``checkpoint_every`` chunks, and a
+    checkpoint already there is resumed."""
     base = group.configs[0]
     return launch(base, seeds=group.seeds, grid=stack_hparams(group.configs),
-                  chunks=_chunks(base.episodes // base.eval_every), devices=devices)
+                  chunks=_chunks(base.episodes // base.eval_every), devices=devices,
+                  checkpoint=checkpoint, checkpoint_every=checkpoint_every)
 
 
 def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                done: Callable, failed: Callable, poll_s: float = 0.05,
                claim: Callable[[Group], str] | None = None, heartbeat: Callable[[], None] | None = None,
-               recheck_s: float = 1.0) -> None:
+               recheck_s: float = 1.0, checkpoint: Callable[[Group], Path | None] | None = None,
+               checkpoint_every: int = 1) -> None:
     """Train ``groups`` on the device ``slots``, one group per slot at a time, largest
     first: a free slot gets the next group, compiled and dispatched at once (JAX runs it
     asynchronously) while the other slots keep training. ``done(group, result)`` for
@@ -275,7 +279,8 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     ``claim(group)`` (a shared ``--out``, ``claims``): ``"mine"`` to train it, ``"held"``
     while another process trains it (asked again every ``recheck_s`` until it is
     ``"done"`` -- that process wrote it -- or ``"mine"`` -- that process died), ``"done"``
-    to skip it. ``heartbeat()`` is called on every pass (it refreshes the claims held)."""
+    to skip it. ``heartbeat()`` is called on every pass (it refreshes the claims held).
+    ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None)."""
     queue = sorted(groups, key=lambda g: -g.work)
     waiting: list[Group] = []
     last_check = time.perf_counter()
@@ -300,8 +305,9 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                         waiting.append(g)
                     continue
                 try:
-                    active[i] = (g, launch_group(g, slot))
-                    progress.show(g, 0)
+                    job = launch_group(g, slot, None if checkpoint is None else checkpoint(g), checkpoint_every)
+                    active[i] = (g, job)
+                    progress.show(g, job.resumed_chunks * g.configs[0].episodes // job.n_chunks)
                 except KeyboardInterrupt:
                     raise
                 except Exception as e:  # a broken group is reported; the others go on

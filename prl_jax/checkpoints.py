@@ -1,0 +1,83 @@
+"""A run's carry on disk between chunks, so a killed run resumes where it stopped.
+
+After a chunk the trainer's whole carry -- the runner state (parameters, optimiser
+states, replay buffer, keys, counters, kept-best), the traced values (a population
+changes them) and the outputs of the chunks so far -- is written as one ``.npz``
+through ``results.atomic_write``: a kill leaves the previous checkpoint or the new one,
+never half of one. ``restore`` puts every leaf back on the sharding of the program's
+own template, so the chunks that follow compute exactly what they would have computed
+without the kill (bit-identical results; tested with a SIGKILL between chunks).
+
+A checkpoint names the run that wrote it (``fingerprint``: configuration, seeds, grid,
+chunking, devices and the carry's shapes); one written by another run is refused
+rather than half-applied.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from .results import atomic_write
+
+FORMAT = 1
+
+
+def fingerprint(*parts: Any) -> str:
+    """A short digest of JSON-able ``parts`` (numpy arrays as lists)."""
+    text = json.dumps(parts, sort_keys=True, default=lambda a: np.asarray(a).tolist())
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def save(path, *, key: str, chunks_done: int, state, hp, parts: list) -> None:
+    """Write the carry after ``chunks_done`` chunks (device arrays are fetched here)."""
+    leaves = jax.device_get(jax.tree.leaves((state, hp)))
+    part_leaves = jax.device_get([jax.tree.leaves(p) for p in parts])
+    arrays = {f"c{i}": np.asarray(a) for i, a in enumerate(leaves)}
+    for c, p in enumerate(part_leaves):
+        arrays.update({f"p{c}_{i}": np.asarray(a) for i, a in enumerate(p)})
+    meta = {"format": FORMAT, "key": key, "chunks_done": chunks_done, "n_carry": len(leaves),
+            "n_part": len(part_leaves[0]) if part_leaves else 0}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write(Path(path), buf.getvalue())
+
+
+def restore(path, *, key: str, state, hp, part_tree) -> tuple[Any, Any, list, int]:
+    """``(state, hp, parts, chunks_done)`` from the checkpoint at ``path``, each carry leaf
+    placed like the matching leaf of the templates ``state`` and ``hp`` (the program's own
+    start); ``part_tree`` is the treedef of one chunk's outputs."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(bytes(z["meta"]).decode())
+            data = {k: z[k] for k in z.files if k != "meta"}
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+        raise ValueError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); delete it to start "
+                         f"the run afresh") from None
+    if meta.get("format") != FORMAT or meta.get("key") != key:
+        raise ValueError(f"checkpoint {path} was written by another run (another configuration, seeds, "
+                         f"grid, chunking or device count); delete it or give this run another path")
+    template, treedef = jax.tree.flatten((state, hp))
+    if meta["n_carry"] != len(template):
+        raise ValueError(f"checkpoint {path}: {meta['n_carry']} carry arrays where this run has {len(template)}")
+    leaves = []
+    for i, t in enumerate(template):
+        a = data[f"c{i}"]
+        if a.shape != t.shape or a.dtype != t.dtype:
+            raise ValueError(f"checkpoint {path}: carry array {i} is {a.dtype}{list(a.shape)} where this run "
+                             f"has {t.dtype}{list(t.shape)}")
+        leaves.append(jax.device_put(a, t.sharding))
+    state, hp = jax.tree.unflatten(treedef, leaves)
+    n = meta["chunks_done"]
+    parts = [jax.tree.unflatten(part_tree, [jax.device_put(data[f"p{c}_{i}"]) for i in range(meta["n_part"])])
+             for c in range(n)]
+    return state, hp, parts, n

@@ -1,0 +1,106 @@
+"""Checkpoints inside a run: a run stopped between chunks resumes bit-identically."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+from helpers import SMALL
+
+from prl_jax.train import Config, run
+
+
+class Killed(Exception):
+    """Stands in for the process dying: nothing of the run survives but its files."""
+
+
+def _same(a, b) -> None:
+    for name in ("train_J", "eval_C", "final_cost", "best_cost", "best_episode", "diverged_at"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    for pa, pb in ((a.actor_params, b.actor_params), (a.critic_params, b.critic_params),
+                   (a.best_actor_params, b.best_actor_params)):
+        assert all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(pa), jax.tree.leaves(pb)))
+
+
+def _chunks_on_disk(path: Path) -> int:
+    with np.load(path) as z:
+        return json.loads(bytes(z["meta"]).decode())["chunks_done"]
+
+
+@pytest.mark.parametrize("extra", [
+    {},
+    pytest.param({"population_every": 5}, marks=pytest.mark.slow),  # traced values change chunk by chunk
+])
+def test_a_run_stopped_between_chunks_resumes_bit_identically(tmp_path, extra):
+    config = Config(**{**SMALL, "actor": "prl", "eval_every": 5}, **extra)
+    reference = run(config, seeds=2, chunks=4)
+    path = tmp_path / "run.npz"
+    seen = []
+
+    def die_after_two_chunks(done, total):
+        seen.append((done, path.is_file() and _chunks_on_disk(path)))
+        if done == 10:
+            raise Killed
+
+    with pytest.raises(Killed):
+        run(config, seeds=2, chunks=4, checkpoint=path, progress=die_after_two_chunks)
+    assert seen == [(5, 1), (10, 2)]  # each chunk is on disk before progress hears of it
+
+    with pytest.raises(ValueError, match="written by another run"):
+        run(config, seeds=[7, 8], chunks=4, checkpoint=path)
+    assert _chunks_on_disk(path) == 2  # a refused checkpoint is left as it was
+
+    resumed_progress = []
+    resumed = run(config, seeds=2, chunks=4, checkpoint=path, progress=lambda d, t: resumed_progress.append(d))
+    assert resumed_progress == [15, 20]  # only the chunks that were lost are trained
+    _same(resumed, reference)
+    assert not path.exists()  # deleted once the result is in hand
+
+
+@pytest.mark.parametrize("content", [b"not a checkpoint", b"PK\x03\x04 torn"])
+def test_checkpoint_arguments_are_checked(tmp_path, content):
+    config = Config(**{**SMALL, "actor": "prl", "eval_every": 5})  # the program of the test above
+    with pytest.raises(ValueError, match="checkpoint_every=0"):
+        run(config, seeds=2, chunks=4, checkpoint=tmp_path / "c.npz", checkpoint_every=0)
+    bad = tmp_path / "torn.npz"
+    bad.write_bytes(content)
+    with pytest.raises(ValueError, match="torn.npz cannot be read"):
+        run(config, seeds=2, chunks=4, checkpoint=bad)
+
+
+@pytest.mark.slow
+def test_a_sweep_killed_mid_group_resumes_from_its_checkpoint(tmp_path, capsys):
+    """SIGKILL a sweep as soon as a group's first checkpoint is on disk; the rerun resumes
+    that group and its record equals an uninterrupted sweep's, timings apart."""
+    args = ["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "200", "--set", "eval_every=10",
+            "--no-reference", "--no-figures", "--quiet"]
+    killed = tmp_path / "killed"
+    env = {**os.environ, "PRL_JAX_HOST_DEVICES": "1"}
+    proc = subprocess.Popen([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(killed)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        while not list((killed / "checkpoints").glob("*.npz")) and proc.poll() is None:
+            time.sleep(0.01)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        _, stderr = proc.communicate()
+    assert proc.returncode == -signal.SIGKILL, stderr.decode()[-2000:]
+    (ckpt,) = (killed / "checkpoints").glob("*.npz")
+    assert 1 <= _chunks_on_disk(ckpt) < 10 and not list((killed / "groups").glob("*.json"))
+
+    assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args[:-1], "--out", str(killed)], env=env,
+                          capture_output=True, text=True, check=True).stderr.count("resumes from its checkpoint") == 1
+    assert not list((killed / "checkpoints").glob("*.npz"))  # deleted with the record written
+    whole = tmp_path / "whole"
+    assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(whole)], env=env).returncode == 0
+    timing = ("compile_s", "run_s")
+    strip = lambda rec: {**{k: v for k, v in rec.items() if k not in timing},
+                         "runs": [{k: v for k, v in r.items() if k not in timing} for r in rec["runs"]]}
+    (a,), (b,) = ([json.loads(p.read_text()) for p in (d / "groups").glob("*.json")] for d in (killed, whole))
+    assert strip(a) == strip(b)
