@@ -23,7 +23,7 @@ from ..devices import fmt_bytes as _gb
 from ..devices import memory_available
 from ..networks import Critic, make_actor
 from ..rules import RuleContext, make_rule
-from . import claims, runner
+from . import claims, launchers, runner
 
 
 def _csv(kind):
@@ -113,6 +113,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=int, default=1, metavar="K",
                    help="keep each running group's carry in --out/checkpoints/ every K chunks (a group "
                         "runs in up to 10), so a killed sweep resumes mid-group; 0 turns it off (default 1)")
+    p.add_argument("--launcher", choices=launchers.LAUNCHERS, default="local",
+                   help="where groups train: local (this process, default), submitit (SLURM, or its local "
+                        "executor with --launcher-opt cluster=local) or ray: one job per group on --out")
+    p.add_argument("--launcher-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="a launcher parameter, e.g. slurm_partition=gpu, timeout_min=120, cluster=local "
+                        "(submitit), address=auto or num_cpus=1 (ray); repeatable")
+    p.add_argument("--group", type=int, metavar="N",
+                   help="train only group N of the sweep (0-based, in the plan's order): one task of an "
+                        "array job; the plan line gives the group count")
+    p.add_argument("--assemble", action="store_true",
+                   help="train nothing: rebuild results.json, curves.csv, summary.md and the figures from "
+                        "the finished groups in --out (after array jobs)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--no-reference", action="store_true",
                    help="skip the reference optimum (no gap, no J* line)")
@@ -237,12 +249,19 @@ STEPS_PER_CORE_S = {"rl": 14_000, "prl": 7_500}
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
     if args.checkpoint_every < 0:
         parser.error(f"--checkpoint-every {args.checkpoint_every}: give a number of chunks >= 1, or 0 for none")
     log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     err = lambda msg: print(msg, file=sys.stderr, flush=True)  # errors print even with --quiet
     try:
+        launcher_opts = launchers.parse_opts(args.launcher_opt)
+        launchers.require(args.launcher)
+        if args.launcher != "local" and args.out is None:
+            parser.error(f"--launcher {args.launcher}: give --out, the directory every job writes to")
+        if args.group is not None and args.assemble:
+            parser.error("--group and --assemble: one trains a group, the other trains nothing; give one")
         sweep, title = sweep_from_args(args, parser)
         if args.out is not None and not args.out.strip():
             parser.error("--out: an empty path; give the directory to write to")
@@ -320,6 +339,8 @@ def main(argv: list[str] | None = None) -> int:
     for name in {n for s in specs for n in (s.config.actor, s.config.rule) if ":" in n}:
         fingerprints[name] = source_digest(name)  # an edited user actor or rule is trained again
     groups = runner.group_runs(specs, fingerprints)
+    if args.group is not None and not 0 <= args.group < len(groups):
+        parser.error(f"--group {args.group}: this sweep has {len(groups)} group(s), numbered 0 to {len(groups) - 1}")
     try:
         problem = claim_out_dir(out_dir, title, identity(specs, fingerprints), len(specs))
     except OSError as e:
@@ -328,7 +349,13 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(problem)
 
     finished = {k: v for k, v in results.read_groups(out_dir, err).items() if k in {g.id for g in groups}}
-    todo = [g for g in groups if g.id not in finished]
+    todo = [g for i, g in enumerate(groups) if g.id not in finished and args.group in (None, i)
+            and not args.assemble]
+    if args.group is not None and not todo:
+        log(f"group {args.group} ({groups[args.group].label()}) is finished in {out_dir}")
+    if args.assemble and len(finished) < len(groups):
+        log(f"--assemble: {len(groups) - len(finished)} of {len(groups)} group(s) are not finished; "
+            f"the outputs hold the {len(finished)} that are")
     # every group of a sweep gets the same number of devices (runner.device_slots, a function
     # of the whole sweep and the device count): a resume under another count would not
     import jax
@@ -343,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
     # seconds per env step, weighted by each group's share of the work
     per_step = sum(g.work / STEPS_PER_CORE_S.get(g.configs[0].actor, 7_500) for g in todo) / max(steps, 1)
     log(f"sweep {title!r} (options {sweep['options']}): {len(specs)} runs in {len(groups)} compiled "
-        f"groups ({len(groups) - len(todo)} already done) -> {out_dir}; {steps:,} env steps to go, "
+        f"groups ({len(finished)} already done) -> {out_dir}; {steps:,} env steps to go, "
         f"roughly {runner.fmt_time(steps * per_step / n_devices)} on {n_devices} device(s) plus compilation")
     try:
         references = ({p: None for p in sweep["plants"]} if args.no_reference
@@ -438,6 +465,25 @@ def main(argv: list[str] | None = None) -> int:
         err(f"group {g.label()} failed: {type(e).__name__}: {str(e).splitlines()[0]}")
         progress.skip(g)
 
+    def send_to_launcher(todo) -> None:
+        """Each group as a job of --launcher (launchers.py); a group whose record the job did
+        not write is reported failed."""
+        index = {g.id: i for i, g in enumerate(groups)}
+        try:
+            codes = launchers.launch(args.launcher, argv, [index[g.id] for g in todo], [g.label() for g in todo],
+                                     out_dir, launcher_opts, log)
+        except KeyboardInterrupt:
+            raise
+        except Exception as e:  # the engine itself failed (no cluster, a bad parameter)
+            err(f"--launcher {args.launcher}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+            codes = {}
+        for g in todo:
+            if results.read_group(out_dir, g.id) is not None:
+                trained.append(g)
+            else:
+                failed.append(g)
+                err(f"group {g.label()} was not written by its job (exit code {codes.get(index[g.id], '?')})")
+
     t_train = time.perf_counter()
 
     def out_of_space(e) -> int:
@@ -457,9 +503,12 @@ def main(argv: list[str] | None = None) -> int:
                 results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
         import jax
         try:
-            runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done, group_failed,
-                              claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
-                              checkpoint_every=max(args.checkpoint_every, 1))
+            if args.launcher != "local" and todo:
+                send_to_launcher(todo)
+            else:
+                runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done,
+                                  group_failed, claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
+                                  checkpoint_every=max(args.checkpoint_every, 1))
         finally:  # interrupted, a full disk, anything: the groups this process held are free
             for c in list(mine.values()):
                 claims.release(c)

@@ -1,0 +1,100 @@
+"""Launchers: array tasks (--group), --assemble, submitit's local executor and a local Ray
+give the same records as a local sweep; their bad input is one line."""
+
+import importlib.util
+import json
+
+import pytest
+
+from prl_jax import sweep
+from prl_jax.sweep import launchers
+
+# two groups (RL, PRL), small enough to compile and train in seconds
+ARGS = ["--plant", "fo", "--actor", "rl,prl", "--seeds", "2", "--episodes", "20", "--set", "eval_every=10",
+        "--set", "buffer_size=2000", "--no-reference", "--no-figures", "--quiet"]
+TIMING = ("compile_s", "run_s")
+
+
+def records(out) -> dict:
+    """Group records by id, without their timings."""
+    strip = lambda r: {k: v for k, v in r.items() if k not in TIMING}
+    return {p.name: {**strip(r), "runs": [strip(x) for x in r["runs"]]}
+            for p in sorted((out / "groups").glob("*.json")) for r in [json.loads(p.read_text())]}
+
+
+def _fails(args, capsys, message):
+    with pytest.raises(SystemExit) as e:
+        sweep.main(args)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and message in err[0], err
+
+
+@pytest.mark.parametrize("extra,message", [
+    (["--launcher-opt", "timeout"], "--launcher-opt 'timeout': give KEY=VALUE"),
+    (["--launcher", "slurm"], "argument --launcher: invalid choice"),
+    (["--group", "0", "--assemble"], "--group and --assemble"),
+    (["--group", "2"], "--group 2: this sweep has 2 group(s), numbered 0 to 1"),
+    (["--checkpoint-every", "-1"], "--checkpoint-every -1"),
+])
+def test_launcher_flags_are_checked_before_work(tmp_path, capsys, extra, message):
+    _fails([*ARGS, "--out", str(tmp_path / "out"), *extra], capsys, message)
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_launcher_needs_an_explicit_out(capsys):
+    _fails([*ARGS, "--launcher", "ray"], capsys, "--launcher ray: give --out")
+
+
+def test_a_missing_engine_is_one_line(tmp_path, capsys, monkeypatch):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "submitit" else real(name, *a))
+    _fails([*ARGS, "--out", str(tmp_path), "--launcher", "submitit"], capsys,
+           "--launcher submitit: the submitit package is not installed")
+
+
+def test_launcher_options_are_read_as_json_where_they_parse():
+    assert launchers.parse_opts(["timeout_min=60", "slurm_partition=gpu", "cluster=local"]) == {
+        "timeout_min": 60, "slurm_partition": "gpu", "cluster": "local"}
+    # later flags win, so a job's own --launcher/--group/--out override the submitted command's
+    assert launchers.job_argv(["--launcher", "ray", "--out", "x"], "/tmp/o", 3)[-7:] == [
+        "--out", "/tmp/o", "--launcher", "local", "--group", "3", "--no-figures"]
+
+
+@pytest.fixture(scope="module")
+def local_records(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local") / "out"
+    assert sweep.main([*ARGS, "--out", str(out)]) == 0
+    return records(out)
+
+
+pytestmark = pytest.mark.xdist_group("launchers")
+
+
+@pytest.mark.slow
+def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records):
+    """The SLURM-array path by hand: each task trains its --group, any process assembles."""
+    out = tmp_path / "out"
+    assert sweep.main([*ARGS, "--out", str(out), "--group", "1"]) == 0
+    assert list(records(out).values()) == [local_records[k] for k in records(out)]  # that group only
+    assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0  # one group missing: a partial summary
+    assert len(json.loads((out / "results.json").read_text())["runs"]) == 2  # the 2 seeds of the finished group
+    assert sweep.main([*ARGS, "--out", str(out), "--group", "0"]) == 0
+    written = {p.name: p.stat().st_mtime_ns for p in (out / "groups").glob("*.json")}
+    assert sweep.main([*ARGS, "--out", str(out), "--group", "0"]) == 0  # finished: nothing trained again
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "groups").glob("*.json")} == written
+    assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0
+    assert records(out) == local_records
+    assert len(json.loads((out / "results.json").read_text())["runs"]) == 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("engine,opts", [("submitit", ["--launcher-opt", "cluster=local"]), ("ray", [])])
+def test_a_cluster_engine_gives_the_records_of_a_local_sweep(tmp_path, local_records, engine, opts):
+    pytest.importorskip(engine)
+    out = tmp_path / "out"
+    assert sweep.main([*ARGS, "--out", str(out), "--launcher", engine, *opts]) == 0
+    assert records(out) == local_records
+    assert len(json.loads((out / "results.json").read_text())["runs"]) == 4
+    # a rerun (or a local sweep) on the same --out trains nothing: every group is finished
+    assert sweep.main([*ARGS, "--out", str(out), "--launcher", engine, *opts]) == 0
+    assert records(out) == local_records
