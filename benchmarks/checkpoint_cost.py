@@ -1,5 +1,7 @@
-"""What checkpoints inside a run cost: the same run in 10 chunks without and with a
-checkpoint after every chunk (the sweep's default), best of ``--repeat`` each, in one process.
+"""What checkpoints inside a run cost: the same run in 10 chunks without checkpoints, with the
+checkpointed program but no checkpoint due (the chunk does not donate its carry), and with
+a checkpoint after every chunk (the sweep's default); the three interleaved ``--repeat``
+times in one process, best and median of each.
 
     python benchmarks/checkpoint_cost.py                    # fo RL, 5 seeds x 200 episodes
     python benchmarks/checkpoint_cost.py --plant mr --actor prl --buffer-size 100000
@@ -26,22 +28,23 @@ def main() -> None:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--buffer-size", type=int, default=None)
-    p.add_argument("--repeat", type=int, default=2)
+    p.add_argument("--repeat", type=int, default=3)
     args = p.parse_args()
     n_devices = use_host_devices()
     extra = {} if args.buffer_size is None else {"buffer_size": args.buffer_size}
     config = Config(plant=args.plant, actor=args.actor, episodes=args.episodes, **extra)
     n_chunks = 10
-    run(config, seeds=args.seeds, chunks=n_chunks)  # compile once; both variants share the programs
-    times = {"none": [], "every chunk": []}
+    every = {"none": None, "no donation": n_chunks + 1, "every chunk": 1}
+    times = {name: [] for name in every}
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.npz"
+        variant = lambda name: run(config, seeds=args.seeds, chunks=n_chunks, checkpoint_every=every[name] or 1,
+                                   checkpoint=None if every[name] is None else path)
+        for name in every:  # compile each program once
+            variant(name)
         for _ in range(args.repeat):
-            for name in times:
-                t0 = time.perf_counter()
-                result = run(config, seeds=args.seeds, chunks=n_chunks,
-                             checkpoint=path if name != "none" else None)
-                times[name].append((time.perf_counter() - t0, result.run_s))
+            for name in every:
+                times[name].append(variant(name).run_s)
         # one checkpoint written by hand, for its size and its write time
         job = launch(config, seeds=args.seeds, chunks=n_chunks)
         job.result()
@@ -49,14 +52,14 @@ def main() -> None:
         checkpoints.save(path, key="-", chunks_done=n_chunks, state=job.state, hp=job.hp, parts=job.parts)
         save_s = time.perf_counter() - t0
         size = path.stat().st_size
-    none, ck = (min(t[1] for t in times[k]) for k in times)
     print(f"{args.plant} {args.actor.upper()}, {args.seeds} seeds x {args.episodes} episodes in {n_chunks} chunks, "
-          f"{n_devices} host device(s); run time best of {args.repeat}")
-    print(f"  no checkpoints:         {none:.2f} s")
-    print(f"  checkpoint every chunk: {ck:.2f} s  ({ck / none:.3f}x, {1000 * (ck - none) / (n_chunks - 1):.0f} ms "
-          f"per checkpoint; {n_chunks - 1} written)")
-    print(f"  one checkpoint: {size / 1e6:.1f} MB, written in {1000 * save_s:.0f} ms "
-          f"(fetch + npz + fsync); all times: {np.round([t[1] for k in times for t in times[k]], 2).tolist()}")
+          f"{n_devices} host device(s); run time of {args.repeat} interleaved repeats")
+    base = np.median(times["none"])
+    for name, t in times.items():
+        print(f"  {name:12s} best {min(t):6.2f} s, median {np.median(t):6.2f} s ({np.median(t) / base:.3f}x); "
+              f"all {np.round(t, 2).tolist()}")
+    print(f"  one checkpoint: {size / 1e6:.1f} MB, written in {1000 * save_s:.0f} ms (fetch + npz + fsync), "
+          f"in a thread of its own while the next chunk runs")
 
 
 if __name__ == "__main__":

@@ -4,7 +4,9 @@ After a chunk the trainer's whole carry -- the runner state (parameters, optimis
 states, replay buffer, keys, counters, kept-best), the traced values (a population
 changes them) and the outputs of the chunks so far -- is written as one ``.npz``
 through ``results.atomic_write``: a kill leaves the previous checkpoint or the new one,
-never half of one. ``restore`` puts every leaf back on the sharding of the program's
+never half of one. The chunks are compiled without donating their carry, so a chunk's
+carry stays readable while the next chunk runs: ``Writer`` fetches and writes it in a
+thread of its own and the device never waits for the disk. ``restore`` puts every leaf back on the sharding of the program's
 own template, so the chunks that follow compute exactly what they would have computed
 without the kill (bit-identical results; tested with a SIGKILL between chunks).
 
@@ -18,6 +20,8 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import queue
+import threading
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -36,8 +40,10 @@ def fingerprint(*parts: Any) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
-def save(path, *, key: str, chunks_done: int, state, hp, parts: list) -> None:
-    """Write the carry after ``chunks_done`` chunks (device arrays are fetched here)."""
+def snapshot(*, key: str, chunks_done: int, state, hp, parts: list) -> dict:
+    """The carry after ``chunks_done`` chunks as host arrays (blocks until they are
+    computed): what ``write`` puts on disk. Taken before the next chunk, which donates
+    the carry's device buffers."""
     leaves = jax.device_get(jax.tree.leaves((state, hp)))
     part_leaves = jax.device_get([jax.tree.leaves(p) for p in parts])
     arrays = {f"c{i}": np.asarray(a) for i, a in enumerate(leaves)}
@@ -46,9 +52,19 @@ def save(path, *, key: str, chunks_done: int, state, hp, parts: list) -> None:
     meta = {"format": FORMAT, "key": key, "chunks_done": chunks_done, "n_carry": len(leaves),
             "n_part": len(part_leaves[0]) if part_leaves else 0}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    return arrays
+
+
+def write(path, arrays: dict) -> None:
+    """A snapshot to ``path`` as one ``.npz``, atomically."""
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     atomic_write(Path(path), buf.getvalue())
+
+
+def save(path, **carry) -> None:
+    """``write(path, snapshot(**carry))``."""
+    write(path, snapshot(**carry))
 
 
 def restore(path, *, key: str, state, hp, part_tree) -> tuple[Any, Any, list, int]:
@@ -81,3 +97,55 @@ def restore(path, *, key: str, state, hp, part_tree) -> tuple[Any, Any, list, in
     parts = [jax.tree.unflatten(part_tree, [jax.device_put(data[f"p{c}_{i}"]) for i in range(meta["n_part"])])
              for c in range(n)]
     return state, hp, parts, n
+
+
+class Writer:
+    """Writes a run's checkpoints in order, in a thread of its own, while later chunks run.
+
+    ``due(n)``: whether the carry after ``n`` chunks is to be kept (every ``every`` chunks,
+    never after the last: the result follows). ``put`` queues a chunk's (state, hp,
+    parts); ``wait(n)`` blocks until the checkpoint of ``n`` chunks (or a later one) is on
+    disk; ``close()`` skips what is still queued, waits for a write under way and raises
+    what writing raised (a full disk)."""
+
+    def __init__(self, path, key: str, every: int, n_chunks: int, on_disk: int = 0):
+        self.path, self.key, self.every, self.n_chunks = Path(path), key, every, n_chunks
+        self.on_disk, self.error, self.closed = on_disk, None, False
+        self.queue: queue.Queue = queue.Queue()
+        self.done = threading.Condition()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+        self.thread.start()
+
+    def due(self, n: int) -> bool:
+        return n % self.every == 0 and self.on_disk < n < self.n_chunks
+
+    def put(self, n: int, state, hp, parts: list) -> None:
+        self.queue.put((n, state, hp, list(parts)))
+
+    def _loop(self) -> None:
+        while (item := self.queue.get()) is not None:
+            n, state, hp, parts = item
+            if self.closed or self.error is not None:
+                continue
+            try:
+                write(self.path, snapshot(key=self.key, chunks_done=n, state=state, hp=hp, parts=parts))
+                with self.done:
+                    self.on_disk = n
+                    self.done.notify_all()
+            except BaseException as e:  # raised in the caller's thread by wait / close
+                with self.done:
+                    self.error = e
+                    self.done.notify_all()
+
+    def wait(self, n: int) -> None:
+        with self.done:
+            self.done.wait_for(lambda: self.on_disk >= n or self.error is not None)
+        if self.error is not None:
+            raise self.error
+
+    def close(self) -> None:
+        self.closed = True
+        self.queue.put(None)
+        self.thread.join()
+        if self.error is not None:
+            raise self.error

@@ -384,7 +384,7 @@ def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=
 COMPILE_THREADS = 3
 
 
-def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int):
+def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int, donate: bool = True):
     """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
     this device layout, lowered and compiled before anything runs (so compile time is
     measured apart from run time). The three are lowered one after the other (tracing
@@ -393,9 +393,10 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
 
     ``chunk(states, hp, first_block, key) -> (states, hp, outputs)``: the traced values
     come back because a population (``Config.population_every``, over the ``n_members``
-    real runs) changes them; ``key`` draws its steps."""
+    real runs) changes them; ``key`` draws its steps. ``donate``: the chunk reuses its
+    input carry's buffers (off for a checkpointed run, whose carry is read meanwhile)."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
-    key = (id(trainer), per_chunk, n_members, tuple(d.id for d in sharding.mesh.devices.flat),
+    key = (id(trainer), per_chunk, n_members, donate, tuple(d.id for d in sharding.mesh.devices.flat),
            str(shape_of(keys)), str(shape_of(hp)))
 
     def build():
@@ -412,7 +413,7 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
         start_l = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
                           ).lower(keys, hp)
         state_shapes = start_l.out_info[0]
-        chunk_l = jax.jit(chunk, donate_argnums=0,
+        chunk_l = jax.jit(chunk, donate_argnums=0 if donate else (),
                           in_shardings=(sharding, sharding, replicated, replicated), out_shardings=sharding
                           ).lower(state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0))
         finish_l = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
@@ -561,8 +562,8 @@ class Launched:
     (``Config.patience`` > 0 for some run) chunks go out one ahead of the last finished
     one, and none is dispatched once every run has stopped learning: the run ends early,
     with ``episodes_run`` < ``config.episodes``. With a ``checkpoint`` path the carry is
-    written there after every ``checkpoint_every`` chunks (``prl_jax.checkpoints``), so
-    the chunk after a checkpoint goes out once it is written."""
+    written there after every ``checkpoint_every`` chunks (``prl_jax.checkpoints``), by a
+    thread of its own while the next chunks run."""
 
     config: Config
     seeds: list[int]
@@ -582,7 +583,7 @@ class Launched:
     halted: bool = False   # every run stopped learning: no more chunks are dispatched
     watcher: Any = None    # a thread that notes when the run's last program has finished
     t_done: float | None = None
-    checkpoint: Any = None     # (path, every, fingerprint, chunks already on disk) or None
+    checkpoint: Any = None     # a checkpoints.Writer, or None
     resumed_chunks: int = 0    # chunks restored from a checkpoint at launch
 
     @property
@@ -595,8 +596,6 @@ class Launched:
         finished chunk), then the finish program."""
         while not self.finished:
             done = len(self.parts) == self.n_chunks
-            if not done and not self._checkpointed(block):
-                return
             if not done and len(self.parts) >= 2:
                 latest_known = self.parts[-2]
                 if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(latest_known)):
@@ -613,23 +612,14 @@ class Launched:
                 return
             self.state, self.hp, out = chunk_c(self.state, self.hp, jnp.int32(len(self.parts) * per_chunk),
                                                pop_key)
-            self.parts.append(out)
+            self._dispatched(out)
 
-    def _checkpointed(self, block: bool) -> bool:
-        """Before the next chunk is dispatched (it donates the carry): write the carry if a
-        checkpoint is due. False if it is due but the last chunk has not finished."""
-        if self.checkpoint is None:
-            return True
-        path, every, key, on_disk = self.checkpoint
+    def _dispatched(self, out) -> None:
+        """Note a dispatched chunk's outputs; queue its carry if a checkpoint is due."""
+        self.parts.append(out)
         n = len(self.parts)
-        if n == on_disk or n % every:
-            return True
-        if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(self.parts[-1])):
-            return False
-        from . import checkpoints
-        checkpoints.save(path, key=key, chunks_done=n, state=self.state, hp=self.hp, parts=self.parts)
-        self.checkpoint = (path, every, key, n)
-        return True
+        if self.checkpoint is not None and self.checkpoint.due(n):
+            self.checkpoint.put(n, self.state, self.hp, self.parts)
 
     def _note_done(self) -> None:
         jax.block_until_ready((self.state, self.ends))
@@ -644,19 +634,21 @@ class Launched:
         """Block until chunk ``c`` has finished; False if it will never run (the run
         converged before it)."""
         while len(self.parts) <= c and not self.finished:
-            # the next dispatch waits on the last chunk (a checkpoint) or the one before (its flags)
-            jax.block_until_ready(self.parts[-1] if self.checkpoint is not None else self.parts[-2])
+            jax.block_until_ready(self.parts[-2])  # the next dispatch waits on this chunk's flags
             self._dispatch(block=False)
         if c >= len(self.parts):
             return False
         jax.block_until_ready(self.parts[c])
-        self._dispatch(block=False)  # a checkpoint due after chunk c is on disk before this returns
+        if self.checkpoint is not None and (c + 1) % self.checkpoint.every == 0 and c + 1 < self.n_chunks:
+            self.checkpoint.wait(c + 1)  # a checkpoint due after chunk c is on disk before this returns
         return True
 
     def result(self) -> RunResult:
         self._dispatch(block=True)
         jax.block_until_ready((self.state, self.ends))
         self.watcher.join()
+        if self.checkpoint is not None:  # nothing is written after the result (its caller deletes it)
+            self.checkpoint.close()
         run_s = self.t_done - self.t_launch
         unflat = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
         ep, ev = _join_blocks(self.parts, self.eval0)
@@ -736,7 +728,9 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     # a population's steps draw from their own key, fixed by the seeds (same seeds, same run)
     pop_key = jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs)
     t0 = time.perf_counter()
-    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs)
+    # a checkpointed run keeps each chunk's carry readable while the next runs (no donation)
+    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
+                                           donate=checkpoint is None)
     compile_s = time.perf_counter() - t0
     t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)
@@ -752,15 +746,15 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
             part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
             state, hp_flat, parts = checkpoints.restore(checkpoint, key=key, state=state, hp=hp_flat,
                                                         part_tree=part_tree)[:3]
-        saved = (Path(checkpoint), checkpoint_every, key, len(parts))
+        saved = checkpoints.Writer(checkpoint, key, checkpoint_every, chunks, on_disk=len(parts))
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
                         eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,
                         checkpoint=saved, resumed_chunks=len(parts))
-    if not converging and checkpoint is None:  # all of it at once
-        for c in range(chunks):
+    if not converging:  # all of it at once
+        for c in range(len(parts), chunks):
             launched.state, launched.hp, out = chunk_c(launched.state, launched.hp,
                                                        jnp.int32(c * per_chunk), pop_key)
-            launched.parts.append(out)
+            launched._dispatched(out)
     launched._dispatch(block=False)
     return launched
 

@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,11 +14,7 @@ import numpy as np
 import pytest
 from helpers import SMALL
 
-from prl_jax.train import Config, run
-
-
-class Killed(Exception):
-    """Stands in for the process dying: nothing of the run survives but its files."""
+from prl_jax.train import Config, launch, run
 
 
 def _same(a, b) -> None:
@@ -37,30 +34,32 @@ def _chunks_on_disk(path: Path) -> int:
     {},
     pytest.param({"population_every": 5}, marks=pytest.mark.slow),  # traced values change chunk by chunk
 ])
-def test_a_run_stopped_between_chunks_resumes_bit_identically(tmp_path, extra):
+def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
     config = Config(**{**SMALL, "actor": "prl", "eval_every": 5}, **extra)
     reference = run(config, seeds=2, chunks=4)
-    path = tmp_path / "run.npz"
-    seen = []
+    path, killed = tmp_path / "run.npz", tmp_path / "killed.npz"
 
-    def die_after_two_chunks(done, total):
-        seen.append((done, path.is_file() and _chunks_on_disk(path)))
-        if done == 10:
-            raise Killed
-
-    with pytest.raises(Killed):
-        run(config, seeds=2, chunks=4, checkpoint=path, progress=die_after_two_chunks)
-    assert seen == [(5, 1), (10, 2)]  # each chunk is on disk before progress hears of it
+    job = launch(config, seeds=2, chunks=4, checkpoint=path)
+    assert job.wait_chunk(1)  # two chunks done, and their checkpoint on disk:
+    shutil.copy(path, killed)  # the file a SIGKILL now would leave (or a later chunk's)
+    job.result()
+    at_kill = _chunks_on_disk(killed)
+    assert at_kill in (2, 3)  # never the last chunk: the result follows it
 
     with pytest.raises(ValueError, match="written by another run"):
-        run(config, seeds=[7, 8], chunks=4, checkpoint=path)
-    assert _chunks_on_disk(path) == 2  # a refused checkpoint is left as it was
+        run(config, seeds=[7, 8], chunks=4, checkpoint=killed)
+    assert _chunks_on_disk(killed) == at_kill  # a refused checkpoint is left as it was
 
-    resumed_progress = []
-    resumed = run(config, seeds=2, chunks=4, checkpoint=path, progress=lambda d, t: resumed_progress.append(d))
-    assert resumed_progress == [15, 20]  # only the chunks that were lost are trained
+    heard = []
+
+    def progress(done, total):  # each chunk's checkpoint is on disk before progress hears of it
+        heard.append(done)
+        assert done == 20 or _chunks_on_disk(killed) >= done // 5
+
+    resumed = run(config, seeds=2, chunks=4, checkpoint=killed, progress=progress)
+    assert heard == [5 * c for c in range(at_kill + 1, 5)]  # only the chunks that were lost are trained
     _same(resumed, reference)
-    assert not path.exists()  # deleted once the result is in hand
+    assert not killed.exists()  # deleted once the result is in hand
 
 
 @pytest.mark.parametrize("content", [b"not a checkpoint", b"PK\x03\x04 torn"])
