@@ -20,7 +20,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import queue
 import threading
 import zipfile
 from pathlib import Path
@@ -100,19 +99,21 @@ def restore(path, *, key: str, state, hp, part_tree) -> tuple[Any, Any, list, in
 
 
 class Writer:
-    """Writes a run's checkpoints in order, in a thread of its own, while later chunks run.
+    """Writes a run's checkpoints in a thread of its own while later chunks run.
 
     ``due(n)``: whether the carry after ``n`` chunks is to be kept (every ``every`` chunks,
-    never after the last: the result follows). ``put`` queues a chunk's (state, hp,
-    parts); ``wait(n)`` blocks until the checkpoint of ``n`` chunks (or a later one) is on
-    disk; ``close()`` skips what is still queued, waits for a write under way and raises
-    what writing raised (a full disk)."""
+    never after the last: the result follows). ``put`` hands over a chunk's (state, hp,
+    parts); one waiting behind a write under way is replaced by a newer one (the newest
+    checkpoint is what a resume wants), so at most two carries are held for writing.
+    ``wait(n)`` blocks until the checkpoint of ``n`` chunks, or a later one, is on disk;
+    ``close()`` drops what waits, finishes a write under way and raises what writing
+    raised (a full disk)."""
 
     def __init__(self, path, key: str, every: int, n_chunks: int, on_disk: int = 0):
         self.path, self.key, self.every, self.n_chunks = Path(path), key, every, n_chunks
         self.on_disk, self.error, self.closed = on_disk, None, False
-        self.queue: queue.Queue = queue.Queue()
-        self.done = threading.Condition()
+        self.pending = None
+        self.cond = threading.Condition()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
 
@@ -120,32 +121,38 @@ class Writer:
         return n % self.every == 0 and self.on_disk < n < self.n_chunks
 
     def put(self, n: int, state, hp, parts: list) -> None:
-        self.queue.put((n, state, hp, list(parts)))
+        with self.cond:
+            self.pending = (n, state, hp, list(parts))
+            self.cond.notify_all()
 
     def _loop(self) -> None:
-        while (item := self.queue.get()) is not None:
-            n, state, hp, parts = item
-            if self.closed or self.error is not None:
-                continue
+        while True:
+            with self.cond:
+                self.cond.wait_for(lambda: self.pending is not None or self.closed)
+                if self.closed:
+                    return
+                (n, state, hp, parts), self.pending = self.pending, None
             try:
                 write(self.path, snapshot(key=self.key, chunks_done=n, state=state, hp=hp, parts=parts))
-                with self.done:
-                    self.on_disk = n
-                    self.done.notify_all()
             except BaseException as e:  # raised in the caller's thread by wait / close
-                with self.done:
-                    self.error = e
-                    self.done.notify_all()
+                with self.cond:
+                    self.error, self.closed = e, True
+                    self.cond.notify_all()
+                return
+            with self.cond:
+                self.on_disk = n
+                self.cond.notify_all()
 
     def wait(self, n: int) -> None:
-        with self.done:
-            self.done.wait_for(lambda: self.on_disk >= n or self.error is not None)
+        with self.cond:
+            self.cond.wait_for(lambda: self.on_disk >= n or self.error is not None)
         if self.error is not None:
             raise self.error
 
     def close(self) -> None:
-        self.closed = True
-        self.queue.put(None)
+        with self.cond:
+            self.closed, self.pending = True, None
+            self.cond.notify_all()
         self.thread.join()
         if self.error is not None:
             raise self.error
