@@ -68,15 +68,17 @@ def main() -> None:
                      "gap_median": float(np.median(gap)), "gap_worst": float(np.max(gap)),
                      "compile_s": result.compile_s, "run_s": result.run_s})
     env = GymnaxPlant(system, params, step_api=5)
-    for name in args.algos.split(","):
-        rows.append(rejax_row(name, env, steps, args.seeds, c_star))
     print(f"{args.plant}: C* = {c_star:.4f}; {steps:,} env steps per seed, {args.seeds} seeds; "
           f"jax {jax.__version__}, {len(jax.devices())} {jax.default_backend()} device(s)")
     print("| who | gap median | gap worst | compile | run |")
     print("|---|---|---|---|---|")
+    show = lambda r: print(f"| {r['who']} | {100 * r['gap_median']:.1f} % | {100 * r['gap_worst']:.1f} % | "
+                           f"{r['compile_s']:.1f} s | {r['run_s']:.1f} s |", flush=True)
     for r in rows:
-        print(f"| {r['who']} | {100 * r['gap_median']:.1f} % | {100 * r['gap_worst']:.1f} % | "
-              f"{r['compile_s']:.1f} s | {r['run_s']:.1f} s |", flush=True)
+        show(r)
+    for name in args.algos.split(","):  # each row as it is measured: a rejax run takes minutes
+        rows.append(rejax_row(name, env, steps, args.seeds, c_star))
+        show(rows[-1])
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"plant": args.plant, "c_star": c_star, "rows": rows}, f, indent=1)
