@@ -1,4 +1,7 @@
-"""Shared test fixtures: the single-region linear-quadratic plant and a small config."""
+"""Shared test fixtures: the single-region linear-quadratic plant, a small config, and a
+sweep's records read back without their timings."""
+
+import json
 
 from prl_jax import systems as S
 
@@ -17,3 +20,11 @@ def lq_plant(a=1.0, b=1.0, q=1.0, r=1.0, s=0.0, x0=1.0, bound=10.0, t_f=1.0, dt=
         terminal_cost=lambda p, x: 0.5 * p.consts["s"] * x @ x)
     params = S.make_params([x0], -bound, bound, consts=dict(a=a, b=b, q=q, r=r, s=s))
     return system, params
+
+
+def records(out) -> dict:
+    """A sweep's group records in ``out``, by file name, without their timings (the one
+    thing that differs between two runs of the same work)."""
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("compile_s", "run_s")}
+    return {p.name: {**strip(r), "runs": [strip(x) for x in r["runs"]]}
+            for p in sorted((out / "groups").glob("*.json")) for r in [json.loads(p.read_text())]}

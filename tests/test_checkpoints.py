@@ -12,7 +12,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from helpers import SMALL
+from helpers import SMALL, records
 
 from prl_jax.train import Config, launch, run
 
@@ -98,8 +98,5 @@ def test_a_sweep_killed_mid_group_resumes_from_its_checkpoint(tmp_path, capsys):
     assert not list((killed / "checkpoints").glob("*.npz"))  # deleted with the record written
     whole = tmp_path / "whole"
     assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(whole)], env=env).returncode == 0
-    timing = ("compile_s", "run_s")
-    strip = lambda rec: {**{k: v for k, v in rec.items() if k not in timing},
-                         "runs": [{k: v for k, v in r.items() if k not in timing} for r in rec["runs"]]}
-    (a,), (b,) = ([json.loads(p.read_text()) for p in (d / "groups").glob("*.json")] for d in (killed, whole))
-    assert strip(a) == strip(b)
+    (a,), (b,) = (records(d).values() for d in (killed, whole))
+    assert a == b

@@ -5,23 +5,15 @@ import importlib.util
 import json
 
 import pytest
+from helpers import records
 
 from prl_jax import sweep
 from prl_jax.sweep import launchers
+from prl_jax.sweep.cli import key_values
 
 # two groups (RL, PRL), small enough to compile and train in seconds
 ARGS = ["--plant", "fo", "--actor", "rl,prl", "--seeds", "2", "--episodes", "20", "--set", "eval_every=10",
         "--set", "buffer_size=2000", "--no-reference", "--no-figures", "--quiet"]
-TIMING = ("compile_s", "run_s")
-
-
-def records(out) -> dict:
-    """Group records by id, without their timings."""
-    strip = lambda r: {k: v for k, v in r.items() if k not in TIMING}
-    return {p.name: {**strip(r), "runs": [strip(x) for x in r["runs"]]}
-            for p in sorted((out / "groups").glob("*.json")) for r in [json.loads(p.read_text())]}
-
-
 def _fails(args, capsys, message):
     with pytest.raises(SystemExit) as e:
         sweep.main(args)
@@ -31,6 +23,7 @@ def _fails(args, capsys, message):
 
 @pytest.mark.parametrize("extra,message", [
     (["--launcher-opt", "timeout"], "--launcher-opt 'timeout': give KEY=VALUE"),
+    (["--set", "eval_every"], "--set 'eval_every': give KEY=VALUE, e.g. eval_every=10"),
     (["--launcher", "slurm"], "argument --launcher: invalid choice"),
     (["--group", "0", "--assemble"], "--group and --assemble"),
     (["--group", "2"], "--group 2: this sweep has 2 group(s), numbered 0 to 1"),
@@ -53,7 +46,7 @@ def test_a_missing_engine_is_one_line(tmp_path, capsys, monkeypatch):
 
 
 def test_launcher_options_are_read_as_json_where_they_parse():
-    assert launchers.parse_opts(["timeout_min=60", "slurm_partition=gpu", "cluster=local"]) == {
+    assert key_values(["timeout_min=60", "slurm_partition=gpu", "cluster=local"], "--launcher-opt", "") == {
         "timeout_min": 60, "slurm_partition": "gpu", "cluster": "local"}
     # later flags win, so a job's own --launcher/--group/--out override the submitted command's
     assert launchers.job_argv(["--launcher", "ray", "--out", "x"], "/tmp/o", 3)[-7:] == [

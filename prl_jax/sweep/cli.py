@@ -132,11 +132,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _parse_value(text: str):
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
+def key_values(items: list[str], flag: str, example: str) -> dict:
+    """``FLAG KEY=VALUE`` items (``--set``, ``--launcher-opt``) -> a dict, VALUE read as
+    JSON where it parses (``60`` -> 60, ``gpu`` -> "gpu"); later items win."""
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"{flag} {item!r}: give KEY=VALUE, e.g. {example}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
 
 
 def _title(args, sweep) -> str:
@@ -166,11 +174,10 @@ def sweep_from_args(args, parser) -> tuple[dict, str]:
     for f in FIELD_FLAGS:
         if getattr(args, f.name) is not None:
             cfg[f.name] = getattr(args, f.name)
-    for item in args.set:
-        field, sep, value = item.partition("=")
-        if not sep:
-            parser.error(f"--set expects FIELD=VALUE, got {item!r}")
-        cfg[field] = _parse_value(value)
+    try:
+        cfg.update(key_values(args.set, "--set", "eval_every=10"))
+    except ValueError as e:
+        parser.error(str(e))
     sweep["config"] = cfg
     return sweep, _title(args, sweep)
 
@@ -256,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     log = (lambda *a: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
     err = lambda msg: print(msg, file=sys.stderr, flush=True)  # errors print even with --quiet
     try:
-        launcher_opts = launchers.parse_opts(args.launcher_opt)
+        launcher_opts = key_values(args.launcher_opt, "--launcher-opt", "timeout_min=60")
         launchers.require(args.launcher)
         if args.launcher != "local" and args.out is None:
             parser.error(f"--launcher {args.launcher}: give --out, the directory every job writes to")

@@ -24,21 +24,6 @@ from pathlib import Path
 LAUNCHERS = ("local", "submitit", "ray")
 
 
-def parse_opts(items: list[str]) -> dict:
-    """``--launcher-opt KEY=VALUE`` items -> a dict (VALUE read as JSON when it parses)."""
-    import json
-    out = {}
-    for item in items:
-        key, eq, value = item.partition("=")
-        if not eq or not key.strip():
-            raise ValueError(f"--launcher-opt {item!r}: give KEY=VALUE, e.g. timeout_min=60")
-        try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
-    return out
-
-
 def job_argv(argv: list[str], out_dir: Path, index: int) -> list[str]:
     """The command line of the job that trains group ``index`` (later flags win)."""
     return [*argv, "--out", str(Path(out_dir).resolve()), "--launcher", "local", "--group", str(index),
