@@ -66,18 +66,25 @@ def save(path, **carry) -> None:
     write(path, snapshot(**carry))
 
 
-def restore(path, *, key: str, state, hp, part_tree) -> tuple[Any, Any, list, int]:
-    """``(state, hp, parts, chunks_done)`` from the checkpoint at ``path``, each carry leaf
-    placed like the matching leaf of the templates ``state`` and ``hp`` (the program's own
-    start); ``part_tree`` is the treedef of one chunk's outputs."""
+def read(path) -> tuple[dict, dict]:
+    """``(meta, arrays)`` of the checkpoint at ``path``, or a ValueError that names it when
+    it cannot be read (``run`` reads it before compiling, so a torn file costs nothing)."""
     path = Path(path)
     try:
         with np.load(path, allow_pickle=False) as z:
-            meta = json.loads(bytes(z["meta"]).decode())
-            data = {k: z[k] for k in z.files if k != "meta"}
+            return json.loads(bytes(z["meta"]).decode()), {k: z[k] for k in z.files if k != "meta"}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
         raise ValueError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); delete it to start "
                          f"the run afresh") from None
+
+
+def restore(path, *, key: str, state, hp, part_tree, content=None) -> tuple[Any, Any, list, int]:
+    """``(state, hp, parts, chunks_done)`` from the checkpoint at ``path`` (or its
+    ``content``, as ``read`` returned it), each carry leaf placed like the matching leaf of
+    the templates ``state`` and ``hp`` (the program's own start); ``part_tree`` is the
+    treedef of one chunk's outputs."""
+    path = Path(path)
+    meta, data = read(path) if content is None else content
     if meta.get("format") != FORMAT or meta.get("key") != key:
         raise ValueError(f"checkpoint {path} was written by another run (another configuration, seeds, "
                          f"grid, chunking or device count); delete it or give this run another path")

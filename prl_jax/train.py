@@ -727,6 +727,10 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
 
     # a population's steps draw from their own key, fixed by the seeds (same seeds, same run)
     pop_key = jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs)
+    saved_content = None
+    if checkpoint is not None and Path(checkpoint).is_file():
+        from . import checkpoints
+        saved_content = checkpoints.read(checkpoint)  # a torn file is refused before compiling
     t0 = time.perf_counter()
     # a checkpointed run keeps each chunk's carry readable while the next runs (no donation)
     start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
@@ -742,10 +746,10 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
                   for x in (actor, critic, plant, rule)]
         key = checkpoints.fingerprint(config.to_dict(), seed_list, hp_flat, chunks, n_devices, custom,
                                       [(str(a.dtype), a.shape) for a in jax.tree.leaves(state)])
-        if Path(checkpoint).is_file():
+        if saved_content is not None:
             part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
             state, hp_flat, parts = checkpoints.restore(checkpoint, key=key, state=state, hp=hp_flat,
-                                                        part_tree=part_tree)[:3]
+                                                        part_tree=part_tree, content=saved_content)[:3]
         saved = checkpoints.Writer(checkpoint, key, checkpoint_every, chunks, on_disk=len(parts))
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
                         eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,

@@ -1,4 +1,6 @@
+import atexit
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -7,7 +9,11 @@ from pathlib import Path
 # of sharding assume), and a persistent compilation cache of this test session's own, so
 # that a test asserting "this compiles" is not answered by an earlier session's cache.
 os.environ.setdefault("PRL_JAX_HOST_DEVICES", "2")
-os.environ.setdefault("PRL_JAX_CACHE", tempfile.mkdtemp(prefix="prl_jax_test_cache_"))
+if "PRL_JAX_CACHE" not in os.environ:
+    # made once, by the process that starts the session (xdist's workers inherit it), and
+    # removed when that process ends
+    os.environ["PRL_JAX_CACHE"] = tempfile.mkdtemp(prefix="prl_jax_test_cache_")
+    atexit.register(shutil.rmtree, os.environ["PRL_JAX_CACHE"], ignore_errors=True)
 
 from prl_jax.devices import use_host_devices  # noqa: E402
 

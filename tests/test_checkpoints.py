@@ -30,10 +30,8 @@ def _chunks_on_disk(path: Path) -> int:
         return json.loads(bytes(z["meta"]).decode())["chunks_done"]
 
 
-@pytest.mark.parametrize("extra", [
-    {},
-    pytest.param({"population_every": 5}, marks=pytest.mark.slow),  # traced values change chunk by chunk
-])
+@pytest.mark.slow
+@pytest.mark.parametrize("extra", [{}, {"population_every": 5}])  # a population: traced values change chunk by chunk
 def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
     config = Config(**{**SMALL, "actor": "prl", "eval_every": 5}, **extra)
     reference = run(config, seeds=2, chunks=4)
@@ -63,8 +61,10 @@ def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
 
 
 @pytest.mark.parametrize("content", [b"not a checkpoint", b"PK\x03\x04 torn"])
-def test_checkpoint_arguments_are_checked(tmp_path, content):
-    config = Config(**{**SMALL, "actor": "prl", "eval_every": 5})  # the program of the test above
+def test_checkpoint_arguments_are_checked_before_anything_compiles(tmp_path, content, monkeypatch):
+    import prl_jax.train
+    monkeypatch.setattr(prl_jax.train, "_programs", lambda *a, **k: pytest.fail("compiled before refusing"))
+    config = Config(**{**SMALL, "actor": "prl", "eval_every": 5})
     with pytest.raises(ValueError, match="checkpoint_every=0"):
         run(config, seeds=2, chunks=4, checkpoint=tmp_path / "c.npz", checkpoint_every=0)
     bad = tmp_path / "torn.npz"

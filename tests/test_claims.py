@@ -66,6 +66,7 @@ TINY = ["--plant", "fo", "--actor", "rl", "--seeds", "1", "--episodes", "10", "-
         "--no-reference"]
 
 
+@pytest.mark.slow
 def test_a_group_claimed_by_a_stopped_job_elsewhere_is_taken_over_when_its_claim_expires(tmp_path, capsys):
     out = tmp_path / "s"
     assert sweep.main(TINY + ["--out", str(out), "--quiet"]) == 0

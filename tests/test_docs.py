@@ -27,6 +27,7 @@ def test_every_doc_page_is_linked_from_the_readme_and_blocks_were_found():
     assert len(BLOCKS) >= 12
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path,index,code", BLOCKS,
                          ids=[f"{p.name}-{i}" for p, i, _ in BLOCKS])
 def test_block_runs_as_written(path, index, code, tmp_path, monkeypatch):

@@ -43,6 +43,7 @@ def test_a_plant_is_a_gymnax_environment_with_spaces_and_auto_reset():
     np.testing.assert_allclose(obs[-1], [-8.0, -6.0, 0.0])                         # auto-reset
 
 
+@pytest.mark.slow
 def test_vmapped_under_gymnax_wrappers():
     env = LogWrapper(GymnaxPlant(*systems.make("fo")))
     p = env.default_params

@@ -108,6 +108,7 @@ def discrete_riccati(dt):
     return jnp.asarray(ps[::-1])
 
 
+@pytest.mark.slow
 def test_bellman_residual_of_the_discrete_value(x64, lq):
     system, params = lq
     pk = discrete_riccati(system.dt)

@@ -78,6 +78,7 @@ def numpy_dp(name, dt=0.01, n_x=4001, n_u=401):
     return c, first_r2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fo", "ex1"])
 def test_discrete_optimum_matches_independent_dp(solved, name):
     system, params, sol = solved(name)
@@ -88,6 +89,7 @@ def test_discrete_optimum_matches_independent_dp(solved, name):
     assert (a, b) == (0, 1) and abs(round(t / system.dt) - k_dp) <= 1
 
 
+@pytest.mark.slow
 def test_fo_escapes_the_gradient_trap(solved):
     system, params, sol = solved("fo")
     assert abs(sol.cost - 6.600) < 2e-3           # the optimum, crossing x = 1 at t = 0.32
@@ -100,6 +102,7 @@ def test_fo_escapes_the_gradient_trap(solved):
     assert 0.0 < 1.0 - x[k] < 1e-3 and 1.0 - x[k] >= 0.5 * sol.margin
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fo", "ex1", "mr"])
 def test_returned_controls_reproduce_reported_cost(solved, name):
     system, params, sol = solved(name)
@@ -118,6 +121,7 @@ def test_returned_controls_reproduce_reported_cost(solved, name):
         np.testing.assert_array_equal(np.asarray(tr64.modes), sol.modes)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fo", "ex1"])
 def test_continuous_limit_matches_paper(solved, fine, name):
     tau, c_paper = PAPER[name]
@@ -135,6 +139,7 @@ def test_continuous_limit_matches_paper(solved, fine, name):
     assert float(replay.cost) == sol.cost
 
 
+@pytest.mark.slow
 def test_mr_beats_constant_controls_with_consistent_modes(solved):
     system, params, sol = solved("mr")
     levels = jnp.linspace(-10.0, 10.0, 201)
@@ -166,6 +171,7 @@ def test_lq_solver_equals_discrete_lqr():
     assert sol.switch_times == [] and set(sol.modes.tolist()) == {0}
 
 
+@pytest.mark.slow
 def test_verbose_logs_the_stages_of_that_call_only(capsys):
     from prl_jax.optimal.solver import logger
     system, params = _lq()
@@ -177,14 +183,27 @@ def test_verbose_logs_the_stages_of_that_call_only(capsys):
     assert capsys.readouterr().err == ""
 
 
-def test_solution_json_round_trip(solved):
-    _, _, sol = solved("fo")
+def _hand_solution() -> Solution:
+    """A Solution as ``solve`` returns one for fo (a switch R1 -> R2 at t = 0.32), made by
+    hand: the tests of what reads a Solution need no solve."""
+    modes = np.array([0] * 32 + [1] * 68, np.int32)
+    return Solution(cost=6.6, controls=np.linspace(-1.0, 0.0, 100, dtype=np.float32)[:, None],
+                    states=np.linspace(2.0, 0.5, 101, dtype=np.float32)[:, None], modes=modes,
+                    switch_times=S.switch_times(modes, 0.01), method="dp", n_agree=3, n_starts=4, cost64=6.6000001,
+                    margin=0.01, plant="fo", dt=0.01, seconds=1.5, candidates={"dp": 6.6, "gradient": float("inf")})
+
+
+def test_solution_json_round_trip():
+    sol = _hand_solution()
     d = json.loads(json.dumps(sol.to_dict()))
+    assert d["candidates"] == {"dp": 6.6, "gradient": None}  # strict JSON: no Infinity
     back = Solution.from_dict(d)
     assert back.cost == sol.cost and back.method == sol.method and back.n_agree == sol.n_agree
     np.testing.assert_array_equal(back.controls, sol.controls)
+    assert back.controls.dtype == np.float32
     np.testing.assert_array_equal(back.modes, sol.modes)
-    assert back.switch_times == sol.switch_times and back.candidates == sol.candidates
+    assert back.switch_times == sol.switch_times == [(pytest.approx(0.32), 0, 1)]
+    assert back.candidates["dp"] == 6.6 and np.isnan(back.candidates["gradient"])
     with pytest.raises(ValueError, match="missing keys"):
         Solution.from_dict({"cost": 1.0})
 
@@ -210,15 +229,15 @@ def test_bad_input():
         solve(system, params.replace(x0=jnp.zeros(2)))
 
 
-def test_cli_prints_optimum_switches_and_method(solved, monkeypatch, capsys, tmp_path):
-    _, _, sol = solved("fo")
+def test_cli_prints_optimum_switches_and_method(monkeypatch, capsys, tmp_path):
+    sol = _hand_solution()
     from prl_jax.optimal import solver
     monkeypatch.setattr(solver, "solve", lambda *a, **k: sol)
     out_json = tmp_path / "fo.json"
     assert cli.main(["fo", "--json", str(out_json)]) == 0
     out = capsys.readouterr().out
-    assert f"C* = {sol.cost:.6f}" in out and "method: dp" in out
-    assert "0.3200: R1: x>1 -> R2: x<=1" in out and "starts agree" in out
+    assert "C* = 6.600000" in out and "method: dp; 3 of 4 starts agree" in out
+    assert "0.3200: R1: x>1 -> R2: x<=1" in out
     assert json.loads(out_json.read_text())["fo"]["cost"] == sol.cost
     with pytest.raises(SystemExit) as e:
         cli.main(["no-such-plant"])

@@ -111,6 +111,7 @@ def runs():
             "no_step": run(base.replace(population_every=40), seeds=4)}
 
 
+@pytest.mark.slow
 def test_population_steps_follow_the_ranking_of_the_evaluations(runs):
     r = runs["pop"]
     src, lr, C = r.population["source"], r.population["actor_lr"], r.eval_C
@@ -129,6 +130,7 @@ def test_population_steps_follow_the_ranking_of_the_evaluations(runs):
         np.testing.assert_array_equal(lr[keep, b], before[keep])
 
 
+@pytest.mark.slow
 def test_population_is_deterministic_and_a_population_without_steps_is_independent_runs(runs):
     chex.assert_trees_all_equal(runs["pop"].eval_C, runs["again"].eval_C)
     chex.assert_trees_all_equal(runs["pop"].population, runs["again"].population)
@@ -152,6 +154,7 @@ def test_a_population_needs_two_runs_and_no_convergence_rule():
         run(config, seeds=2, grid=grid)
 
 
+@pytest.mark.slow
 def test_the_sweep_records_each_members_population_history(tmp_path, capsys):
     from prl_jax import sweep
     flags = ["--plant", "fo", "--actor", "rl", "--episodes", "20", "--eval-every", "10", "--setting", "1,8,16",

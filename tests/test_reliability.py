@@ -140,6 +140,7 @@ def test_an_edited_helper_module_of_a_user_actor_changes_its_digest(tmp_path, mo
     assert digest() not in (first, second)                # a helper in its package (relative import)
 
 
+@pytest.mark.slow
 def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path):
     system, params = systems.make("fo")
     specs = [RunSpec(Config(plant="fo"), 0)]
@@ -153,6 +154,7 @@ def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp
     assert again["fo"] == json.loads((tmp_path / "reference" / "fo_dt0.01.json").read_text())
 
 
+@pytest.mark.slow
 def test_an_out_dir_holding_another_sweep_or_other_files_is_refused(tmp_path, capsys):
     out = tmp_path / "a"
     assert _main(["--plant", "fo", "--out", str(out), "--no-reference"] + TINY, capsys)[0] == 0
@@ -190,6 +192,7 @@ def test_results_name_their_device_count_and_a_late_backend_start_is_announced()
     assert fresh.stdout.split() == ["2", "2"], fresh.stderr[-2000:]  # import jax first is harmless
 
 
+@pytest.mark.slow
 def test_a_resume_under_another_device_count_is_refused(tmp_path, capsys):
     out = tmp_path / "s"
     args = ["--plant", "fo", "--out", str(out), "--no-reference", "--setting", "1,8,8"] + TINY
@@ -398,6 +401,27 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, seconds):
     assert code == 130 and "Traceback" not in err and "interrupted" in err, err[-2000:]
 
 
+@pytest.mark.parametrize("body,code,err", [
+    ("def main(): raise KeyboardInterrupt", 130, "interrupted\n"),  # while the command runs
+    ("def main(): return 3", 3, ""),                                # its own code, untouched
+    ("raise KeyboardInterrupt", 130, "interrupted\n"),              # while it imports
+    ("os.kill(os.getpid(), signal.SIGINT); time.sleep(30)", 130, "interrupted\n"),  # a signal then
+])
+def test_run_main_ends_a_command_with_its_code_or_130_and_one_line(body, code, err):
+    """``interrupt.run_main`` around a hand-made command (``load`` runs ``body`` and returns
+    ``main``), in a process of its own: it exits with os._exit."""
+    script = textwrap.dedent(f"""
+        import os, signal, time
+        from prl_jax.interrupt import run_main
+        def load():
+            {body}
+            return main
+        run_main(load)
+        """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert (done.returncode, done.stderr) == (code, err)
+
+
 def test_python_api_bad_input():
     for seeds in ("10", 1.5, [1, "2"], True):
         with pytest.raises(TypeError, match="seeds"):
@@ -504,6 +528,7 @@ def test_user_code_that_raises_is_one_line(user_module, capsys, tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_a_combination_the_rule_refuses_is_caught_before_anything_is_written(tmp_path, capsys):
     out = tmp_path / "o"
     _fails(["--policy-delay", "2", "--out", str(out)] + TINY, capsys,
@@ -512,6 +537,7 @@ def test_a_combination_the_rule_refuses_is_caught_before_anything_is_written(tmp
     assert _main(["--policy-delay", "2", "--rule", "td3", "--out", str(out)] + TINY, capsys)[0] == 0
 
 
+@pytest.mark.slow
 def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
     from prl_jax.config import stack_hparams
     from prl_jax.refine import make_refiner
@@ -542,6 +568,7 @@ def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
         run("fo")
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_and_leaves_whole_files_only(tmp_path, capsys, monkeypatch):
     import builtins
     import errno
@@ -582,6 +609,7 @@ def test_a_full_disk_is_one_line_and_leaves_whole_files_only(tmp_path, capsys, m
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 2
 
 
+@pytest.mark.slow
 def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     import shutil
 

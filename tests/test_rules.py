@@ -169,6 +169,7 @@ def test_saturation_guard_brings_a_saturated_actor_back():
     assert abs(float(np.mean(recovered)) - 0.5) < 0.1  # and on its way to the critic's optimum
 
 
+@pytest.mark.slow
 def test_load_balancing_penalty():
     assert float(balance_penalty([jnp.full((10, 4), 0.25)])) == pytest.approx(0.0, abs=1e-7)
     collapsed = jnp.zeros((10, 4)).at[:, 0].set(1.0)
@@ -225,6 +226,7 @@ def constant_rule(ctx: RuleContext) -> LearningRule:
                         actor_params=lambda s: s["actor"], critic_params=lambda s: s["critic"])
 
 
+@pytest.mark.slow
 def test_a_user_rule_by_module_path_plugs_in_without_touching_the_trainer():
     config = Config(actor="rl", rule="test_rules:constant_rule", **{**SMALL, "episodes": 10})
     result = run(config, seeds=1, plant=lq_plant())
@@ -298,6 +300,7 @@ def test_sac_update_soft_target_and_alpha_step_by_hand():
     assert not hasattr(new, "actor_target")
 
 
+@pytest.mark.slow
 def test_sac_explores_by_sampling_its_policy_and_evaluates_its_mean():
     config = Config(actor="rl", rule="sac", **{**SMALL, "episodes": 10})
     trainer = make_trainer(config, plant=lq_plant())
@@ -316,6 +319,7 @@ def test_sac_explores_by_sampling_its_policy_and_evaluates_its_mean():
         make_trainer(config.replace(policy_delay=2), plant=lq_plant())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rule", ["td3", "sac"])
 def test_twin_critic_rules_return_each_runs_own_critic(rule):
     # critic_params picks the first of a stacked pair: applied per run, not to the batch

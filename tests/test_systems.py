@@ -157,7 +157,8 @@ def test_vmap_over_params():
     assert len(set(np.round(np.asarray(costs), 4))) == 3
 
 
-@pytest.mark.parametrize("name", ["fo", "mr", "spring"])
+@pytest.mark.parametrize("name", ["fo", pytest.param("mr", marks=pytest.mark.slow),
+                                  pytest.param("spring", marks=pytest.mark.slow)])
 def test_grad_matches_finite_differences(name):
     with jax.enable_x64(True):
         system, params = S.make(name)
@@ -269,6 +270,7 @@ def test_bad_structure():
                        vector_fields=(None, None), stage_costs=None)
 
 
+@pytest.mark.slow
 def test_check_passes_paper_plants():
     for name in S.names():
         report = S.check(*S.make(name))
@@ -320,6 +322,7 @@ def test_single_region_plant():
     assert S.check(lq, params).ok
 
 
+@pytest.mark.slow
 def test_check_reaches_regions_far_from_x0():
     """x0 = 2 and a region below x = -1, 3 units away, whose vector field is NaN: the check
     samples there and says so."""

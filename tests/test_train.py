@@ -15,6 +15,10 @@ from prl_jax.rules import RuleContext, make_rule
 from prl_jax.rules.optim import polyak
 from prl_jax.train import Config, best_label_agreement, evaluate, make_train, run, stack_hparams
 
+#: tests that train Config(actor="prl", **SMALL) on one or two seeds run on one worker,
+#: which compiles that program once for all of them
+SMALL_PRL = pytest.mark.xdist_group("small_prl")
+
 # ---- Gumbel-softmax and actors ---------------------------------------------------------
 
 @pytest.mark.parametrize("temperature", [0.01, 0.001, 1.0])
@@ -173,6 +177,7 @@ def test_vmapped_seeds_equal_separate_runs_and_same_seed_is_identical():
     chex.assert_trees_all_equal(loop[2], again)
 
 
+@pytest.mark.slow
 def test_prl_acting_and_update_vmapped_equal_looped():
     """The PRL parts of a training step over 5 seeds (own parameters, own keys), vmapped
     and one seed at a time: the sub-policy each seed picks, its action, and one update
@@ -196,6 +201,7 @@ def test_prl_acting_and_update_vmapped_equal_looped():
     assert len(set(np.asarray(vm_act[0][:, 0]).round(6).tolist())) == 5  # the seeds differ
 
 
+@SMALL_PRL
 def test_same_seed_twice_is_identical_in_float32():
     config = Config(actor="prl", **SMALL)
     a, b = run(config, seeds=[3]), run(config, seeds=[3])
@@ -237,6 +243,7 @@ def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
     assert not np.allclose(grid.train_J[0], grid.train_J[1])
 
 
+@pytest.mark.slow
 def test_n_envs_parallel_rollouts_fill_the_buffer_with_n_envs_starts():
     # 4 rollouts per seed from perturbed x0: each episode stores 4 distinct t = 0 states
     config = Config(actor="rl", n_envs=4, x0_noise=0.3, **{**SMALL, "episodes": 10, "buffer_size": 5000})
@@ -247,6 +254,7 @@ def test_n_envs_parallel_rollouts_fill_the_buffer_with_n_envs_starts():
     assert len(starts) == len(np.unique(starts)) == 10 * 4
 
 
+@pytest.mark.slow
 def test_divergence_is_detected_per_seed():
     # absurd learning rates blow the networks up within the first episodes
     result = run(Config(actor="rl", actor_lr=1e6, critic_lr=1e6, **SMALL), seeds=2)
@@ -262,6 +270,7 @@ def test_a_broken_plant_is_refused_before_training():
         run(Config(actor="rl", **SMALL), seeds=2, plant=(exploding, params))
 
 
+@SMALL_PRL
 def test_evaluate_reports_trajectory_modes_and_choices():
     result = run(Config(actor="prl", **SMALL), seeds=1)
     seed0 = jax.tree.map(lambda a: a[0], result.actor_params)
@@ -295,6 +304,7 @@ def test_selector_report_gives_no_agreement_for_one_region():
     assert selector_report([0, 0, 0, 0], [1, 1, 0, 0], 1, 2)["agreement"] is None
 
 
+@pytest.mark.slow
 def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
     result = run(Config(actor="rl", **{**SMALL, "episodes": 30}), seeds=2)
     for s in range(2):
@@ -305,8 +315,9 @@ def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
         assert evaluate(result.trainer, best)["cost"] == pytest.approx(result.best_cost[s], rel=1e-5)
 
 
+@SMALL_PRL
 def test_critic_prediction_is_recorded_at_every_evaluation():
-    result = run(Config(actor="rl", **SMALL), seeds=1)
+    result = run(Config(actor="prl", **SMALL), seeds=1)
     chex.assert_shape(result.eval_metrics["V_pred"], (1, 3))
     critic = jax.tree.map(lambda a: a[0], result.critic_params)
     actor = jax.tree.map(lambda a: a[0], result.actor_params)
@@ -371,6 +382,7 @@ def test_bad_seeds_and_counter_overflow():
         make_train(Config(actor="rl", episodes=100_000, n_envs=512))
 
 
+@SMALL_PRL
 def test_evaluate_choices_use_the_rollout_observations():
     result = run(Config(actor="prl", **SMALL), seeds=1)
     actor = jax.tree.map(lambda a: a[0], result.actor_params)
@@ -382,6 +394,7 @@ def test_evaluate_choices_use_the_rollout_observations():
         np.testing.assert_allclose(result.trainer.policy(actor, obs)[0], ev["controls"][k], rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_a_second_identical_run_reuses_its_compiled_programs():
     config = Config(actor="prl", **SMALL)
     first = run(config, seeds=[5, 6])
@@ -394,6 +407,7 @@ def test_a_second_identical_run_reuses_its_compiled_programs():
     assert run(config.replace(n_step=3), seeds=[5, 6]).compile_s > 0.5  # static: a new program
 
 
+@pytest.mark.slow
 def test_programs_compiled_in_threads_equal_programs_compiled_one_by_one(monkeypatch):
     import prl_jax.train as T
     config = Config(actor="prl", **SMALL)
@@ -451,6 +465,7 @@ def _stops(eval_C, patience, tol, per_block):
     return -1
 
 
+@pytest.mark.slow
 def test_convergence_rule_stops_learning_and_the_run():
     """patience = 20 episodes with a 50 % improvement tolerance: each seed stops where the
     rule computed by hand from its evaluations says; before its stop it is the run without
