@@ -28,7 +28,7 @@ from prl_jax.train import evaluate, load_policy
 def pick(runs, plant, actor, setting, temperature):
     s = dict(zip(("a_l", "a_hid", "bs"), setting))
     return [r for r in runs if r["plant"] == plant and r["actor"] == actor and r["setting"] == s
-            and (actor == "rl" or r["temperature"] == temperature)]
+            and r["temperature"] in (None, temperature)]  # None: an actor without one
 
 
 def refine_runs(out_dir: Path, runs: list[dict]) -> dict:

@@ -41,7 +41,7 @@ def _is_user_file(file: str | None) -> bool:
     return Path(__file__).resolve().parent not in path.parents
 
 
-def _imported(module) -> list[str]:
+def imported_modules(module) -> list[str]:
     """Names of the modules ``module``'s source imports (``import a.b``, ``from a import
     b``, relative imports), read from its syntax tree."""
     try:
@@ -77,7 +77,7 @@ def _closure(module, include) -> list[Path]:
             continue
         if file and Path(file).is_file():
             files[m.__name__] = Path(file)
-        for n in _imported(m):
+        for n in imported_modules(m):
             if n not in sys.modules and n.startswith("prl_jax."):
                 try:  # a lazily imported module of the package: import it to follow it
                     importlib.import_module(n)

@@ -108,8 +108,9 @@ def restore(path, *, key: str, state, hp, part_tree, content=None) -> tuple[Any,
 class Writer:
     """Writes a run's checkpoints in a thread of its own while later chunks run.
 
-    ``due(n)``: whether the carry after ``n`` chunks is to be kept (every ``every`` chunks,
-    never after the last: the result follows). ``put`` hands over a chunk's (state, hp,
+    ``kept(n)``: whether the carry after ``n`` chunks is one to keep (every ``every``
+    chunks, never after the last: the result follows); ``due(n)``: kept and not yet on
+    disk (a resumed run has its first chunks there). ``put`` hands over a chunk's (state, hp,
     parts); one waiting behind a write under way is replaced by a newer one (the newest
     checkpoint is what a resume wants), so at most two carries are held for writing.
     ``wait(n)`` blocks until the checkpoint of ``n`` chunks, or a later one, is on disk;
@@ -124,8 +125,11 @@ class Writer:
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
 
+    def kept(self, n: int) -> bool:
+        return n % self.every == 0 and n < self.n_chunks
+
     def due(self, n: int) -> bool:
-        return n % self.every == 0 and self.on_disk < n < self.n_chunks
+        return self.kept(n) and self.on_disk < n
 
     def put(self, n: int, state, hp, parts: list) -> None:
         with self.cond:

@@ -5,6 +5,11 @@ be passed in): ``actor.apply(params, obs, key=None, temperature=1.0) -> (u, choi
 with ``u`` in normalised units [-1, 1]^n_u (the trainer scales it to the plant's bounds)
 and ``choice`` the integer index of the acting sub-policy (0 for a single policy).
 ``key=None`` means deterministic evaluation. ``obs`` may carry leading batch axes.
+An actor declares what it does with two attributes (``actor_info`` reads them):
+``uses_temperature`` (its output depends on ``Config.temperature``; a sweep trains it once
+per temperature, and once only when False) and ``n_choices`` (how many sub-policies it
+picks among; 1 for a single policy). An actor that declares neither is taken to use the
+temperature, with ``n_choices = n_d`` if it has that field, else 1.
 An actor may ``sow`` into the ``"intermediates"`` collection: ``"pre_tanh"`` (the
 saturation guard penalises it) and ``"selector_probs"`` (the load-balancing loss reads
 it); an actor that sows nothing simply gets neither term.
@@ -15,15 +20,15 @@ per leading index.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
+from typing import ClassVar, NamedTuple
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
 from .attributes import call_user, load_attribute
-
-ACTORS = ("rl", "prl")
 
 
 class MLP(nn.Module):
@@ -64,6 +69,8 @@ class RLActor(nn.Module):
     a_l: int = 2
     a_hid: int = 64
     head_scale: float = 1.0  # initial scale of the output layer (small: u ~ 0 at the start)
+    uses_temperature: ClassVar[bool] = False
+    n_choices: ClassVar[int] = 1
 
     @nn.compact
     def __call__(self, obs, key=None, temperature=1.0):
@@ -91,6 +98,11 @@ class PiecewiseActor(nn.Module):
     a_l: int = 2
     a_hid: int = 64
     head_scale: float = 1.0  # initial scale of the sub-policies' output layers
+    uses_temperature: ClassVar[bool] = True
+
+    @property
+    def n_choices(self) -> int:
+        return self.n_d
 
     @nn.compact
     def __call__(self, obs, key=None, temperature=1.0):
@@ -127,15 +139,47 @@ class Critic(nn.Module):
         return q[..., 0]
 
 
+#: the built-in actors by name: (config, system) -> module
+ACTORS = {
+    "rl": lambda config, system: RLActor(n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid,
+                                         head_scale=config.actor_head_scale),
+    "prl": lambda config, system: PiecewiseActor(n_u=system.n_u, n_d=config.n_d or system.n_regions,
+                                                 a_l=config.a_l, a_hid=config.a_hid,
+                                                 head_scale=config.actor_head_scale),
+}
+
+
+class ActorInfo(NamedTuple):
+    """What an actor declares (see the module docstring)."""
+
+    uses_temperature: bool
+    n_choices: int
+
+
+def actor_info(actor: nn.Module) -> ActorInfo:
+    """The declared capabilities of an actor module, with the defaults for one that
+    declares nothing."""
+    uses = getattr(actor, "uses_temperature", True)
+    n = getattr(actor, "n_choices", getattr(actor, "n_d", 1))
+    if not isinstance(uses, bool) or not isinstance(n, int) or isinstance(n, bool) or n < 1:
+        raise ValueError(f"actor {type(actor).__name__}: uses_temperature must be a bool and n_choices an "
+                         f"integer >= 1, got {uses!r} and {n!r}")
+    return ActorInfo(uses, n)
+
+
+@functools.lru_cache(maxsize=256)
+def config_actor_info(config) -> ActorInfo:
+    """``actor_info`` of the actor ``config`` names, on its plant (``n_choices`` of the PRL
+    actor is the plant's region count unless ``n_d`` is set)."""
+    from . import systems
+    return actor_info(make_actor(config, systems.make(config.plant)[0]))
+
+
 def make_actor(config, system) -> nn.Module:
     """The actor a config names: 'rl', 'prl', or ``package.module:attribute`` giving a Flax
     module or a function ``(config, system) -> module``."""
-    if config.actor == "rl":
-        return RLActor(n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid,
-                       head_scale=config.actor_head_scale)
-    if config.actor == "prl":
-        return PiecewiseActor(n_u=system.n_u, n_d=config.n_d or system.n_regions,
-                              a_l=config.a_l, a_hid=config.a_hid, head_scale=config.actor_head_scale)
+    if config.actor in ACTORS:
+        return ACTORS[config.actor](config, system)
     if ":" not in config.actor:
         raise ValueError(f"Config.actor: unknown actor {config.actor!r}; choose one of "
                          f"{', '.join(ACTORS)}, give 'package.module:attribute', or pass actor=")

@@ -53,7 +53,9 @@ class RunSpec:
 
     @property
     def temperature(self):
-        return None if self.config.actor == "rl" else self.config.temperature
+        """The run's temperature, or None for an actor that does not use one."""
+        from .networks import config_actor_info
+        return self.config.temperature if config_actor_info(self.config).uses_temperature else None
 
 
 def load_sweep_file(path: str | Path) -> dict[str, Any]:
@@ -162,17 +164,18 @@ def episodes_for(sweep: dict[str, Any], plant: str) -> int:
 def expand(sweep: dict[str, Any]) -> list[RunSpec]:
     """Every run of a sweep, in a fixed order (plant, actor, setting, T, seed): the option
     set first, then the ``config`` table, then the sweep's own axes."""
+    from .networks import config_actor_info
     sweep = validate_sweep(sweep)
     base = option_sets.values(sweep["options"])
     runs: list[RunSpec] = []
     for plant in sweep["plants"]:
         for actor in sweep["actors"]:
             for a_l, a_hid, bs in sweep["settings"]:
-                temps = [Config.temperature] if actor == "rl" else sweep["temperatures"]
-                for T in temps:
-                    fields = {**base, **sweep.get("config", {}), "plant": plant, "actor": actor,
-                              "a_l": a_l, "a_hid": a_hid, "batch_size": bs,
-                              "temperature": float(T), "episodes": episodes_for(sweep, plant)}
-                    config = Config(**fields)
+                fields = {**base, **sweep.get("config", {}), "plant": plant, "actor": actor,
+                          "a_l": a_l, "a_hid": a_hid, "batch_size": bs, "episodes": episodes_for(sweep, plant)}
+                # an actor that does not use the temperature is trained once, not once per T
+                uses_t = config_actor_info(Config(**fields)).uses_temperature
+                for T in sweep["temperatures"] if uses_t else [Config.temperature]:
+                    config = Config(**fields, temperature=float(T))
                     runs += [RunSpec(config, s) for s in range(sweep["seeds"])]
     return runs

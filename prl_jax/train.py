@@ -34,7 +34,7 @@ from . import systems
 from .config import Config, HParams, stack_hparams
 from .devices import use_host_devices
 from .metrics import best_label_agreement, selector_report
-from .networks import Critic, make_actor
+from .networks import Critic, actor_info, make_actor
 from .rules import LearningRule, RuleContext, exploration, make_rule
 
 __all__ = ["Config", "HParams", "stack_hparams", "make_trainer", "make_train", "run", "launch", "evaluate",
@@ -580,7 +580,6 @@ class Launched:
     n_chunks: int = 1
     programs: tuple = ()   # (chunk, finish) compiled programs, chunk length, population key
     hp: Any = None         # the runs' traced values (a population changes them chunk by chunk)
-    halted: bool = False   # every run stopped learning: no more chunks are dispatched
     watcher: Any = None    # a thread that notes when the run's last program has finished
     t_done: float | None = None
     checkpoint: Any = None     # a checkpoints.Writer, or None
@@ -601,7 +600,7 @@ class Launched:
                 if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(latest_known)):
                     return
                 stopped = _to_host(latest_known[1]["stopped"])[:self.n_runs, -1]
-                self.halted = done = bool(np.all(stopped))
+                done = bool(np.all(stopped))  # every run stopped learning
             chunk_c, finish_c, per_chunk, pop_key = self.programs
             if done:
                 self.ends = finish_c(self.state, self.hp)
@@ -639,7 +638,7 @@ class Launched:
         if c >= len(self.parts):
             return False
         jax.block_until_ready(self.parts[c])
-        if self.checkpoint is not None and (c + 1) % self.checkpoint.every == 0 and c + 1 < self.n_chunks:
+        if self.checkpoint is not None and self.checkpoint.kept(c + 1):
             self.checkpoint.wait(c + 1)  # a checkpoint due after chunk c is on disk before this returns
         return True
 
@@ -838,7 +837,7 @@ def evaluate(trainer: Trainer, actor_params) -> dict:
     t = jax.jit(trainer.trajectory)(actor_params)
     system = trainer.system
     choices, modes = np.asarray(t["choices"]), np.asarray(t["modes"])
-    n_choices = getattr(trainer.actor, "n_d", 1)
+    n_choices = actor_info(trainer.actor).n_choices
     return {
         "cost": float(t["cost"]), "J": -float(t["cost"]),
         "times": np.arange(system.n_steps + 1) * system.dt,

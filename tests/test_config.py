@@ -110,3 +110,49 @@ def test_cli_options_flag_and_config_table_axes():
     assert all(s.config.option_set == "tuned + sigma=0.2" for s in specs)
     with pytest.raises(ValueError, match="config.a_l: set by the sweep's own 'settings'"):
         presets.expand({**presets.PRESETS["quick"], "config": {"a_l": 3}})
+
+
+USER_ACTORS = '''
+import flax.linen as nn
+import jax.numpy as jnp
+
+
+class Silent(nn.Module):
+    """One policy, declaring nothing: taken to use the temperature."""
+
+    @nn.compact
+    def __call__(self, obs, key=None, temperature=1.0):
+        return jnp.tanh(nn.Dense(1)(obs)), jnp.zeros(obs.shape[:-1], jnp.int32)
+
+
+class Fixed(Silent):
+    """The same policy, saying that it ignores the temperature."""
+    uses_temperature = False
+
+
+class Wrong(Silent):
+    n_choices = 0
+
+
+fixed, silent, wrong = Fixed(), Silent(), Wrong()
+'''
+
+
+def test_an_actor_that_declares_no_temperature_is_trained_once_per_setting(tmp_path, monkeypatch):
+    from prl_jax.networks import ActorInfo, PiecewiseActor, RLActor, actor_info, config_actor_info
+    (tmp_path / "my_actors.py").write_text(USER_ACTORS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert actor_info(RLActor(n_u=1)) == ActorInfo(False, 1)
+    assert actor_info(PiecewiseActor(n_u=1, n_d=3)) == ActorInfo(True, 3)
+    assert config_actor_info(Config(actor="prl", plant="mr")) == ActorInfo(True, 4)  # mr's 4 regions
+    assert config_actor_info(Config(actor="my_actors:fixed")) == ActorInfo(False, 1)
+    assert config_actor_info(Config(actor="my_actors:silent")) == ActorInfo(True, 1)
+    with pytest.raises(ValueError, match="n_choices an integer >= 1, got True and 0"):
+        config_actor_info(Config(actor="my_actors:wrong"))
+    sw = {**presets.PRESETS["quick"], "actors": ["my_actors:fixed", "my_actors:silent", "prl"], "seeds": 2,
+          "temperatures": [0.01, 0.001]}
+    specs = presets.expand(sw)
+    count = lambda a: sum(s.config.actor == a for s in specs)
+    assert (count("my_actors:fixed"), count("my_actors:silent"), count("prl")) == (2, 4, 4)
+    assert {s.temperature for s in specs if s.config.actor == "my_actors:fixed"} == {None}
+    assert {s.temperature for s in specs if s.config.actor == "prl"} == {0.01, 0.001}

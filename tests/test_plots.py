@@ -24,7 +24,7 @@ def _run(plant, actor, temperature, seed, J, diverged=False, final_cost=1.0, **e
 def test_fig3_panels_are_plant_by_temperature_and_lines_are_seed_medians(drawn, tmp_path):
     rng = np.random.default_rng(0)
     J = {s: rng.normal(-5.0, 1.0, 12) for s in range(3)}
-    runs = [_run(p, "prl", T, s, J[s], optimal_cost=4.0) for p in ("fo", "mr") for T in (0.01, 0.001)
+    runs = [_run(p, "prl", T, s, J[s], optimal_cost=4.0, n_choices=2) for p in ("fo", "mr") for T in (0.01, 0.001)
             for s in range(3)]
     runs += [_run(p, "rl", None, s, J[s] - 1, optimal_cost=4.0) for p in ("fo", "mr") for s in range(3)]
     runs += [_run("fo", "rl", None, 3, [np.nan] * 12, diverged=True, optimal_cost=4.0)]
@@ -40,6 +40,7 @@ def test_fig3_panels_are_plant_by_temperature_and_lines_are_seed_medians(drawn, 
     np.testing.assert_array_equal(prl.get_xdata(), np.arange(10) + 3)
     np.testing.assert_allclose(rl.get_ydata(), want - 1)  # the diverged seed is left out ...
     assert rl.get_label() == "(RL, 1, 8, 16), 1 diverged"   # ... and counted
+    assert (prl.get_linestyle(), rl.get_linestyle()) == ("-", "--")  # piecewise solid
     assert [li.get_label() for li in axes[1].get_lines()][-1] == "J* = -4.000"
     lo, hi = axes[0].get_ylim()
     assert lo < -4.0 < hi

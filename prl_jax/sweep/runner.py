@@ -25,6 +25,7 @@ import numpy as np
 from .. import results, systems
 from ..config import Config, stack_hparams
 from ..metrics import selector_report
+from ..networks import actor_info, config_actor_info
 from ..presets import RunSpec
 from ..results import num
 from ..train import Launched, RunResult, env_steps, launch
@@ -45,7 +46,7 @@ def code_digest(rule: str) -> str:
     and so are user rules (their source digest is in the fingerprint)."""
     import importlib
 
-    from ..attributes import _imported, digest_files, package_sources
+    from ..attributes import digest_files, imported_modules, package_sources
     from ..rules import RULES
     rules = tuple(f"prl_jax.rules.{r}" for r in RULES)
     files = package_sources("prl_jax.train", exclude=("prl_jax.systems",) + rules)
@@ -53,7 +54,7 @@ def code_digest(rule: str) -> str:
         # the rule's module and the rule modules it imports itself (td3 uses ddpg's
         # pieces); not the others that the rules package names for lookup
         own = f"prl_jax.rules.{rule}"
-        uses = set(_imported(importlib.import_module(own)))
+        uses = set(imported_modules(importlib.import_module(own)))
         others = tuple(r for r in rules if r != own and r not in uses and not any(u.startswith(r + ".") for u in uses))
         files += package_sources(own, exclude=("prl_jax.systems",) + others)
     return digest_files(sorted(set(files)))
@@ -87,7 +88,7 @@ class Group:
 
     def label(self) -> str:
         c = self.configs[0]
-        temps = sorted({x.temperature for x in self.configs}) if c.actor != "rl" else []
+        temps = sorted({x.temperature for x in self.configs}) if config_actor_info(c).uses_temperature else []
         t = f" T={','.join(map(str, temps))}" if temps else ""
         return f"{c.plant} {c.actor.upper()} ({c.a_l},{c.a_hid},{c.batch_size}){t} x{len(self.seeds)} seeds"
 
@@ -122,7 +123,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
     """JSON record of a finished group: one entry per (config, seed), with the final
     policy's trajectory (for the figures) and every metric the run produced."""
     runs = []
-    n_d = getattr(result.trainer.actor, "n_d", 1)
+    n_d = actor_info(result.trainer.actor).n_choices
     system = result.trainer.system
     ev = result.eval_metrics
     ep = result.episode_metrics
@@ -138,7 +139,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                       for k, a in ep.items() if k != "train_J"}
             runs.append({
                 "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
-                "plant": config.plant, "actor": config.actor, "rule": config.rule,
+                "plant": config.plant, "actor": config.actor, "n_choices": n_d, "rule": config.rule,
                 "options": config.option_set, "seed": seed, "fingerprint": group.fingerprint,
                 "code": group.code,
                 "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
@@ -193,7 +194,8 @@ def estimate_bytes(group: Group, system, n_seeds: int | None = None) -> int:
     per_transition = (2 * obs + system.n_u + 2) * 4
     mlp = lambda n_in, width, layers, n_out: (n_in * width + width + (layers - 1) * (width * width + width)
                                                + width * n_out + n_out)
-    n_d = (c.n_d or system.n_regions) if c.actor == "prl" else 0
+    n_choices = config_actor_info(c).n_choices
+    n_d = n_choices if n_choices > 1 else 0  # a selector and n_d sub-policies
     actor = mlp(obs, c.a_hid, c.a_l, system.n_u) * max(n_d, 1) + (mlp(obs, c.a_hid, c.a_l, n_d) if n_d else 0)
     critic = mlp(obs + system.n_u, c.c_hid, c.c_l, 1)
     per_step = 8 * (system.n_x + system.n_u + c.n_envs + 8) * 4
