@@ -61,10 +61,15 @@ def apply(config: Config, name: str) -> Config:
 
 
 def describe(config: Config) -> str:
-    """The option set ``config`` matches, or the closest one plus what differs."""
+    """The option set ``config`` matches, or the closest one plus what differs; then the
+    fields that label claims (the set's own values, the changes) which the config's rule
+    ignores (``rules.ignores``): 'tuned + rule=sac (noise_correlation ignored by rule sac)'."""
+    from .rules import ignored_options
     best, diff = None, None
     for name in OPTION_SETS:
         d = {k: getattr(config, k) for k, v in values(name).items() if getattr(config, k) != v}
         if diff is None or len(d) < len(diff):
             best, diff = name, d
-    return best if not diff else best + " + " + ", ".join(f"{k}={v}" for k, v in sorted(diff.items()))
+    label = best if not diff else best + " + " + ", ".join(f"{k}={v}" for k, v in sorted(diff.items()))
+    ignored = [k for k in ignored_options(config.rule) if k in OPTION_SETS[best] or k in diff]
+    return label + (f" ({', '.join(ignored)} ignored by rule {config.rule})" if ignored else "")

@@ -156,3 +156,18 @@ def test_an_actor_that_declares_no_temperature_is_trained_once_per_setting(tmp_p
     assert (count("my_actors:fixed"), count("my_actors:silent"), count("prl")) == (2, 4, 4)
     assert {s.temperature for s in specs if s.config.actor == "my_actors:fixed"} == {None}
     assert {s.temperature for s in specs if s.config.actor == "prl"} == {0.01, 0.001}
+
+
+def test_option_set_names_what_the_rule_ignores(tmp_path, monkeypatch):
+    assert Config().with_options("tuned").option_set == "tuned"
+    assert Config().with_options("tuned", rule="td3").option_set == "tuned + rule=td3"
+    # SAC explores by sampling its policy: tuned's correlated noise never ran
+    assert (Config().with_options("tuned", rule="sac").option_set
+            == "tuned + rule=sac (noise_correlation ignored by rule sac)")
+    assert Config(rule="sac", sigma=0.1).option_set == "paper + rule=sac, sigma=0.1 (sigma ignored by rule sac)"
+    (tmp_path / "my_rules.py").write_text(
+        "from prl_jax.rules import ignores\nfrom prl_jax.rules.ddpg import make as ddpg\n\n\n"
+        "@ignores('tau')\ndef hard_targets(ctx):\n    return ddpg(ctx)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    assert (Config(rule="my_rules:hard_targets", tau=0.01).option_set
+            == "paper + rule=my_rules:hard_targets, tau=0.01 (tau ignored by rule my_rules:hard_targets)")

@@ -58,6 +58,30 @@ class LearningRule(NamedTuple):
     explore: Callable[..., Any] | None = None
 
 
+def ignores(*fields: str):
+    """Declare the option fields (``options.OPTION_FIELDS``) a rule factory never reads:
+    ``@ignores("sigma")`` above ``make``. ``Config.option_set`` names those its option
+    set claims, so a result does not claim what did not run."""
+    def mark(factory):
+        factory.ignores = tuple(fields)
+        return factory
+    return mark
+
+
+def ignored_options(name: str) -> tuple[str, ...]:
+    """The option fields the rule ``name`` declares it ignores (none for a rule that
+    declares nothing, or one passed to ``run`` as an object under a label)."""
+    if name in RULES:
+        return _builtin()[name].ignores
+    if ":" in name:
+        from ..attributes import load_attribute
+        try:
+            return tuple(getattr(load_attribute(name, "rule"), "ignores", ()))
+        except ValueError:  # not importable: make_rule reports it where it matters
+            return ()
+    return ()
+
+
 def _builtin():
     from . import ddpg, sac, td3
     return {"ddpg": ddpg.make, "td3": td3.make, "sac": sac.make}

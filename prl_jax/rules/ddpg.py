@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from . import LearningRule, RuleContext, nstep
+from . import LearningRule, RuleContext, ignores, nstep
 from .actor_loss import dpg_loss
 from .optim import adam, polyak
 
@@ -45,6 +45,7 @@ def sampler(ctx: RuleContext):
     return lambda buf, key, count: nstep.sample(buf, key, count, c.batch_size, c.n_step, c.n_envs)
 
 
+@ignores("target_noise", "target_noise_clip", "alpha_init", "entropy_target", "log_std_init")
 def make(ctx: RuleContext) -> LearningRule:
     if ctx.config.policy_delay != 1:
         raise ValueError(f"Config.policy_delay={ctx.config.policy_delay}: rule 'ddpg' updates the actor "

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from . import LearningRule, RuleContext, nstep
+from . import LearningRule, RuleContext, ignores, nstep
 from .actor_loss import balance_penalty, saturation_penalty, sown
 from .ddpg import init_nets, sampler
 from .optim import adam, polyak
@@ -65,6 +65,7 @@ def squashed_sample(mean: jax.Array, log_std: jax.Array, eps: jax.Array) -> tupl
     return jnp.tanh(z), jnp.sum(log_n - log_jac, axis=-1)
 
 
+@ignores("sigma", "sigma_decay", "noise_correlation", "target_noise", "target_noise_clip")
 def make(ctx: RuleContext) -> LearningRule:
     if ctx.config.policy_delay != 1:
         raise ValueError(f"Config.policy_delay={ctx.config.policy_delay}: rule 'sac' updates the actor at "

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from . import LearningRule, RuleContext, nstep
+from . import LearningRule, RuleContext, ignores, nstep
 from .actor_loss import dpg_loss
 from .ddpg import init_nets, sampler
 from .optim import adam, polyak
@@ -42,6 +42,7 @@ def twin_update(twin, tx, critics, opt, batch: nstep.NStepBatch, y):
     return c_loss, q, optax.apply_updates(critics, upd), opt
 
 
+@ignores("alpha_init", "entropy_target", "log_std_init")
 def make(ctx: RuleContext) -> LearningRule:
     actor, critic, delay = ctx.actor, ctx.critic, ctx.config.policy_delay
     actor_tx = lambda hp: adam(hp, "actor_lr", ctx.n_updates // delay)
