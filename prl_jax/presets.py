@@ -36,12 +36,32 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
-SWEEP_KEYS = {"plants", "actors", "seeds", "temperatures", "settings", "episodes", "options", "config"}
+SWEEP_KEYS = {"plants", "actors", "seeds", "temperatures", "settings", "episodes", "options", "config",
+              "config_class"}
 ALIASES = {"algos": "actors"}  # the paper's word for the actor
 #: Config fields a sweep sets itself (its axes); the ``config`` table may not set them
 AXIS_FIELDS = {"plant": "plants", "actor": "actors", "a_l": "settings", "a_hid": "settings",
                "batch_size": "settings", "temperature": "temperatures", "episodes": "episodes"}
-CONFIG_FIELDS = {f.name for f in Config.fields_of()}
+
+
+def config_class(name: str | None) -> type[Config]:
+    """The ``Config`` class a sweep's ``config_class`` names: ``package.module:attribute``,
+    a subclass with fields of its own (a user rule's hyperparameters), or Config itself
+    when None. Records name it (``class_name``), so ``load_policy`` rebuilds the config."""
+    if name is None or name == class_name(Config):
+        return Config
+    from .attributes import load_attribute
+    if not isinstance(name, str):
+        raise ValueError(f"config_class: need 'package.module:attribute', got {name!r}")
+    cls = load_attribute(name, "config_class")
+    if not (isinstance(cls, type) and issubclass(cls, Config)):
+        raise ValueError(f"config_class {name!r}: not a subclass of prl_jax.config.Config "
+                         f"(got {type(cls).__name__} {cls!r})")
+    return cls
+
+
+def class_name(cls: type) -> str:
+    return f"{cls.__module__}:{cls.__qualname__}"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,8 +157,10 @@ def validate_sweep(sweep: dict[str, Any]) -> dict[str, Any]:
          f"options: unknown option set {opts!r}; choose from {', '.join(option_sets.OPTION_SETS)}")
     cfg = sweep.get("config", {})
     need(isinstance(cfg, dict), "config: need a table of Config fields")
-    unknown = set(cfg) - CONFIG_FIELDS
-    need(not unknown, f"config: unknown Config fields {sorted(unknown)}")
+    cls = config_class(sweep.get("config_class"))
+    unknown = set(cfg) - {f.name for f in cls.fields_of()}
+    need(not unknown, f"config: unknown {cls.__name__} fields {sorted(unknown)}"
+         + ("" if cls is not Config else " (a field of your own: give config_class, a Config subclass)"))
     from .rules import RULES
     rule = cfg.get("rule", option_sets.values(opts)["rule"])
     need(isinstance(rule, str) and (rule in RULES or ":" in rule),
@@ -167,6 +189,7 @@ def expand(sweep: dict[str, Any]) -> list[RunSpec]:
     from .networks import config_actor_info
     sweep = validate_sweep(sweep)
     base = option_sets.values(sweep["options"])
+    cls = config_class(sweep.get("config_class"))
     runs: list[RunSpec] = []
     for plant in sweep["plants"]:
         for actor in sweep["actors"]:
@@ -174,8 +197,8 @@ def expand(sweep: dict[str, Any]) -> list[RunSpec]:
                 fields = {**base, **sweep.get("config", {}), "plant": plant, "actor": actor,
                           "a_l": a_l, "a_hid": a_hid, "batch_size": bs, "episodes": episodes_for(sweep, plant)}
                 # an actor that does not use the temperature is trained once, not once per T
-                uses_t = config_actor_info(Config(**fields)).uses_temperature
+                uses_t = config_actor_info(cls(**fields)).uses_temperature
                 for T in sweep["temperatures"] if uses_t else [Config.temperature]:
-                    config = Config(**fields, temperature=float(T))
+                    config = cls(**fields, temperature=float(T))
                     runs += [RunSpec(config, s) for s in range(sweep["seeds"])]
     return runs

@@ -814,7 +814,8 @@ def load_policy(out_dir, run: dict) -> tuple[Trainer, Any, Any]:
     if not path.is_file():
         raise ValueError(f"load_policy: {path} is missing: {out_dir} does not hold this run's trained "
                          f"parameters (another sweep's run, or params/ was not kept)")
-    config = Config.from_dict(run["config"])
+    from .presets import config_class
+    config = config_class(run.get("config_class")).from_dict(run["config"])
     trained_on = run.get("fingerprint", "").split("+")[0]
     if trained_on and trained_on != systems.fingerprint(*systems.make(config.plant)):
         raise ValueError(f"load_policy: plant {config.plant!r} changed since this run was trained "

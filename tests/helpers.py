@@ -28,3 +28,43 @@ def records(out) -> dict:
     strip = lambda r: {k: v for k, v in r.items() if k not in ("compile_s", "run_s")}
     return {p.name: {**strip(r), "runs": [strip(x) for x in r["runs"]]}
             for p in sorted((out / "groups").glob("*.json")) for r in [json.loads(p.read_text())]}
+
+
+#: a user's Config subclass with fields of its own, and a rule that reads them, as a
+#: researcher writes them in a module of their own (``write_user_config(dir)``)
+USER_CONFIG = '''
+import dataclasses
+
+import jax.numpy as jnp
+
+from prl_jax import config as C
+from prl_jax.rules import LearningRule
+from prl_jax.rules.ddpg import make as ddpg
+
+
+@dataclasses.dataclass(frozen=True)
+class MyConfig(C.Config):
+    huber_delta: float = C.traced(1.0, "a traced field of the user's own")
+    label: str = C.static("plain", str, "a static field of the user's own")
+
+
+def rule(ctx):
+    """DDPG that reports the traced field and the static one as metrics."""
+    base = ddpg(ctx)
+
+    def update(state, batch, key, hp):
+        state, m = base.update(state, batch, key, hp)
+        return state, {**m, "delta": hp["huber_delta"], "label_len": jnp.float32(len(ctx.config.label))}
+
+    return base._replace(update=update)
+
+
+class NotAConfig:
+    pass
+'''
+
+
+def write_user_config(directory) -> str:
+    """Write ``USER_CONFIG`` as ``my_config.py`` in ``directory``; returns its module name."""
+    (directory / "my_config.py").write_text(USER_CONFIG)
+    return "my_config"

@@ -171,3 +171,23 @@ def test_option_set_names_what_the_rule_ignores(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     assert (Config(rule="my_rules:hard_targets", tau=0.01).option_set
             == "paper + rule=my_rules:hard_targets, tau=0.01 (tau ignored by rule my_rules:hard_targets)")
+
+
+def test_a_config_subclass_of_the_users_reaches_the_sweeps_runs(tmp_path, monkeypatch):
+    from helpers import write_user_config
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = write_user_config(tmp_path)
+    sw = {**presets.PRESETS["quick"], "config_class": f"{mod}:MyConfig",
+          "config": {"huber_delta": 0.5, "label": "huber", "rule": f"{mod}:rule"}}
+    specs = presets.expand(sw)
+    assert {type(s.config).__name__ for s in specs} == {"MyConfig"}
+    assert {(s.config.huber_delta, s.config.label) for s in specs} == {(0.5, "huber")}
+    assert specs[0].config.hparams()["huber_delta"] == 0.5  # traced: a value of the program
+    assert ("label", "huber") in specs[0].config.static_key()
+    assert presets.config_class(presets.class_name(type(specs[0].config))) is type(specs[0].config)
+    assert presets.config_class(None) is Config
+    with pytest.raises(ValueError, match=r"unknown Config fields \['huber_delta', 'label'\] \(a field of your own: give "
+                                         r"config_class"):
+        presets.expand({**sw, "config_class": None})
+    with pytest.raises(ValueError, match="config_class 'my_config:NotAConfig': not a subclass"):
+        presets.expand({**sw, "config_class": f"{mod}:NotAConfig"})

@@ -20,7 +20,7 @@ from prl_jax.config import Config
 from prl_jax.optimal import __main__ as optimal_cli
 from prl_jax.presets import RunSpec
 from prl_jax.sweep import runner
-from prl_jax.train import load_policy, run
+from prl_jax.train import evaluate, load_policy, run
 
 TINY = ["--actor", "rl", "--seeds", "1", "--episodes", "10", "--eval-every", "10", "--setting", "1,8,16",
         "--c-hid", "16", "--buffer-size", "500", "--no-figures", "--quiet"]
@@ -651,3 +651,21 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     with open(tmp_path / "prl_jax" / "train.py", "a") as f:
         f.write("\n# edited\n")
     assert all(a != b for a, b in zip(digests(), third))                           # the trainer: every group
+
+
+@pytest.mark.slow
+def test_a_config_subclass_reaches_the_rule_the_records_and_load_policy(tmp_path, monkeypatch):
+    from helpers import write_user_config
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = write_user_config(tmp_path)
+    out = tmp_path / "out"
+    assert sweep.main(["--plant", "fo", "--out", str(out), "--no-reference", "--config-class", f"{mod}:MyConfig",
+                       "--rule", f"{mod}:rule", "--set", "huber_delta=0.5", "--set", "label=huber"] + TINY) == 0
+    (rec,) = json.loads((out / "results.json").read_text())["runs"]
+    assert rec["config_class"] == f"{mod}:MyConfig"
+    assert (rec["config"]["huber_delta"], rec["config"]["label"]) == (0.5, "huber")
+    # the rule read both fields inside the program: its metrics, averaged over the block
+    assert rec["eval"]["delta"][1:] == [0.5] and rec["eval"]["label_len"][1:] == [5.0]
+    trainer, actor, _ = load_policy(out, rec)
+    assert type(trainer.config).__name__ == "MyConfig" and trainer.config.huber_delta == 0.5
+    assert evaluate(trainer, actor)["cost"] == pytest.approx(rec["final_cost"], rel=1e-6)

@@ -90,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--options", default=None,
                    help=f"option set: {', '.join(option_sets.OPTION_SETS)} (default paper, the "
                         f"paper's method; see prl_jax/options.py)")
+    p.add_argument("--config-class", metavar="MODULE:ATTR", default=None,
+                   help="a Config subclass with fields of its own (set them with --set FIELD=VALUE)")
     p.add_argument("--plant", type=_csv(str), help="plants: registered names or package.module:attr, comma-separated")
     p.add_argument("--actor", "--algo", dest="actor", type=_csv(str),
                    help="actors, comma-separated: rl, prl or package.module:attr")
@@ -153,6 +155,7 @@ def _title(args, sweep) -> str:
     changed = [f"--{k.replace('_', '-')}" for k in ("plant", "actor", "seeds", "episodes", "temperature",
                                                   "setting") if getattr(args, k) is not None]
     changed += [f"--options {args.options}"] if args.options is not None else []
+    changed += [f"--config-class {args.config_class}"] if args.config_class is not None else []
     changed += [f"--{f.name.replace('_', '-')}" for f in FIELD_FLAGS if getattr(args, f.name) is not None]
     changed += [f"--set {item.partition('=')[0]}" for item in args.set]
     return base + (f" + {' '.join(changed)}" if changed else "")
@@ -167,7 +170,7 @@ def sweep_from_args(args, parser) -> tuple[dict, str]:
         sweep = json.loads(json.dumps(presets.PRESETS[args.preset or "quick"]))
     for flag, key in (("plant", "plants"), ("actor", "actors"), ("seeds", "seeds"),
                       ("temperature", "temperatures"), ("setting", "settings"),
-                      ("episodes", "episodes"), ("options", "options")):
+                      ("episodes", "episodes"), ("options", "options"), ("config_class", "config_class")):
         if getattr(args, flag) is not None:
             sweep[key] = getattr(args, flag)
     cfg = dict(sweep.get("config", {}))

@@ -26,7 +26,7 @@ from .. import results, systems
 from ..config import Config, stack_hparams
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
-from ..presets import RunSpec
+from ..presets import RunSpec, class_name
 from ..results import num
 from ..train import Launched, RunResult, env_steps, launch
 
@@ -140,6 +140,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
             runs.append({
                 "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
                 "plant": config.plant, "actor": config.actor, "n_choices": n_d, "rule": config.rule,
+                "config_class": class_name(type(config)),
                 "options": config.option_set, "seed": seed, "fingerprint": group.fingerprint,
                 "code": group.code,
                 "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
