@@ -28,7 +28,8 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from .attributes import call_user, load_attribute
+from . import registry
+from .attributes import call_user
 
 
 class MLP(nn.Module):
@@ -139,14 +140,12 @@ class Critic(nn.Module):
         return q[..., 0]
 
 
-#: the built-in actors by name: (config, system) -> module
-ACTORS = {
-    "rl": lambda config, system: RLActor(n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid,
-                                         head_scale=config.actor_head_scale),
-    "prl": lambda config, system: PiecewiseActor(n_u=system.n_u, n_d=config.n_d or system.n_regions,
-                                                 a_l=config.a_l, a_hid=config.a_hid,
-                                                 head_scale=config.actor_head_scale),
-}
+# the built-in actors, by name in ``prl_jax.registry``: (config, system) -> module
+registry.register("actor", "rl", lambda config, system: RLActor(
+    n_u=system.n_u, a_l=config.a_l, a_hid=config.a_hid, head_scale=config.actor_head_scale))
+registry.register("actor", "prl", lambda config, system: PiecewiseActor(
+    n_u=system.n_u, n_d=config.n_d or system.n_regions, a_l=config.a_l, a_hid=config.a_hid,
+    head_scale=config.actor_head_scale))
 
 
 class ActorInfo(NamedTuple):
@@ -176,15 +175,17 @@ def config_actor_info(config) -> ActorInfo:
 
 
 def make_actor(config, system) -> nn.Module:
-    """The actor a config names: 'rl', 'prl', or ``package.module:attribute`` giving a Flax
-    module or a function ``(config, system) -> module``."""
-    if config.actor in ACTORS:
-        return ACTORS[config.actor](config, system)
-    if ":" not in config.actor:
+    """The actor a config names (``prl_jax.registry``): 'rl', 'prl', a registered name, or
+    ``package.module:attribute``, each a Flax module or a function ``(config, system) ->
+    module``."""
+    if not registry.known("actor", config.actor):
         raise ValueError(f"Config.actor: unknown actor {config.actor!r}; choose one of "
-                         f"{', '.join(ACTORS)}, give 'package.module:attribute', or pass actor=")
-    obj = load_attribute(config.actor, "actor")
-    module = obj if isinstance(obj, nn.Module) else call_user(obj, f"actor {config.actor!r}", config, system)
+                         f"{', '.join(registry.names('actor'))}, give 'package.module:attribute', or pass actor=")
+    obj = registry.resolve("actor", config.actor)
+    if isinstance(obj, nn.Module):
+        return obj
+    builtin = ":" not in config.actor
+    module = obj(config, system) if builtin else call_user(obj, f"actor {config.actor!r}", config, system)
     if not isinstance(module, nn.Module):
         raise ValueError(f"actor {config.actor!r}: expected a Flax module or a function "
                          f"(config, system) -> module, got {type(module).__name__}")

@@ -127,10 +127,10 @@ def validate_sweep(sweep: dict[str, Any]) -> dict[str, Any]:
 
     names("plants")
     names("actors")
-    from .networks import ACTORS
+    from . import registry
     for a in sweep["actors"]:
-        need(a in ACTORS or ":" in a, f"actors: unknown actor {a!r}; choose from {', '.join(ACTORS)} "
-             f"or give 'package.module:attribute'")
+        need(registry.known("actor", a), f"actors: unknown actor {a!r}; choose from "
+             f"{', '.join(registry.names('actor'))} or give 'package.module:attribute'")
     need(isinstance(sweep.get("seeds"), int) and not isinstance(sweep["seeds"], bool)
          and sweep["seeds"] >= 1, f"seeds: need an integer >= 1, got {sweep.get('seeds')!r}")
     temps = sweep.get("temperatures")
@@ -161,10 +161,9 @@ def validate_sweep(sweep: dict[str, Any]) -> dict[str, Any]:
     unknown = set(cfg) - {f.name for f in cls.fields_of()}
     need(not unknown, f"config: unknown {cls.__name__} fields {sorted(unknown)}"
          + ("" if cls is not Config else " (a field of your own: give config_class, a Config subclass)"))
-    from .rules import RULES
     rule = cfg.get("rule", option_sets.values(opts)["rule"])
-    need(isinstance(rule, str) and (rule in RULES or ":" in rule),
-         f"config.rule: unknown learning rule {rule!r}; choose from {', '.join(RULES)} or give "
+    need(isinstance(rule, str) and registry.known("rule", rule),
+         f"config.rule: unknown learning rule {rule!r}; choose from {', '.join(registry.names('rule'))} or give "
          f"'package.module:attribute'")
     for field in sorted(set(cfg) & set(AXIS_FIELDS)):
         raise ValueError(f"config.{field}: set by the sweep's own '{AXIS_FIELDS[field]}' "

@@ -191,3 +191,35 @@ def test_a_config_subclass_of_the_users_reaches_the_sweeps_runs(tmp_path, monkey
         presets.expand({**sw, "config_class": None})
     with pytest.raises(ValueError, match="config_class 'my_config:NotAConfig': not a subclass"):
         presets.expand({**sw, "config_class": f"{mod}:NotAConfig"})
+
+
+def test_one_registry_names_plants_actors_and_rules(tmp_path, monkeypatch):
+    from prl_jax import registry
+    from prl_jax.rules import ignored_options, ignores
+    from prl_jax.rules.ddpg import make as ddpg
+    (tmp_path / "my_actors.py").write_text(USER_ACTORS)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import my_actors
+    assert registry.names("plant") == ["fo", "ex1", "mr", "spring"]
+    assert (registry.names("actor"), registry.names("rule")) == (["rl", "prl"], ["ddpg", "td3", "sac"])
+    careful = ignores("sigma")(lambda ctx: ddpg(ctx))
+    registry.register("actor", "fixed", my_actors.fixed)
+    registry.register("rule", "careful", careful)
+    try:
+        with pytest.raises(ValueError, match="actor 'fixed' is already registered"):
+            registry.register("actor", "fixed", my_actors.silent)
+        with pytest.raises(ValueError, match="unknown kind 'critic'; choose from plant, actor, rule"):
+            registry.register("critic", "c", None)
+        with pytest.raises(ValueError, match="unknown actor 'ppo'; choose from fixed, prl, rl, or give"):
+            registry.resolve("actor", "ppo")
+        # a registered name works like a built-in: the sweep validates it, its declarations count
+        specs = presets.expand({**presets.PRESETS["quick"], "actors": ["fixed", "prl"], "seeds": 1,
+                                "temperatures": [0.01, 0.001], "config": {"rule": "careful", "sigma": 0.1}})
+        assert [s.config.actor for s in specs] == ["fixed", "prl", "prl"]
+        assert ignored_options("careful") == ("sigma",) and specs[0].config.option_set.endswith(
+            "(sigma ignored by rule careful)")
+        assert registry.user_module("actor", "fixed") == "my_actors"  # its source goes into group ids
+        assert registry.user_module("actor", "prl") is None and registry.user_module("plant", "fo") is None
+    finally:
+        registry._ENTRIES["actor"].pop("fixed")
+        registry._ENTRIES["rule"].pop("careful")

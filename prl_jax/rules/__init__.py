@@ -71,38 +71,40 @@ def ignores(*fields: str):
 def ignored_options(name: str) -> tuple[str, ...]:
     """The option fields the rule ``name`` declares it ignores (none for a rule that
     declares nothing, or one passed to ``run`` as an object under a label)."""
-    if name in RULES:
-        return _builtin()[name].ignores
-    if ":" in name:
-        from ..attributes import load_attribute
-        try:
-            return tuple(getattr(load_attribute(name, "rule"), "ignores", ()))
-        except ValueError:  # not importable: make_rule reports it where it matters
-            return ()
-    return ()
+    from .. import registry
+    if not registry.known("rule", name):
+        return ()
+    try:
+        return tuple(getattr(registry.resolve("rule", name), "ignores", ()))
+    except ValueError:  # not importable: make_rule reports it where it matters
+        return ()
 
 
-def _builtin():
-    from . import ddpg, sac, td3
-    return {"ddpg": ddpg.make, "td3": td3.make, "sac": sac.make}
-
-
+#: the built-in rules (registered in ``prl_jax.registry`` below)
 RULES = ("ddpg", "td3", "sac")
 
 
 def make_rule(ctx: RuleContext) -> LearningRule:
     """The rule ``ctx.config.rule`` names, built for ``ctx``."""
+    from .. import registry
+    from ..attributes import call_user
     name = ctx.config.rule
-    if ":" in name:
-        from ..attributes import call_user, load_attribute
-        factory = load_attribute(name, "rule")
-        rule = call_user(factory, f"rule {name!r}", ctx)
-    elif name in RULES:
-        rule = _builtin()[name](ctx)
-    else:
+    if not registry.known("rule", name):
         raise ValueError(f"Config.rule: unknown learning rule {name!r}; choose one of "
-                         f"{', '.join(RULES)}, give 'package.module:attribute', or pass rule=")
+                         f"{', '.join(registry.names('rule'))}, give 'package.module:attribute', or pass rule=")
+    factory = registry.resolve("rule", name)
+    rule = factory(ctx) if ":" not in name else call_user(factory, f"rule {name!r}", ctx)
     if not isinstance(rule, LearningRule):
         raise ValueError(f"rule {name!r}: the factory must return a LearningRule, got "
                          f"{type(rule).__name__}")
     return rule
+
+
+def _register_builtins() -> None:
+    from .. import registry
+    from . import ddpg, sac, td3
+    for name, module in zip(RULES, (ddpg, td3, sac)):
+        registry.register("rule", name, module.make)
+
+
+_register_builtins()

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import options as option_sets
-from .. import presets, results, systems
+from .. import presets, registry, results, systems
 from ..attributes import load_attribute, source_digest
 from ..config import Config
 from ..devices import fmt_bytes as _gb
@@ -346,8 +346,11 @@ def main(argv: list[str] | None = None) -> int:
         for w in warnings:
             log(f"plant {name!r}: warning: {w}")
     fingerprints = {name: systems.fingerprint(*plant) for name, plant in plants.items()}
-    for name in {n for s in specs for n in (s.config.actor, s.config.rule) if ":" in n}:
-        fingerprints[name] = source_digest(name)  # an edited user actor or rule is trained again
+    for kind, name in {(k, getattr(s.config, k)) for s in specs for k in ("actor", "rule")}:
+        # an edited user actor or rule (by module:attr, or registered by name) is trained again
+        source = name if ":" in name else registry.user_module(kind, name)
+        if source is not None:
+            fingerprints[name] = source_digest(source if ":" in source else source + ":")
     groups = runner.group_runs(specs, fingerprints)
     if args.group is not None and not 0 <= args.group < len(groups):
         parser.error(f"--group {args.group}: this sweep has {len(groups)} group(s), numbered 0 to {len(groups) - 1}")

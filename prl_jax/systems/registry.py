@@ -4,29 +4,23 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from ..attributes import call_user, load_attribute
+from .. import registry
+from ..attributes import call_user
 from .core import HybridSystem, PlantParams, validate_params
 
 Plant = tuple[HybridSystem, PlantParams]
 PlantFactory = Callable[[], Plant]
 
-_REGISTRY: dict[str, PlantFactory] = {}
-
 
 def register(name: str, plant: PlantFactory | Plant, *, overwrite: bool = False) -> None:
     """Register a plant under ``name``: a zero-argument factory returning
     ``(system, params)``, or that pair itself."""
-    if not isinstance(name, str) or not name or ":" in name:
-        raise ValueError(f"plant name must be a non-empty string without ':', got {name!r}")
-    if name in _REGISTRY and not overwrite:
-        raise ValueError(f"plant {name!r} is already registered (pass overwrite=True to replace it)")
-    factory = plant if callable(plant) else (lambda: plant)
-    _REGISTRY[name] = factory
+    registry.register("plant", name, plant if callable(plant) else (lambda: plant), overwrite=overwrite)
 
 
 def names() -> list[str]:
     """Registered plant names, sorted."""
-    return sorted(_REGISTRY)
+    return sorted(registry.names("plant"))
 
 
 def _from_object(obj, where: str) -> Plant:
@@ -43,12 +37,5 @@ def make(name: str) -> Plant:
     """``(system, params)`` for a registered name or a ``package.module:attribute`` path."""
     if not isinstance(name, str):
         raise TypeError(f"plant must be given by name, got {type(name).__name__}")
-    if ":" in name:
-        obj = load_attribute(name, "plant")
-        system, params = _from_object(obj, f"plant {name!r}")
-    else:
-        if name not in _REGISTRY:
-            raise ValueError(f"unknown plant {name!r}; known plants: {', '.join(names())} "
-                             f"(or give 'package.module:attribute')")
-        system, params = _from_object(_REGISTRY[name], f"plant {name!r}")
+    system, params = _from_object(registry.resolve("plant", name), f"plant {name!r}")
     return system, validate_params(system, params)

@@ -1,0 +1,76 @@
+"""One registry for what a config names by string: plants, actors and learning rules.
+
+A name is a registered one (the built-ins: the paper's plants, ``rl``/``prl``,
+``ddpg``/``td3``/``sac``; and whatever a user registers) or ``package.module:attribute``.
+What each kind's object is: a plant, a zero-argument factory of ``(system, params)`` or
+the pair (``prl_jax.systems``); an actor, a Flax module or a factory
+``(config, system) -> module`` (``prl_jax.networks``); a rule, a factory
+``RuleContext -> LearningRule`` (``prl_jax.rules``). What an actor or a rule can do is
+declared on the object itself (``networks.actor_info``, ``rules.ignores``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .attributes import load_attribute
+
+KINDS = ("plant", "actor", "rule")
+_ENTRIES: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
+_LOADED: set[str] = set()  # kinds whose built-ins are registered
+
+
+def _kind(kind: str) -> dict[str, Any]:
+    if kind not in _ENTRIES:
+        raise ValueError(f"registry: unknown kind {kind!r}; choose from {', '.join(KINDS)}")
+    if kind not in _LOADED:  # the module that defines the built-ins registers them on import
+        _LOADED.add(kind)
+        import importlib
+        importlib.import_module({"plant": ".systems", "actor": ".networks", "rule": ".rules"}[kind], __package__)
+    return _ENTRIES[kind]
+
+
+def register(kind: str, name: str, obj: Any, *, overwrite: bool = False) -> None:
+    """Register ``obj`` as the ``kind`` called ``name`` (then ``Config(actor=name)``,
+    ``--actor name`` and sweep files name it like a built-in)."""
+    if kind not in _ENTRIES:
+        _kind(kind)  # the error naming the kinds
+    entries = _ENTRIES[kind]
+    if not isinstance(name, str) or not name or ":" in name:
+        raise ValueError(f"{kind} name must be a non-empty string without ':', got {name!r}")
+    if name in entries and not overwrite:
+        raise ValueError(f"{kind} {name!r} is already registered (pass overwrite=True to replace it)")
+    entries[name] = obj
+
+
+def names(kind: str) -> list[str]:
+    """The registered names of ``kind``, in the order they were registered."""
+    return list(_kind(kind))
+
+
+def known(kind: str, name: str) -> bool:
+    """``name`` is registered or a ``package.module:attribute`` path (checked when loaded)."""
+    return isinstance(name, str) and (name in _kind(kind) or ":" in name)
+
+
+def resolve(kind: str, name: str) -> Any:
+    """The object ``name`` stands for, or a ValueError of one line that lists the known
+    names."""
+    entries = _kind(kind)
+    if isinstance(name, str) and name in entries:
+        return entries[name]
+    if isinstance(name, str) and ":" in name:
+        return load_attribute(name, kind)
+    raise ValueError(f"unknown {kind} {name!r}; choose from {', '.join(sorted(entries))}, or give "
+                     f"'package.module:attribute'")
+
+
+def user_module(kind: str, name: str) -> str | None:
+    """The module that defines the object registered as ``name``, when it is not
+    prl_jax's own (a user's registered actor or rule: the sweep digests that module's
+    source into its group ids, as it does for ``module:attribute`` names); else None."""
+    obj = _kind(kind).get(name)
+    module = getattr(obj, "__module__", None) or type(obj).__module__
+    if obj is None or module is None or module == __package__ or module.startswith(__package__ + "."):
+        return None
+    return module
