@@ -200,8 +200,9 @@ def test_one_registry_names_plants_actors_and_rules(tmp_path, monkeypatch):
     (tmp_path / "my_actors.py").write_text(USER_ACTORS)
     monkeypatch.syspath_prepend(str(tmp_path))
     import my_actors
-    assert registry.names("plant") == ["fo", "ex1", "mr", "spring"]
-    assert (registry.names("actor"), registry.names("rule")) == (["rl", "prl"], ["ddpg", "td3", "sac"])
+    # the built-ins first (a test or docs block of this process may have registered more)
+    assert registry.names("plant")[:4] == ["fo", "ex1", "mr", "spring"]
+    assert (registry.names("actor")[:2], registry.names("rule")[:3]) == (["rl", "prl"], ["ddpg", "td3", "sac"])
     careful = ignores("sigma")(lambda ctx: ddpg(ctx))
     registry.register("actor", "fixed", my_actors.fixed)
     registry.register("rule", "careful", careful)
@@ -210,7 +211,7 @@ def test_one_registry_names_plants_actors_and_rules(tmp_path, monkeypatch):
             registry.register("actor", "fixed", my_actors.silent)
         with pytest.raises(ValueError, match="unknown kind 'critic'; choose from plant, actor, rule"):
             registry.register("critic", "c", None)
-        with pytest.raises(ValueError, match="unknown actor 'ppo'; choose from fixed, prl, rl, or give"):
+        with pytest.raises(ValueError, match="unknown actor 'ppo'; choose from fixed, .*prl, rl, or give"):
             registry.resolve("actor", "ppo")
         # a registered name works like a built-in: the sweep validates it, its declarations count
         specs = presets.expand({**presets.PRESETS["quick"], "actors": ["fixed", "prl"], "seeds": 1,

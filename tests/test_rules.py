@@ -109,9 +109,12 @@ def _ddpg_parts(actor, n_step=1):
     return config, make_rule(ctx), ctx
 
 
-def test_one_step_target_is_the_paper_formula():
+def test_one_step_target_is_the_paper_formula_and_a_piece_makes_a_huber_ddpg():
+    from prl_jax.rules.ddpg import build, pieces
     config, rule, ctx = _ddpg_parts(RLActor(n_u=1, a_hid=8))
     hp = config.hparams()
+    # a variant is one piece replaced: the Huber loss (delta 0.5) in place of the squared error
+    huber = build(ctx, pieces(ctx)._replace(critic_loss=lambda q, y: jnp.mean(optax.huber_loss(q, y, delta=0.5))))
 
     @jax.jit  # one program: eagerly, each of its ~200 operations would compile on its own
     def rule_and_reference():
@@ -125,15 +128,21 @@ def test_one_step_target_is_the_paper_formula():
         # the reference: plain uniform sampling with the same key, and the paper's target
         plain = replay.sample(buf, jax.random.PRNGKey(2), jnp.int32(40), 16)
         _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
+        _, m_huber = huber.update(state, batch, jax.random.PRNGKey(3), hp)
         nu, _ = ctx.actor.apply(state.actor_target, plain.next_obs)
         y = plain.reward + (1 - plain.done) * ctx.critic.apply(state.critic_target, plain.next_obs, nu)
         q = ctx.critic.apply(state.critic, plain.obs, plain.action)
-        return batch.obs, plain.obs, m, y, q
+        return batch.obs, plain.obs, m, m_huber, y, q
 
-    obs, plain_obs, m, y, q = rule_and_reference()
+    obs, plain_obs, m, m_huber, y, q = rule_and_reference()
     np.testing.assert_array_equal(obs, plain_obs)  # the same rows as plain uniform sampling
     np.testing.assert_allclose(m["critic_loss"], jnp.mean((q - y) ** 2), rtol=1e-5)
     np.testing.assert_allclose(m["target_mean"], jnp.mean(y), rtol=1e-5)
+    e = np.abs(np.asarray(q, np.float64) - np.asarray(y, np.float64))  # Huber, by hand
+    assert e.max() > 0.5 > e.min()  # both branches of the loss are exercised
+    want = np.where(e <= 0.5, 0.5 * e ** 2, 0.5 * (e - 0.25)).mean()
+    np.testing.assert_allclose(m_huber["critic_loss"], want, rtol=1e-5)
+    np.testing.assert_allclose(m_huber["target_mean"], m["target_mean"], rtol=1e-6)  # the same target
 
 
 def test_saturation_guard_brings_a_saturated_actor_back():
@@ -200,11 +209,11 @@ def test_td3_target_is_the_min_of_twin_critics_at_a_smoothed_action():
         new, m = rule.update(s, b, jax.random.PRNGKey(1), hp)
         newer, _ = rule.update(new, b, jax.random.PRNGKey(2), hp)
         nu, _ = ctx.actor.apply(s.actor_target, b.next_obs)
-        qs = [ctx.critic.apply(jax.tree.map(lambda a: a[i], s.critics_target), b.next_obs, nu) for i in range(2)]
+        qs = [ctx.critic.apply(jax.tree.map(lambda a: a[i], s.critic_target), b.next_obs, nu) for i in range(2)]
         return s, new, newer, m, qs
 
     s, new, newer, m, qs = two_updates_and_reference()
-    chex.assert_tree_shape_prefix(s.critics, (2,))
+    chex.assert_tree_shape_prefix(s.critic, (2,))  # twin critics, stacked
     np.testing.assert_allclose(m["target_mean"], jnp.mean(-1.0 + jnp.minimum(*qs)), rtol=1e-5)
     # the actor waits for policy_delay critic updates
     chex.assert_trees_all_equal(new.actor, s.actor)
