@@ -173,7 +173,7 @@ def progress_overhead(q):
     cfg = Config(plant="fo", actor="prl", episodes=40 if q else 200, **NET)
     one = timed_run(cfg, 5)
     n = min(10, cfg.episodes // cfg.eval_every)
-    ten = timed_run(cfg, 5, chunks=n, progress=lambda done, total: None)
+    ten = timed_run(cfg, 5, chunks=n, progress=lambda done, metrics: None)
     print(row("fo PRL 5 seeds, one call", one))
     print(row(f"fo PRL 5 seeds, {n} chunks + progress", ten))
     print(f"  chunked / one call run time: {ten['run_s'] / one['run_s']:.3f}", flush=True)

@@ -642,6 +642,17 @@ class Launched:
             self.checkpoint.wait(c + 1)  # a checkpoint due after chunk c is on disk before this returns
         return True
 
+    def chunk_metrics(self, c: int) -> dict:
+        """What chunk ``c`` (finished) measured, as numpy arrays with the run's leading axes
+        ([grid,] seeds): the evaluation that ended it (``C``, ``V_pred``, ``stopped``) and the
+        mean over its last block of each episode metric (``train_J``, the rule's); plus
+        ``episodes``, the run's total -- what ``run``'s ``progress`` and a tracker receive."""
+        episode, evals = self.parts[c][0], self.parts[c][1]
+        lead = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead)
+        out = {k: lead(v[:, -1]) for k, v in evals.items()}
+        out.update({k: lead(jnp.mean(v[:, -1], axis=-1)) for k, v in episode.items()})
+        return {"episodes": self.config.episodes, **out}
+
     def result(self) -> RunResult:
         self._dispatch(block=True)
         jax.block_until_ready((self.state, self.ends))
@@ -764,7 +775,7 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
 
 def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
         actor=None, critic=None, plant=None, rule=None, chunks: int | None = None, devices=None,
-        progress: Callable[[int, int], None] | None = None, checkpoint=None,
+        progress: Callable[[int, dict], None] | None = None, checkpoint=None,
         checkpoint_every: int = 1) -> RunResult:
     """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
 
@@ -773,9 +784,11 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     runs (grid x seeds) form one vmapped run axis, sharded across ``devices`` (default:
     every device JAX sees), padded to a multiple of the device count. ``chunks`` > 1 runs
     the episodes in that many calls of the same compiled program (carry passed along,
-    results identical) and calls ``progress(episodes_done, episodes)`` after each; the
-    default is 1, or one chunk per evaluation block when a convergence rule
-    (``Config.patience``) may end the run early. Programs are compiled once per static
+    results identical) and calls ``progress(episodes_done, metrics)`` after each
+    (``Launched.chunk_metrics``: the evaluation that ended the chunk and the last block's
+    mean episode metrics, per run, with ``"episodes"`` the run's total); the default is 1,
+    or one chunk per evaluation block when a convergence rule (``Config.patience``) may
+    end the run early. Programs are compiled once per static
     configuration and reused (``cached_trainer``).
 
     ``checkpoint`` (a file path) keeps the run's carry there after every
@@ -784,7 +797,7 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     the file is deleted once the result is in hand (``prl_jax.checkpoints``).
     """
     if progress is not None and not callable(progress):
-        raise TypeError(f"run: progress must be a callable (episodes_done, episodes), got {progress!r}")
+        raise TypeError(f"run: progress must be a callable (episodes_done, metrics), got {progress!r}")
     launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
                       chunks=chunks, devices=devices, checkpoint=checkpoint, checkpoint_every=checkpoint_every)
     if progress is not None:
@@ -792,7 +805,7 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
         for c in range(launched.resumed_chunks, launched.n_chunks):
             if not launched.wait_chunk(c):
                 break
-            progress((c + 1) * per_chunk * config.eval_every, config.episodes)
+            progress((c + 1) * per_chunk * config.eval_every, launched.chunk_metrics(c))
     result = launched.result()
     if checkpoint is not None:
         Path(checkpoint).unlink(missing_ok=True)

@@ -50,7 +50,7 @@ def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
 
     heard = []
 
-    def progress(done, total):  # each chunk's checkpoint is on disk before progress hears of it
+    def progress(done, metrics):  # each chunk's checkpoint is on disk before progress hears of it
         heard.append(done)
         assert done == 20 or _chunks_on_disk(killed) >= done // 5
 

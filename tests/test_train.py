@@ -366,9 +366,16 @@ def test_sharded_run_equals_single_device_run(n_seeds):
 def test_chunked_run_equals_one_program():
     config = Config(actor="prl", **SMALL)
     seen = []
-    chunked = run(config, seeds=2, chunks=2, progress=lambda d, t: seen.append((d, t)))
+    chunked = run(config, seeds=2, chunks=2, progress=lambda d, m: seen.append((d, m)))
     whole = run(config, seeds=2)
-    assert seen == [(10, 20), (20, 20)]
+    assert [(d, m["episodes"]) for d, m in seen] == [(10, 20), (20, 20)]
+    # what each chunk measured, per seed: its closing evaluation, its last block's means
+    for c, (_, m) in enumerate(seen):
+        np.testing.assert_array_equal(m["C"], whole.eval_C[:, c + 1])
+        np.testing.assert_array_equal(m["V_pred"], whole.eval_metrics["V_pred"][:, c + 1])
+        np.testing.assert_allclose(m["train_J"], whole.train_J[:, 10 * c:10 * c + 10].mean(axis=1), rtol=1e-6)
+        np.testing.assert_allclose(m["critic_loss"], whole.episode_metrics["critic_loss"][:, 10 * c:10 * c + 10]
+                                   .mean(axis=1), rtol=1e-6)
     np.testing.assert_array_equal(chunked.train_J, whole.train_J)
     np.testing.assert_array_equal(chunked.eval_C, whole.eval_C)
     with pytest.raises(ValueError, match="chunks=3 must divide the 2 evaluation blocks"):

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import options as option_sets
-from .. import presets, registry, results, systems
+from .. import presets, registry, results, systems, trackers
 from ..attributes import load_attribute, source_digest
 from ..config import Config
 from ..devices import fmt_bytes as _gb
@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--options", default=None,
                    help=f"option set: {', '.join(option_sets.OPTION_SETS)} (default paper, the "
                         f"paper's method; see prl_jax/options.py)")
+    p.add_argument("--track", choices=trackers.TRACKERS, default=None,
+                   help="a live view: tensorboard writes each group's chunk metrics to --out/tensorboard "
+                        "(the trackers extra)")
     p.add_argument("--config-class", metavar="MODULE:ATTR", default=None,
                    help="a Config subclass with fields of its own (set them with --set FIELD=VALUE)")
     p.add_argument("--plant", type=_csv(str), help="plants: registered names or package.module:attr, comma-separated")
@@ -268,6 +271,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         launcher_opts = key_values(args.launcher_opt, "--launcher-opt", "timeout_min=60")
         launchers.require(args.launcher)
+        if args.track is not None:
+            trackers.require(args.track)
         if args.launcher != "local" and args.out is None:
             parser.error(f"--launcher {args.launcher}: give --out, the directory every job writes to")
         if args.group is not None and args.assemble:
@@ -519,9 +524,14 @@ def main(argv: list[str] | None = None) -> int:
             if args.launcher != "local" and todo:
                 send_to_launcher(todo)
             else:
-                runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done,
-                                  group_failed, claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
-                                  checkpoint_every=max(args.checkpoint_every, 1))
+                tracker = None if args.track is None else trackers.make(args.track, out_dir / args.track)
+                try:
+                    runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done,
+                                      group_failed, claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
+                                      checkpoint_every=max(args.checkpoint_every, 1), track=tracker)
+                finally:
+                    if tracker is not None:
+                        tracker.close()
         finally:  # interrupted, a full disk, anything: the groups this process held are free
             for c in list(mine.values()):
                 claims.release(c)

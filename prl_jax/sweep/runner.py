@@ -209,12 +209,13 @@ class Progress:
     """One status line: the groups running and their episodes, sweep %, elapsed, ETA.
     Printed when something changed (a chunk finished), at most once a second."""
 
-    def __init__(self, groups: list[Group], stream=sys.stderr, enabled: bool = True):
+    def __init__(self, groups: list[Group], stream=None, enabled: bool = True):
         self.total = sum(g.work for g in groups)
         self.n_groups = len(groups)
         self.done_work, self.done_groups = 0, 0
         self.running: dict[str, tuple[Group, int]] = {}  # id -> (group, episodes done)
-        self.stream, self.enabled = stream, enabled
+        # sys.stderr as it is now (a default argument would keep the one at import time)
+        self.stream, self.enabled = sys.stderr if stream is None else stream, enabled
         self.t0 = time.perf_counter()
         self.last = ""
         self.tty = hasattr(stream, "isatty") and stream.isatty()
@@ -273,7 +274,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                done: Callable, failed: Callable, poll_s: float = 0.05,
                claim: Callable[[Group], str] | None = None, heartbeat: Callable[[], None] | None = None,
                recheck_s: float = 1.0, checkpoint: Callable[[Group], Path | None] | None = None,
-               checkpoint_every: int = 1) -> None:
+               checkpoint_every: int = 1, track: Callable | None = None) -> None:
     """Train ``groups`` on the device ``slots``, one group per slot at a time, largest
     first: a free slot gets the next group, compiled and dispatched at once (JAX runs it
     asynchronously) while the other slots keep training. ``done(group, result)`` for
@@ -283,11 +284,14 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     while another process trains it (asked again every ``recheck_s`` until it is
     ``"done"`` -- that process wrote it -- or ``"mine"`` -- that process died), ``"done"``
     to skip it. ``heartbeat()`` is called on every pass (it refreshes the claims held).
+    ``track`` (``prl_jax.trackers``) hears of every chunk of a group as it finishes:
+    ``track(episodes_done, metrics, run=<the group's label>)``.
     ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None)."""
     queue = sorted(groups, key=lambda g: -g.work)
     waiting: list[Group] = []
     last_check = time.perf_counter()
     active: dict[int, tuple[Group, Launched]] = {}
+    reported: dict[str, int] = {}  # chunks of each group the tracker has heard of
     while queue or active or waiting:
         if heartbeat is not None:
             heartbeat()
@@ -322,6 +326,10 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
         for i, (g, job) in list(active.items()):
             n = job.chunks_done()
             progress.show(g, n * g.configs[0].episodes // job.n_chunks)
+            if track is not None:
+                for c in range(reported.get(g.id, 0), n):
+                    track((c + 1) * g.configs[0].episodes // job.n_chunks, job.chunk_metrics(c), run=g.label())
+                reported[g.id] = n
             if (job.finished and n == len(job.parts)
                     and all(leaf.is_ready() for leaf in jax.tree.leaves(job.ends))):
                 del active[i]

@@ -1,0 +1,57 @@
+"""Trackers: what a run's chunks measured, written live and read back."""
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+
+from prl_jax import sweep, trackers
+
+pytest.importorskip("tensorboardX")
+
+
+def test_tensorboard_scalars_read_back_per_run_and_step(tmp_path):
+    tb = trackers.make("tensorboard", tmp_path)
+    grid_by_seed = np.array([[1.5, 2.5, 3.5], [4.0, 5.0, 6.0]])  # 2 grid values x 3 seeds
+    tb(10, {"episodes": 20, "C": grid_by_seed, "critic_loss": grid_by_seed / 10}, run="fo PRL")
+    tb(20, {"episodes": 20, "C": grid_by_seed - 1, "critic_loss": grid_by_seed / 20}, run="fo PRL")
+    tb.close()
+    back = trackers.read_tensorboard(tmp_path)
+    assert len(back) == 12 and "episodes" not in str(back)  # 2 metrics x 6 runs; the total is no scalar
+    assert back["fo_PRL/C/grid1_seed2"] == [(10, 6.0), (20, 5.0)]
+    assert back["fo_PRL/critic_loss/grid0_seed0"] == [(10, pytest.approx(0.15)), (20, pytest.approx(0.075))]
+    one = trackers.make("tensorboard", tmp_path / "one")
+    one(5, {"C": np.array([2.0])})  # a run without a name, one seed
+    one.close()
+    assert trackers.read_tensorboard(tmp_path / "one") == {"C/seed0": [(5, 2.0)]}
+
+
+def test_a_tracker_that_cannot_run_is_refused_in_one_line(monkeypatch, capsys):
+    with pytest.raises(ValueError, match="unknown tracker 'wandb'; choose from tensorboard"):
+        trackers.make("wandb", ".")
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "tensorboardX" else real(name, *a))
+    with pytest.raises(SystemExit) as e:
+        sweep.main(["--plant", "fo", "--track", "tensorboard", "--no-reference", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and "the tensorboardX package is not installed" in err[0]
+
+
+@pytest.mark.slow
+def test_the_sweep_reports_every_chunk_of_every_group_live(tmp_path):
+    out = tmp_path / "out"
+    assert sweep.main(["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "20", "--eval-every", "5",
+                       "--setting", "1,8,16", "--c-hid", "16", "--buffer-size", "500", "--no-reference",
+                       "--no-figures", "--quiet", "--out", str(out), "--track", "tensorboard"]) == 0
+    back = trackers.read_tensorboard(out / "tensorboard")
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    for run in runs:
+        g, s = run["index_in_group"]  # a sweep's group is a grid of configs x seeds
+        tag = [t for t in back if t.endswith(f"/C/grid{g}_seed{s}")]
+        assert len(tag) == 1, back.keys()
+        steps, values = zip(*back[tag[0]])
+        # one point per chunk, at the episodes done, each the evaluation that ended the chunk
+        evals = dict(zip(run["eval"]["episodes"], run["eval"]["C"]))
+        assert len(steps) >= 2 and steps[-1] == 20
+        np.testing.assert_allclose(values, [evals[s] for s in steps], rtol=1e-6)
