@@ -166,10 +166,15 @@ def actor_info(actor: nn.Module) -> ActorInfo:
     return ActorInfo(uses, n)
 
 
-@functools.lru_cache(maxsize=256)
 def config_actor_info(config) -> ActorInfo:
     """``actor_info`` of the actor ``config`` names, on its plant (``n_choices`` of the PRL
     actor is the plant's region count unless ``n_d`` is set)."""
+    obj = registry.resolve("actor", config.actor) if registry.known("actor", config.actor) else None
+    return _actor_info_of(config, id(obj))  # a re-registered or reloaded actor is read anew
+
+
+@functools.lru_cache(maxsize=256)
+def _actor_info_of(config, _object_id) -> ActorInfo:
     from . import systems
     return actor_info(make_actor(config, systems.make(config.plant)[0]))
 
@@ -184,7 +189,7 @@ def make_actor(config, system) -> nn.Module:
     obj = registry.resolve("actor", config.actor)
     if isinstance(obj, nn.Module):
         return obj
-    builtin = ":" not in config.actor
+    builtin = registry.is_builtin("actor", config.actor)
     module = obj(config, system) if builtin else call_user(obj, f"actor {config.actor!r}", config, system)
     if not isinstance(module, nn.Module):
         raise ValueError(f"actor {config.actor!r}: expected a Flax module or a function "

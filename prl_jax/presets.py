@@ -197,7 +197,7 @@ def expand(sweep: dict[str, Any]) -> list[RunSpec]:
                           "a_l": a_l, "a_hid": a_hid, "batch_size": bs, "episodes": episodes_for(sweep, plant)}
                 # an actor that does not use the temperature is trained once, not once per T
                 uses_t = config_actor_info(cls(**fields)).uses_temperature
-                for T in sweep["temperatures"] if uses_t else [Config.temperature]:
+                for T in sweep["temperatures"] if uses_t else [cls.temperature]:
                     config = cls(**fields, temperature=float(T))
                     runs += [RunSpec(config, s) for s in range(sweep["seeds"])]
     return runs

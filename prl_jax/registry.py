@@ -24,18 +24,20 @@ def _kind(kind: str) -> dict[str, Any]:
     if kind not in _ENTRIES:
         raise ValueError(f"registry: unknown kind {kind!r}; choose from {', '.join(KINDS)}")
     if kind not in _LOADED:  # the module that defines the built-ins registers them on import
-        _LOADED.add(kind)
+        _LOADED.add(kind)  # first: that module's own register calls come back here
         import importlib
-        importlib.import_module({"plant": ".systems", "actor": ".networks", "rule": ".rules"}[kind], __package__)
+        try:
+            importlib.import_module({"plant": ".systems", "actor": ".networks", "rule": ".rules"}[kind], __package__)
+        except BaseException:
+            _LOADED.discard(kind)
+            raise
     return _ENTRIES[kind]
 
 
 def register(kind: str, name: str, obj: Any, *, overwrite: bool = False) -> None:
     """Register ``obj`` as the ``kind`` called ``name`` (then ``Config(actor=name)``,
     ``--actor name`` and sweep files name it like a built-in)."""
-    if kind not in _ENTRIES:
-        _kind(kind)  # the error naming the kinds
-    entries = _ENTRIES[kind]
+    entries = _kind(kind)  # the built-ins first, so that a user's name never hides one by accident
     if not isinstance(name, str) or not name or ":" in name:
         raise ValueError(f"{kind} name must be a non-empty string without ':', got {name!r}")
     if name in entries and not overwrite:
@@ -63,6 +65,12 @@ def resolve(kind: str, name: str) -> Any:
         return load_attribute(name, kind)
     raise ValueError(f"unknown {kind} {name!r}; choose from {', '.join(sorted(entries))}, or give "
                      f"'package.module:attribute'")
+
+
+def is_builtin(kind: str, name: str) -> bool:
+    """``name`` is one of prl_jax's own (called directly; a user's factory is called
+    through ``attributes.call_user``, whose errors are one line)."""
+    return ":" not in name and name in _kind(kind) and user_module(kind, name) is None
 
 
 def user_module(kind: str, name: str) -> str | None:

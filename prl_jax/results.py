@@ -164,6 +164,13 @@ def write_curves(out_dir: Path, runs: list[dict]) -> None:
     atomic_write(out_dir / "curves.csv", buf.getvalue())
 
 
+def n_choices(record: dict) -> int:
+    """The sub-policies a run's actor picks among, from its record (records written before
+    they carried ``n_choices`` know only the actor's name: PRL's is at least 2)."""
+    n = record.get("n_choices")
+    return int(n) if n is not None else (2 if record.get("actor") == "prl" else 1)
+
+
 def curve_groups(runs: list[dict]) -> dict[tuple, list[dict]]:
     """Runs grouped by (plant, temperature panel, actor, setting); a T-independent actor
     (temperature None) joins every T panel of its plant."""

@@ -220,7 +220,18 @@ def test_one_registry_names_plants_actors_and_rules(tmp_path, monkeypatch):
         assert ignored_options("careful") == ("sigma",) and specs[0].config.option_set.endswith(
             "(sigma ignored by rule careful)")
         assert registry.user_module("actor", "fixed") == "my_actors"  # its source goes into group ids
+        # a registered factory of the user's is called as module:attr ones are: its error is one line
+        from prl_jax.networks import Critic
+        from prl_jax.networks import RLActor as _RL
+        from prl_jax.rules import RuleContext, make_rule
+
+        def boom(ctx):
+            raise KeyError("no such buffer")
+        registry.register("rule", "boom", boom)
+        with pytest.raises(ValueError, match="rule 'boom': calling it raised KeyError: 'no such buffer'"):
+            make_rule(RuleContext(Config(rule="boom"), _RL(n_u=1), Critic(), 2, 1, 10))
         assert registry.user_module("actor", "prl") is None and registry.user_module("plant", "fo") is None
     finally:
         registry._ENTRIES["actor"].pop("fixed")
         registry._ENTRIES["rule"].pop("careful")
+        registry._ENTRIES["rule"].pop("boom", None)

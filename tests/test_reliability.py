@@ -422,6 +422,11 @@ def test_run_main_ends_a_command_with_its_code_or_130_and_one_line(body, code, e
     assert (done.returncode, done.stderr) == (code, err)
 
 
+def test_the_progress_line_writes_to_stderr_as_it_is_when_the_sweep_runs(capsys):
+    """Not the stream of the moment the module was imported (a default argument would be)."""
+    assert runner.Progress([]).stream is sys.stderr
+
+
 def test_python_api_bad_input():
     for seeds in ("10", 1.5, [1, "2"], True):
         with pytest.raises(TypeError, match="seeds"):

@@ -8,9 +8,11 @@ import pytest
 
 from prl_jax import sweep, trackers
 
-pytest.importorskip("tensorboardX")
+needs_tensorboardx = pytest.mark.skipif(importlib.util.find_spec("tensorboardX") is None,
+                                        reason="the trackers extra (tensorboardX) is not installed")
 
 
+@needs_tensorboardx
 def test_tensorboard_scalars_read_back_per_run_and_step(tmp_path):
     tb = trackers.make("tensorboard", tmp_path)
     grid_by_seed = np.array([[1.5, 2.5, 3.5], [4.0, 5.0, 6.0]])  # 2 grid values x 3 seeds
@@ -39,6 +41,7 @@ def test_a_tracker_that_cannot_run_is_refused_in_one_line(monkeypatch, capsys):
 
 
 @pytest.mark.slow
+@needs_tensorboardx
 def test_the_sweep_reports_every_chunk_of_every_group_live(tmp_path):
     out = tmp_path / "out"
     assert sweep.main(["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "20", "--eval-every", "5",

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from ..results import curve_groups, save_figure
+from ..results import curve_groups, n_choices, save_figure
 
 
 def _smooth(J: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
@@ -48,7 +48,7 @@ def fig3(runs: list[dict], path: Path, smooth: int = 5) -> Path:
                     continue
                 J, ep = _smooth(J, smooth)
                 q25, med, q75 = np.percentile(J, [25, 50, 75], axis=0)
-                line, = ax.plot(ep, med, lw=1.2, label=label, ls="-" if rs[0].get("n_choices", 1) > 1 else "--")
+                line, = ax.plot(ep, med, lw=1.2, label=label, ls="-" if n_choices(rs[0]) > 1 else "--")
                 ax.fill_between(ep, q25, q75, color=line.get_color(), alpha=0.18)
                 tail = slice(len(ep) // 5, None)  # the first fifth (the initial policy) may be far off
                 lows.append(np.min(q25[tail]))

@@ -10,7 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..metrics import best_relabelling
-from ..results import save_figure
+from ..results import n_choices, save_figure
 
 REGION_COLORS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
 
@@ -48,7 +48,7 @@ def plant_figure(runs: list[dict], reference: dict | None, path: Path, *, dt: fl
     n_x = len(first["states"][0])
     region_names = list(region_names)
     names = state_names or tuple(f"x{i + 1}" for i in range(n_x))
-    piecewise = {a: r for a, r in best.items() if len(set(r["trajectory"]["choices"])) > 1 or r.get("n_choices", 1) > 1}
+    piecewise = {a: r for a, r in best.items() if len(set(r["trajectory"]["choices"])) > 1 or n_choices(r) > 1}
     rows = n_x + 1 + len(piecewise)
     fig = Figure(figsize=(8, 2.1 * rows))
     axes = fig.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
@@ -58,7 +58,7 @@ def plant_figure(runs: list[dict], reference: dict | None, path: Path, *, dt: fl
         t = np.arange(len(states)) * dt
         s = r["setting"]
         lab = f"{actor.upper()} ({s['a_l']},{s['a_hid']},{s['bs']}) seed {r['seed']}: C = {r['final_cost']:.4f}"
-        ls = "-" if r.get("n_choices", 1) > 1 else "--"  # piecewise solid, single policy dashed
+        ls = "-" if n_choices(r) > 1 else "--"  # piecewise solid, single policy dashed
         for i in range(n_x):
             axes[i].plot(t, states[:, i], label=lab, ls=ls)
         axes[n_x].step(t[:-1], controls[:, 0], where="post", label=lab, ls=ls)

@@ -93,7 +93,7 @@ def make_rule(ctx: RuleContext) -> LearningRule:
         raise ValueError(f"Config.rule: unknown learning rule {name!r}; choose one of "
                          f"{', '.join(registry.names('rule'))}, give 'package.module:attribute', or pass rule=")
     factory = registry.resolve("rule", name)
-    rule = factory(ctx) if ":" not in name else call_user(factory, f"rule {name!r}", ctx)
+    rule = factory(ctx) if registry.is_builtin("rule", name) else call_user(factory, f"rule {name!r}", ctx)
     if not isinstance(rule, LearningRule):
         raise ValueError(f"rule {name!r}: the factory must return a LearningRule, got "
                          f"{type(rule).__name__}")

@@ -33,12 +33,23 @@ import optax
 
 from . import LearningRule, RuleContext, ignores, nstep
 from .actor_loss import balance_penalty, saturation_penalty, sown
-from .ddpg import init_nets, sampler
+from .ddpg import init_nets, sampler, squared_error
 from .optim import adam, polyak
-from .td3 import twin_update
 
 #: |mu| is clipped below 1 before atanh, so a saturated actor has a finite mean
 _EDGE = 1.0 - 1e-6
+
+
+def twin_update(twin, tx, critics, opt, batch: nstep.NStepBatch, y):
+    """One Adam step of twin critics on sum_i mean (Q_i(s, a) - y)^2 (``twin(params, obs,
+    u) -> (2, B)``): (loss, Q of both, new critics, new optimiser state)."""
+    def loss(params):
+        q = twin(params, batch.obs, batch.action)
+        return squared_error(q, y), q
+
+    (c_loss, q), grad = jax.value_and_grad(loss, has_aux=True)(critics)
+    upd, opt = tx.update(grad, opt, critics)
+    return c_loss, q, optax.apply_updates(critics, upd), opt
 
 
 class SACState(NamedTuple):

@@ -11,23 +11,10 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-import optax
 
 from . import LearningRule, RuleContext, ignores, nstep
-from .ddpg import Pieces, build, squared_error
+from .ddpg import Pieces, build
 from .ddpg import pieces as ddpg_pieces
-
-
-def twin_update(twin, tx, critics, opt, batch: nstep.NStepBatch, y):
-    """One Adam step of twin critics on sum_i mean (Q_i(s, a) - y)^2 (``twin(params, obs,
-    u) -> (2, B)``): (loss, Q of both, new critics, new optimiser state). SAC's critic step."""
-    def loss(params):
-        q = twin(params, batch.obs, batch.action)
-        return squared_error(q, y), q
-
-    (c_loss, q), grad = jax.value_and_grad(loss, has_aux=True)(critics)
-    upd, opt = tx.update(grad, opt, critics)
-    return c_loss, q, optax.apply_updates(critics, upd), opt
 
 
 def smoothed_min_target(ctx: RuleContext):

@@ -97,7 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a Config subclass with fields of its own (set them with --set FIELD=VALUE)")
     p.add_argument("--plant", type=_csv(str), help="plants: registered names or package.module:attr, comma-separated")
     p.add_argument("--actor", "--algo", dest="actor", type=_csv(str),
-                   help="actors, comma-separated: rl, prl or package.module:attr")
+                   help="actors, comma-separated: rl, prl, a registered name or package.module:attr")
     p.add_argument("--seeds", type=int, help="number of seeds (0..n-1)")
     p.add_argument("--episodes", type=int, help="episodes per run (all plants)")
     p.add_argument("--temperature", type=_csv(float), help="Gumbel-softmax temperatures for PRL, comma-separated")

@@ -104,7 +104,8 @@ def run_key(spec: RunSpec) -> tuple:
 
 def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None) -> list[Group]:
     """One group per distinct (shape key, seed list), configs in first-seen order;
-    ``fingerprints`` (plant, or a user's ``module:attribute`` actor or rule -> fingerprint)
+    ``fingerprints`` (plant, or a user's actor or rule, by ``module:attribute`` or by a
+    registered name -> fingerprint)
     go into the group ids."""
     fingerprints = fingerprints or {}
     by_config: dict[Config, list[int]] = {}
@@ -218,7 +219,7 @@ class Progress:
         self.stream, self.enabled = sys.stderr if stream is None else stream, enabled
         self.t0 = time.perf_counter()
         self.last = ""
-        self.tty = hasattr(stream, "isatty") and stream.isatty()
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
 
     def show(self, group: Group, episodes_done: int, episodes: int | None = None):
         self.running[group.id] = (group, episodes_done)
@@ -326,9 +327,13 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
         for i, (g, job) in list(active.items()):
             n = job.chunks_done()
             progress.show(g, n * g.configs[0].episodes // job.n_chunks)
-            if track is not None:
-                for c in range(reported.get(g.id, 0), n):
-                    track((c + 1) * g.configs[0].episodes // job.n_chunks, job.chunk_metrics(c), run=g.label())
+            if track is not None:  # the chunks trained here (a resumed group's restored ones were reported)
+                try:
+                    for c in range(reported.get(g.id, job.resumed_chunks), n):
+                        track((c + 1) * g.configs[0].episodes // job.n_chunks, job.chunk_metrics(c), run=g.label())
+                except Exception as e:  # a live view is no reason to stop training
+                    print(f"tracker: {type(e).__name__}: {e}; the sweep goes on without it", file=sys.stderr)
+                    track = None
                 reported[g.id] = n
             if (job.finished and n == len(job.parts)
                     and all(leaf.is_ready() for leaf in jax.tree.leaves(job.ends))):
