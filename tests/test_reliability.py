@@ -642,8 +642,8 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     with open(tmp_path / "prl_jax" / "rules" / "td3.py", "a") as f:
         f.write("\n# edited\n")
     second = digests()
-    # td3's groups, and sac's (it uses td3's twin-critic update); not ddpg's
-    assert second[0] == first[0] and second[1] != first[1] and second[2] != first[2]
+    # td3's groups only: not ddpg's, whose pieces td3 replaces, nor sac's
+    assert second[0] == first[0] and second[1] != first[1] and second[2] == first[2]
     with open(tmp_path / "prl_jax" / "rules" / "sac.py", "a") as f:
         f.write("\n# edited\n")
     third = digests()
