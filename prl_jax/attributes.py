@@ -111,10 +111,10 @@ def digest_files(files) -> str:
 
 
 def source_digest(path: str) -> str:
-    """A hash of the source of the module that ``package.module:attribute`` names and of
-    the user modules it imports (``user_sources``): what a sweep's group ids include for
-    a user's actor or rule, so that an edited module -- or an edited helper it imports --
-    is trained again rather than resumed."""
+    """A hash of the source of the module that ``package.module:attribute`` (or a module
+    name alone) names and of the user modules it imports (``user_sources``): what a
+    sweep's group ids include for a user's actor or rule, so that an edited module -- or
+    an edited helper it imports -- is trained again rather than resumed."""
     module = importlib.import_module(path.partition(":")[0])
     sources = user_sources(module)
     if not sources:

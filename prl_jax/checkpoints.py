@@ -78,13 +78,13 @@ def read(path) -> tuple[dict, dict]:
                          f"the run afresh") from None
 
 
-def restore(path, *, key: str, state, hp, part_tree, content=None) -> tuple[Any, Any, list, int]:
-    """``(state, hp, parts, chunks_done)`` from the checkpoint at ``path`` (or its
-    ``content``, as ``read`` returned it), each carry leaf placed like the matching leaf of
-    the templates ``state`` and ``hp`` (the program's own start); ``part_tree`` is the
-    treedef of one chunk's outputs."""
+def restore(path, content: tuple[dict, dict], *, key: str, state, hp, part_tree) -> tuple[Any, Any, list, int]:
+    """``(state, hp, parts, chunks_done)`` from the checkpoint at ``path`` whose ``content``
+    ``read`` returned, each carry leaf placed like the matching leaf of the templates
+    ``state`` and ``hp`` (the program's own start); ``part_tree`` is the treedef of one
+    chunk's outputs."""
     path = Path(path)
-    meta, data = read(path) if content is None else content
+    meta, data = content
     if meta.get("format") != FORMAT or meta.get("key") != key:
         raise ValueError(f"checkpoint {path} was written by another run (another configuration, seeds, "
                          f"grid, chunking or device count); delete it or give this run another path")

@@ -70,7 +70,7 @@ def resolve(kind: str, name: str) -> Any:
 def is_builtin(kind: str, name: str) -> bool:
     """``name`` is one of prl_jax's own (called directly; a user's factory is called
     through ``attributes.call_user``, whose errors are one line)."""
-    return ":" not in name and name in _kind(kind) and user_module(kind, name) is None
+    return name in _kind(kind) and user_module(kind, name) is None  # registered names hold no ':'
 
 
 def user_module(kind: str, name: str) -> str | None:
@@ -78,7 +78,7 @@ def user_module(kind: str, name: str) -> str | None:
     prl_jax's own (a user's registered actor or rule: the sweep digests that module's
     source into its group ids, as it does for ``module:attribute`` names); else None."""
     obj = _kind(kind).get(name)
-    module = getattr(obj, "__module__", None) or type(obj).__module__
-    if obj is None or module is None or module == __package__ or module.startswith(__package__ + "."):
+    if obj is None:
         return None
-    return module
+    module = getattr(obj, "__module__", None) or type(obj).__module__
+    return None if module == __package__ or module.startswith(__package__ + ".") else module

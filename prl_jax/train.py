@@ -648,10 +648,13 @@ class Launched:
         mean over its last block of each episode metric (``train_J``, the rule's); plus
         ``episodes``, the run's total -- what ``run``'s ``progress`` and a tracker receive."""
         episode, evals = self.parts[c][0], self.parts[c][1]
-        lead = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead)
-        out = {k: lead(v[:, -1]) for k, v in evals.items()}
-        out.update({k: lead(jnp.mean(v[:, -1], axis=-1)) for k, v in episode.items()})
+        out = {k: self._unflat(v[:, -1]) for k, v in evals.items()}
+        out.update({k: self._unflat(jnp.mean(v[:, -1], axis=-1)) for k, v in episode.items()})
         return {"episodes": self.config.episodes, **out}
+
+    def _unflat(self, a) -> np.ndarray:
+        """A run-axis array on the host, padding dropped, with the run's leading axes."""
+        return _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
 
     def result(self) -> RunResult:
         self._dispatch(block=True)
@@ -660,7 +663,7 @@ class Launched:
         if self.checkpoint is not None:  # nothing is written after the result (its caller deletes it)
             self.checkpoint.close()
         run_s = self.t_done - self.t_launch
-        unflat = lambda a: _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
+        unflat = self._unflat
         ep, ev = _join_blocks(self.parts, self.eval0)
         state, ends, config = self.state, self.ends, self.config
         episodes_run = int(ep["train_J"].shape[1])
@@ -758,8 +761,8 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
                                       [(str(a.dtype), a.shape) for a in jax.tree.leaves(state)])
         if saved_content is not None:
             part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
-            state, hp_flat, parts = checkpoints.restore(checkpoint, key=key, state=state, hp=hp_flat,
-                                                        part_tree=part_tree, content=saved_content)[:3]
+            state, hp_flat, parts = checkpoints.restore(checkpoint, saved_content, key=key, state=state,
+                                                        hp=hp_flat, part_tree=part_tree)[:3]
         saved = checkpoints.Writer(checkpoint, key, checkpoint_every, chunks, on_disk=len(parts))
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
                         eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,

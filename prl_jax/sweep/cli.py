@@ -355,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
         # an edited user actor or rule (by module:attr, or registered by name) is trained again
         source = name if ":" in name else registry.user_module(kind, name)
         if source is not None:
-            fingerprints[name] = source_digest(source if ":" in source else source + ":")
+            fingerprints[name] = source_digest(source)
     groups = runner.group_runs(specs, fingerprints)
     if args.group is not None and not 0 <= args.group < len(groups):
         parser.error(f"--group {args.group}: this sweep has {len(groups)} group(s), numbered 0 to {len(groups) - 1}")
