@@ -453,7 +453,8 @@ def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     d = jax.devices()
     short = Config(actor="rl", **SMALL)
     run(short, seeds=2, devices=d[1:2])  # compiled once: the second launch only dispatches
-    long = launch(short.replace(episodes=200), seeds=4, devices=d[:1], chunks=10)
+    # long enough (about 50x the quick run here) that a loaded machine cannot finish it first
+    long = launch(short.replace(episodes=1000), seeds=4, devices=d[:1], chunks=10)
     quick = launch(short, seeds=2, devices=d[1:2]).result()
     assert long.chunks_done() < len(long.parts), "the run on device 1 waited for device 0"
     np.testing.assert_array_equal(quick.final_cost, run(short, seeds=2, devices=d[1:2]).final_cost)
