@@ -32,14 +32,17 @@ def _float_dtype():
 
 
 def _field(kind: str, default, type_, doc: str, check: Callable[[Any], str | None] | None = None,
-           nullable: bool = False):
+           nullable: bool = False, comma_list: bool = False):
     return dataclasses.field(default=default, metadata={
-        "kind": kind, "type": type_, "doc": doc, "check": check, "nullable": nullable})
+        "kind": kind, "type": type_, "doc": doc, "check": check, "nullable": nullable,
+        "comma_list": comma_list})
 
 
-def static(default, type_, doc, check=None, nullable=False):
-    """A field that changes the compiled program (shape, loop length, module choice)."""
-    return _field("static", default, type_, doc, check, nullable)
+def static(default, type_, doc, check=None, nullable=False, comma_list=False):
+    """A field that changes the compiled program (shape, loop length, module choice).
+    ``comma_list``: a string whose one value is itself comma-separated, so its command-line
+    flag takes one value, never a list of them (a grid of it goes in a sweep file)."""
+    return _field("static", default, type_, doc, check, nullable, comma_list)
 
 
 def traced(default, doc, check=None):
@@ -117,6 +120,9 @@ class Config:
     scaled_x0_noise: bool = static(False, bool, "x0_noise is in units of the plant's state scale, per "
                                    "coordinate (prl_jax.scales), instead of absolute")
     dt: float | None = static(None, float, "Euler step (None: the plant's own, 0.01 for the built-in plants)", gt0, nullable=True)
+    eval_metrics: str | None = static(None, str, "evaluation metrics of your own, computed at every evaluation "
+                                      "(prl_jax.evaluation): registered names or package.module:attribute, "
+                                      "comma-separated", nullable=True, comma_list=True)
     # ---- traced hyperparameters ----------------------------------------------------
     actor_lr: float = traced(1e-3, "actor Adam learning rate", gt0)
     critic_lr: float = traced(2e-3, "critic Adam learning rate", gt0)
@@ -156,7 +162,7 @@ class Config:
     population_perturb: float = static(1.2, float, "a copier's explored values are multiplied by this or its "
                                        "inverse", lambda v: None if v > 1 else "must be > 1")
     population_fields: str = static("actor_lr,critic_lr,sigma", str, "the traced fields a population "
-                                    "explores (comma-separated)")
+                                    "explores (comma-separated)", comma_list=True)
     alpha_init: float = traced(0.01, "SAC: initial entropy temperature alpha (then tuned)", gt0)
     entropy_target: float = traced(-1.0, "SAC: target entropy of the policy per action dimension")
     log_std_init: float = traced(-2.3, "SAC: initial log std of the policy's Gaussian, pre-tanh units")
@@ -164,15 +170,10 @@ class Config:
     target_noise_clip: float = traced(0.5, "TD3 clip of the target smoothing noise", ge0)
 
     def __post_init__(self):
-        for f in dataclasses.fields(self):
-            value, meta = getattr(self, f.name), f.metadata
-            if not meta:
-                continue
-            msg = _type_error(value, meta["type"], meta["nullable"])
-            if msg is None and value is not None and meta["check"] is not None:
-                msg = meta["check"](value)
+        for f in self.fields_of():
+            msg = field_problem(f, getattr(self, f.name))
             if msg is not None:
-                raise ValueError(f"Config.{f.name}: {msg}" + ("" if "got" in msg else f", got {value!r}"))
+                raise ValueError(f"Config.{f.name}: {msg}")
 
         def need(cond, field, msg):
             if not cond:
@@ -249,6 +250,16 @@ class Config:
         set was changed (derived from the values, so a result always names what it ran)."""
         from .options import describe
         return describe(self)
+
+
+def field_problem(field: dataclasses.Field, value) -> str | None:
+    """Why ``value`` cannot be the declared ``field`` (its type, then its check), or None:
+    what ``Config`` checks of each field, also asked of a sweep grid's values one by one."""
+    meta = field.metadata
+    msg = _type_error(value, meta["type"], meta["nullable"])
+    if msg is None and value is not None and meta["check"] is not None:
+        msg = meta["check"](value)
+    return None if msg is None else msg + ("" if "got" in msg else f", got {value!r}")
 
 
 def stack_hparams(configs: list[Config]) -> HParams:

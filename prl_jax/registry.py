@@ -1,11 +1,12 @@
-"""One registry for what a config names by string: plants, actors and learning rules.
+"""One registry for what a config names by string: plants, actors, learning rules, metrics.
 
 A name is a registered one (the built-ins: the paper's plants, ``rl``/``prl``,
 ``ddpg``/``td3``/``sac``; and whatever a user registers) or ``package.module:attribute``.
 What each kind's object is: a plant, a zero-argument factory of ``(system, params)`` or
 the pair (``prl_jax.systems``); an actor, a Flax module or a factory
 ``(config, system) -> module`` (``prl_jax.networks``); a rule, a factory
-``RuleContext -> LearningRule`` (``prl_jax.rules``). What an actor or a rule can do is
+``RuleContext -> LearningRule`` (``prl_jax.rules``); a metric, a function
+``EvalView -> {name: scalar}`` (``prl_jax.evaluation``, none built in). What an actor or a rule can do is
 declared on the object itself (``networks.actor_info``, ``rules.ignores``).
 """
 
@@ -15,7 +16,7 @@ from typing import Any
 
 from .attributes import load_attribute
 
-KINDS = ("plant", "actor", "rule")
+KINDS = ("plant", "actor", "rule", "metric")
 _ENTRIES: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
 _LOADED: set[str] = set()  # kinds whose built-ins are registered
 
@@ -27,7 +28,8 @@ def _kind(kind: str) -> dict[str, Any]:
         _LOADED.add(kind)  # first: that module's own register calls come back here
         import importlib
         try:
-            importlib.import_module({"plant": ".systems", "actor": ".networks", "rule": ".rules"}[kind], __package__)
+            importlib.import_module({"plant": ".systems", "actor": ".networks", "rule": ".rules",
+                                     "metric": ".evaluation"}[kind], __package__)
         except BaseException:
             _LOADED.discard(kind)
             raise

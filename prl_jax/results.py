@@ -146,16 +146,19 @@ def write_curves(out_dir: Path, runs: list[dict]) -> None:
     and, on evaluation episodes, every evaluation metric
     (deterministic C and J, the critic's V(x0, 0), the rule's losses over the block)."""
     eval_keys = sorted({k for r in runs for k in r["eval"] if k != "episodes"})
+    columns = ["run", "plant", "actor", "rule", "options", "a_l", "a_hid", "bs", "temperature"]
+    # the grid's own axes, as declared, each a column (rule has one already)
+    axes = [a for a in dict.fromkeys(k for r in runs for k in grid_axes(r)) if a not in columns]
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(["run", "plant", "actor", "rule", "options", "a_l", "a_hid", "bs", "temperature",
-                "seed", "episode", "train_J"] + [f"eval_{k}" for k in eval_keys])
+    w.writerow(columns + axes + ["seed", "episode", "train_J"] + [f"eval_{k}" for k in eval_keys])
     cell = lambda v: "" if v is None else repr(v)  # empty: not evaluated, or non-finite
     for i, r in enumerate(runs):
         at = {ep: j for j, ep in enumerate(r["eval"]["episodes"])}
         s = r["setting"]
-        head = [i, r["plant"], r["actor"], r["rule"], r["options"], s["a_l"], s["a_hid"], s["bs"],
-                cell(r["temperature"]), r["seed"]]
+        mine = grid_axes(r)
+        head = ([i, r["plant"], r["actor"], r["rule"], r["options"], s["a_l"], s["a_hid"], s["bs"],
+                 cell(r["temperature"])] + [axis_cell(mine[a]) if a in mine else "" for a in axes] + [r["seed"]])
         # episode 0: the evaluation before training (no training J)
         for ep, j in ([(0, None)] if 0 in at else []) + list(enumerate(r["train_J"], start=1)):
             k = at.get(ep)
@@ -171,17 +174,33 @@ def n_choices(record: dict) -> int:
     return int(n) if n is not None else (2 if record.get("actor") == "prl" else 1)
 
 
+def grid_axes(record: dict) -> dict:
+    """A run's values of the grid's own axes (``n_step``, ``rule``, ...: every declared axis
+    but plant, actor, setting and temperature); {} for a record of a sweep with none."""
+    from .presets import BUILTIN_AXES
+    axes = record.get("axes") or {}
+    order = [k for k in record.get("axis_names") or [] if k in axes] + sorted(axes)
+    return {k: axes[k] for k in dict.fromkeys(order) if k not in BUILTIN_AXES}
+
+
+def axis_cell(value) -> str:
+    """An axis value in a table or CSV cell: a table of fields as compact JSON."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":")) if isinstance(value, dict) else str(value)
+
+
 def curve_groups(runs: list[dict]) -> dict[tuple, list[dict]]:
-    """Runs grouped by (plant, temperature panel, actor, setting); a T-independent actor
-    (temperature None) joins every T panel of its plant."""
+    """Runs grouped by (plant, temperature panel, actor, a_l, a_hid, bs, the grid's own
+    axes as ((name, cell), ...)); a T-independent actor (temperature None) joins every T
+    panel of its plant."""
     out: dict[tuple, list[dict]] = {}
     for plant in dict.fromkeys(r["plant"] for r in runs):
         mine = [r for r in runs if r["plant"] == plant]
         temps = sorted({r["temperature"] for r in mine if r["temperature"] is not None}, reverse=True)
         for r in mine:
             s = r["setting"]
+            extra = tuple((k, axis_cell(v)) for k, v in grid_axes(r).items())
             for T in ([r["temperature"]] if r["temperature"] is not None else temps or [None]):
-                out.setdefault((plant, T, r["actor"], s["a_l"], s["a_hid"], s["bs"]), []).append(r)
+                out.setdefault((plant, T, r["actor"], s["a_l"], s["a_hid"], s["bs"], extra), []).append(r)
     return out
 
 
@@ -206,13 +225,13 @@ def _median(values):
 def summary_rows(runs: list[dict]) -> list[dict]:
     """Statistics over the seeds of each curve group; diverged seeds are counted, not averaged."""
     rows = []
-    for (plant, T, actor, a_l, a_hid, bs), all_rs in curve_groups(runs).items():
+    for (plant, T, actor, a_l, a_hid, bs, extra), all_rs in curve_groups(runs).items():
         rs = [r for r in all_rs if not r["diverged"]]
         final_J = np.array([r["final_J"] for r in rs], float)
         curve = np.mean([r["train_J"] for r in rs], axis=0) if rs else None
         gaps = [r["gap"] for r in rs if r["gap"] is not None]
         rows.append({
-            "plant": plant, "temperature": T, "actor": actor, "setting": (a_l, a_hid, bs),
+            "plant": plant, "temperature": T, "actor": actor, "setting": (a_l, a_hid, bs), "axes": dict(extra),
             "seeds": len(all_rs), "n_ok": len(rs),
             "final_J_mean": float(np.mean(final_J)) if rs else None,
             "final_J_std": float(np.std(final_J)) if rs else None,
@@ -230,6 +249,9 @@ def summary_rows(runs: list[dict]) -> list[dict]:
             "refined_multi_region": sum(len(r["refined"]["regions_visited"]) >= 2
                                         for r in rs if "refined" in r),
             "refined": sum("refined" in r for r in rs),
+            # the metrics' own summary keys: median over the seeds of the final evaluation
+            "metrics": {k: _median([r["eval"][k][-1] for r in rs if r["eval"].get(k)])
+                        for k in dict.fromkeys(k for r in all_rs for k in r.get("summary_metrics") or [])},
         })
     return rows
 
@@ -252,32 +274,42 @@ def write_summary(out_dir: Path, runs: list[dict], title: str) -> None:
              "episode from which the 10-episode moving average of the seed-mean training J stays "
              "within 5 % of its final value. Diverged seeds are counted and left out of the rest.", ""]
     rows = summary_rows(runs)
+    axes = list(dict.fromkeys(k for r in rows for k in r["axes"]))  # the grid's own axes, as declared
+    ax_head, ax_rule = "".join(f" {a} |" for a in axes), "---|" * len(axes)
+    ax_cells = lambda r: "".join(f" {r['axes'].get(a, 'n/a')} |" for a in axes)
+    shown = list(dict.fromkeys(k for r in rows for k in r["metrics"]))  # the metrics' summary keys
+    m_head, m_rule = "".join(f" {k} |" for k in shown), "---|" * len(shown)
+    m_cells = lambda r: "".join(" n/a |" if r["metrics"].get(k) is None else f" {r['metrics'][k]:.4g} |"
+                                for k in shown)
+    if shown:
+        lines[-2] += (" Columns after *diverged*: the evaluation metrics' own summary keys "
+                      "(`prl_jax.evaluation`), median over the seeds of the final evaluation.")
     for plant in dict.fromkeys(r["plant"] for r in rows):
         for T in dict.fromkeys(r["temperature"] for r in rows if r["plant"] == plant):
             sel = [r for r in rows if r["plant"] == plant and r["temperature"] == T]
             j_star = sel[0]["J_star"]
             head = f"## {plant}" + ("" if T is None else f", T = {T:g}")
             lines += [head + ("" if j_star is None else f" (J* = {j_star:.4f})"), "",
-                      "| actor | (a_l, a_hid, bs) | seeds | final J | gap median | gap worst | "
-                      "kept-best gap | ≥ 2 regions | critic bias | agreement | episodes to 5 % | diverged |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                      f"| actor | (a_l, a_hid, bs) |{ax_head} seeds | final J | gap median | gap worst | "
+                      f"kept-best gap | ≥ 2 regions | critic bias | agreement | episodes to 5 % | diverged |{m_head}",
+                      f"|---|---|{ax_rule}---|---|---|---|---|---|---|---|---|---|{m_rule}"]
             for r in sel:
                 final = ("n/a" if r["final_J_mean"] is None
                          else f"{r['final_J_mean']:.4f} ± {r['final_J_std']:.4f}")
                 bias = "n/a" if r["critic_bias"] is None else f"{r['critic_bias']:+.3f}"
                 lines.append(
-                    f"| {r['actor'].upper()} | {r['setting']} | {r['seeds']} | {final} | "
+                    f"| {r['actor'].upper()} | {r['setting']} |{ax_cells(r)} {r['seeds']} | {final} | "
                     f"{_pct(r['gap_median'])} | {_pct(r['gap_worst'])} | {_pct(r['best_gap_median'])} | "
                     f"{r['multi_region']}/{r['n_ok']} | {bias} | {_pct(r['agreement'])} | "
-                    f"{r['episodes_to_5pct'] or 'n/a'} | {r['diverged']} |")
+                    f"{r['episodes_to_5pct'] or 'n/a'} | {r['diverged']} |{m_cells(r)}")
             lines.append("")
             if any(r["refined"] for r in sel):
                 lines += ["**Model-based** refinement of the final policies (`prl_jax.refine`: gradient "
                           "on the rollout cost through the plant, over mode schedules that move, insert and remove switches; "
                           "never worse than its input) -- not a model-free result:", "",
-                          "| actor | (a_l, a_hid, bs) | refined gap median | refined gap worst | ≥ 2 regions |",
-                          "|---|---|---|---|---|"]
-                lines += [f"| {r['actor'].upper()} + refine | {r['setting']} | {_pct(r['refined_gap_median'])} | "
+                          f"| actor | (a_l, a_hid, bs) |{ax_head} refined gap median | refined gap worst | ≥ 2 regions |",
+                          f"|---|---|{ax_rule}---|---|---|"]
+                lines += [f"| {r['actor'].upper()} + refine | {r['setting']} |{ax_cells(r)} {_pct(r['refined_gap_median'])} | "
                           f"{_pct(r['refined_gap_worst'])} | {r['refined_multi_region']}/{r['refined']} |"
                           for r in sel if r["refined"]]
                 lines.append("")

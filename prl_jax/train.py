@@ -30,7 +30,7 @@ import numpy as np
 import optax
 
 from . import buffer as replay
-from . import systems
+from . import evaluation, systems
 from .config import Config, HParams, stack_hparams
 from .devices import use_host_devices
 from .metrics import best_label_agreement, selector_report
@@ -155,11 +155,21 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         current = jax.tree.map(lambda a, o: jnp.where(hp["policy_average"] > 0, a, o), state.average, online)
         return jax.tree.map(lambda b, c: jnp.where(state.stopped_at >= 0, b, c), state.best_actor, current)
 
+    user_metrics = evaluation.resolve(config)
+
     def eval_metrics(state: RunnerState, hp):
-        """Deterministic cost C of the evaluated policy and the critic's V(x0, 0) for it."""
+        """Deterministic cost C of the evaluated policy, the critic's V(x0, 0) for it, and
+        the config's own metrics (``prl_jax.evaluation``)."""
         a = evaluated(state, hp)
         u0 = policy(a, obs0)[0]
-        return {"C": evaluate(a).cost, "V_pred": -q_value(learning.critic_params(state.learner), obs0, u0)}
+        critic_params = learning.critic_params(state.learner)
+        traj = evaluate(a)
+        out = {"C": traj.cost, "V_pred": -q_value(critic_params, obs0, u0)}
+        if user_metrics:
+            view = evaluation.EvalView(a, critic_params, traj, lambda o: policy(a, o)[0],
+                                       lambda o, u: q_value(critic_params, o, u), system, params, config, hp)
+            out.update(evaluation.compute(user_metrics, view))
+        return out
 
     def trajectory(actor_params):
         traj = evaluate(actor_params)
@@ -229,6 +239,10 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         state, metrics = jax.lax.scan(lambda c, ep: episode(hp, c, ep), state,
                                       b * per_block + jnp.arange(per_block))
         ev = eval_metrics(state, hp)
+        clash = sorted(set(ev) & set(metrics))
+        if clash:  # one name per key in the records' evaluations (found while compiling)
+            raise ValueError(f"metrics {', '.join(n for n, _ in user_metrics)}: key(s) {clash} are also "
+                             f"metrics of rule {config.rule!r}; rename them")
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
         # the convergence rule: episodes since the best cost last fell by a fraction
         # patience_tol; past `patience` of them the run stops learning

@@ -45,8 +45,12 @@ def test_every_non_axis_field_has_a_cli_flag_with_its_type():
     parser = sweep.build_parser()
     args = parser.parse_args(["--n-step", "10", "--sat-guard", "0.5", "--normalize-time", "true",
                               "--n-d", "none"])
-    assert (args.n_step, args.sat_guard, args.normalize_time, args.n_d) == (10, 0.5, True, None)
-    for bad in (["--n-step", "2.5"], ["--sigma", "abc"], ["--normalize-time", "maybe"], ["--tau", "nan"]):
+    assert (args.n_step, args.sat_guard, args.normalize_time, args.n_d) == ([10], [0.5], [True], [None])
+    # a comma-separated list is an axis of the grid; a comma_list field takes its value whole
+    args = parser.parse_args(["--n-step", "1,5,10", "--population-fields", "actor_lr,sigma"])
+    assert (args.n_step, args.population_fields) == ([1, 5, 10], ["actor_lr,sigma"])
+    for bad in (["--n-step", "2.5"], ["--sigma", "abc"], ["--normalize-time", "maybe"], ["--tau", "nan"],
+                ["--n-step", "1,2.5"]):
         with pytest.raises(SystemExit):
             parser.parse_args(bad)
 

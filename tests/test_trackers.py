@@ -1,6 +1,7 @@
 """Trackers: what a run's chunks measured, written live and read back."""
 
 import importlib.util
+import csv
 import json
 
 import numpy as np
@@ -40,21 +41,53 @@ def test_a_tracker_that_cannot_run_is_refused_in_one_line(monkeypatch, capsys):
     assert e.value.code == 2 and len(err) == 1 and "the tensorboardX package is not installed" in err[0]
 
 
+#: a user's evaluation metric in a module of their own (the docs' example, docs/training.md)
+USER_METRIC = '''
+import jax.numpy as jnp
+from prl_jax import hjb
+
+
+def hjb_residual(view):
+    value = hjb.value_from_critic(view.q_value, view.policy)
+    r, _ = hjb.along_trajectory(value, view.system, view.params, view.trajectory.states)
+    return {"hjb_rms": jnp.sqrt(jnp.mean(r ** 2))}
+
+
+hjb_residual.summary = ("hjb_rms",)
+'''
+
+
 @pytest.mark.slow
 @needs_tensorboardx
-def test_the_sweep_reports_every_chunk_of_every_group_live(tmp_path):
+def test_the_sweep_reports_every_chunk_of_every_group_live_with_a_users_metric(tmp_path, monkeypatch):
+    (tmp_path / "my_metrics.py").write_text(USER_METRIC)
+    monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "out"
     assert sweep.main(["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "20", "--eval-every", "5",
                        "--setting", "1,8,16", "--c-hid", "16", "--buffer-size", "500", "--no-reference",
-                       "--no-figures", "--quiet", "--out", str(out), "--track", "tensorboard"]) == 0
+                       "--no-figures", "--quiet", "--out", str(out), "--track", "tensorboard",
+                       "--eval-metrics", "my_metrics:hjb_residual"]) == 0
     back = trackers.read_tensorboard(out / "tensorboard")
     runs = json.loads((out / "results.json").read_text())["runs"]
-    for run in runs:
+    curves = list(csv.DictReader((out / "curves.csv").open()))
+    for i, run in enumerate(runs):
         g, s = run["index_in_group"]  # a sweep's group is a grid of configs x seeds
-        tag = [t for t in back if t.endswith(f"/C/grid{g}_seed{s}")]
-        assert len(tag) == 1, back.keys()
-        steps, values = zip(*back[tag[0]])
-        # one point per chunk, at the episodes done, each the evaluation that ended the chunk
-        evals = dict(zip(run["eval"]["episodes"], run["eval"]["C"]))
-        assert len(steps) >= 2 and steps[-1] == 20
-        np.testing.assert_allclose(values, [evals[s] for s in steps], rtol=1e-6)
+        assert len(run["eval"]["hjb_rms"]) == len(run["eval"]["episodes"]) == 5
+        assert all(v > 0 for v in run["eval"]["hjb_rms"])
+        # curves.csv: the metric on the evaluation episodes, empty between
+        mine = {int(r["episode"]): r["eval_hjb_rms"] for r in curves if int(r["run"]) == i}
+        assert {e: float(mine[e]) for e in run["eval"]["episodes"]} == dict(zip(run["eval"]["episodes"],
+                                                                                run["eval"]["hjb_rms"]))
+        assert mine[3] == ""
+        for key in ("C", "hjb_rms"):
+            tag = [t for t in back if t.endswith(f"/{key}/grid{g}_seed{s}")]
+            assert len(tag) == 1, back.keys()
+            steps, values = zip(*back[tag[0]])
+            # one point per chunk, at the episodes done, each the evaluation that ended the chunk
+            evals = dict(zip(run["eval"]["episodes"], run["eval"][key]))
+            assert len(steps) >= 2 and steps[-1] == 20
+            np.testing.assert_allclose(values, [evals[s] for s in steps], rtol=1e-6)
+    summary = (out / "summary.md").read_text()
+    row = next(line for line in summary.splitlines() if line.startswith("| RL"))
+    assert "| hjb_rms |" in summary
+    assert float(row.split("|")[-2]) == pytest.approx(np.median([r["eval"]["hjb_rms"][-1] for r in runs]), rel=1e-3)

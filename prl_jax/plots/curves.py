@@ -42,7 +42,8 @@ def fig3(runs: list[dict], path: Path, smooth: int = 5) -> Path:
                 rs = groups[k]
                 J = np.array([r["train_J"] for r in rs if not r["diverged"]], float)
                 n_div = len(rs) - len(J)
-                label = f"({k[2].upper()}, {k[3]}, {k[4]}, {k[5]})" + (f", {n_div} diverged" if n_div else "")
+                label = (f"({k[2].upper()}, {k[3]}, {k[4]}, {k[5]})" + "".join(f", {a}={v}" for a, v in k[6])
+                         + (f", {n_div} diverged" if n_div else ""))
                 if len(J) == 0:
                     ax.plot([], [], label=label + " (all diverged)")
                     continue

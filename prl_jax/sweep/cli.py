@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import options as option_sets
-from .. import presets, registry, results, systems, trackers
+from .. import evaluation, presets, registry, results, systems, trackers
 from ..attributes import load_attribute, source_digest
 from ..config import Config
 from ..devices import fmt_bytes as _gb
@@ -44,11 +44,18 @@ def _setting(text):
 
 
 def _typed(field):
-    """An argparse type for a declared Config field: strict per type, 'none' if nullable."""
+    """An argparse type for a declared Config field: a comma-separated list of values (one
+    value sets the field, several make it an axis of the sweep's grid), each strict per
+    type, 'none' if nullable. A ``comma_list`` field takes its one value whole."""
     meta = field.metadata
     kind, nullable = meta["type"], meta["nullable"]
 
     def parse(text):
+        if meta.get("comma_list"):
+            return [one(text)]
+        return [one(v) for v in text.split(",")]
+
+    def one(text):
         if nullable and text.lower() in ("none", "null"):
             return None
         if kind is bool:
@@ -67,6 +74,16 @@ def _typed(field):
         return value
     parse.__name__ = kind.__name__
     return parse
+
+
+class _InOrder(argparse.Action):
+    """Store the value and note the field's place among the Config flags given: the grid's
+    axes come in the order they were typed."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, values)
+        order = getattr(namespace, "field_order", None) or []
+        setattr(namespace, "field_order", [d for d in order if d != self.dest] + [self.dest])
 
 
 #: Config fields with a flag of their own: every declared field but the sweep's axes
@@ -103,10 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--temperature", type=_csv(float), help="Gumbel-softmax temperatures for PRL, comma-separated")
     p.add_argument("--setting", type=_setting, action="append",
                    help="a_l,a_hid,bs (actor layers, width, batch size); repeatable")
-    fields = p.add_argument_group("Config fields (override the option set; 'static' ones compile "
-                                  "a program of their own, 'traced' ones share it)")
+    fields = p.add_argument_group("Config fields (override the option set; a comma-separated list, "
+                                  "--n-step 1,5,10, makes the field an axis of the sweep's grid: 'static' "
+                                  "values compile a program each, 'traced' ones share one)")
     for f in FIELD_FLAGS:
-        fields.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_typed(f),
+        fields.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_typed(f), action=_InOrder,
                             help=f"{f.metadata['doc']} [{f.metadata['kind']}, default {f.default!r}]")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="any Config field by name, e.g. --set x0_noise=0.1 (repeatable)")
@@ -176,16 +194,23 @@ def sweep_from_args(args, parser) -> tuple[dict, str]:
                       ("episodes", "episodes"), ("options", "options"), ("config_class", "config_class")):
         if getattr(args, flag) is not None:
             sweep[key] = getattr(args, flag)
-    cfg = dict(sweep.get("config", {}))
-    for f in FIELD_FLAGS:
-        if getattr(args, f.name) is not None:
-            cfg[f.name] = getattr(args, f.name)
+    cfg, grid = dict(sweep.get("config", {})), dict(sweep.get("grid", {}))
+    given = {name: getattr(args, name) for name in getattr(args, "field_order", None) or []}
     try:
-        cfg.update(key_values(args.set, "--set", "eval_every=10"))
+        # --set FIELD=[a, b] (a JSON list) is an axis too
+        given.update({k: v if isinstance(v, list) else [v]
+                      for k, v in key_values(args.set, "--set", "eval_every=10").items()})
     except ValueError as e:
         parser.error(str(e))
-    sweep["config"] = cfg
-    return sweep, _title(args, sweep)
+    for name, values in given.items():  # a flag replaces the file's value or axis of its field
+        cfg.pop(name, None)
+        grid.pop(name, None)
+        if len(values) == 1:
+            cfg[name] = values[0]
+        else:
+            grid[name] = values
+    sweep["config"], sweep["grid"] = cfg, grid
+    return presets.validate_sweep(sweep), _title(args, sweep)
 
 
 def out_dir_problem(path: Path) -> str | None:
@@ -284,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
         problem = out_dir_problem(out_dir)
         if problem:
             parser.error(problem)
-        plants = {p: systems.make(p) for p in sweep.get("plants") or []}
+        plants = {p: systems.make(p) for p in presets.plants(sweep)}
         no_margins = [p for p, (system, _) in plants.items() if system.margins is None]
         if args.refine and no_margins:
             parser.error(f"--refine: plant {no_margins[0]!r} has no margins (HybridSystem(margins=...), smooth "
@@ -316,6 +341,7 @@ def main(argv: list[str] | None = None) -> int:
             for what, name in (("actor", config.actor), ("rule", config.rule)):
                 if ":" in name:
                     load_attribute(name, what)
+            evaluation.resolve(config)  # an unknown metric
             # the actor and the rule built as the trainer builds them: a combination the rule
             # refuses (ddpg with --policy-delay 2) or a factory that raises is refused now
             system = plants[config.plant][0]
@@ -351,7 +377,8 @@ def main(argv: list[str] | None = None) -> int:
         for w in warnings:
             log(f"plant {name!r}: warning: {w}")
     fingerprints = {name: systems.fingerprint(*plant) for name, plant in plants.items()}
-    for kind, name in {(k, getattr(s.config, k)) for s in specs for k in ("actor", "rule")}:
+    for kind, name in {(k, getattr(s.config, k)) for s in specs for k in ("actor", "rule")} | {
+            ("metric", m) for s in specs for m in evaluation.names(s.config)}:
         # an edited user actor or rule (by module:attr, or registered by name) is trained again
         source = name if ":" in name else registry.user_module(kind, name)
         if source is not None:
@@ -391,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
         f"groups ({len(finished)} already done) -> {out_dir}; {steps:,} env steps to go, "
         f"roughly {runner.fmt_time(steps * per_step / n_devices)} on {n_devices} device(s) plus compilation")
     try:
-        references = ({p: None for p in sweep["plants"]} if args.no_reference
+        references = ({p: None for p in presets.plants(sweep)} if args.no_reference
                       else runner.reference_optima(specs, out_dir, fingerprints, log))
     except runner.BadReference as e:
         parser.error(str(e))

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import results, systems
+from .. import evaluation, results, systems
 from ..config import Config, stack_hparams
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
@@ -68,6 +68,7 @@ class Group:
     configs: list[Config]
     seeds: list[int]
     fingerprint: str = ""  # the plant's (``systems.fingerprint``), + a user actor's or rule's source
+    axes: tuple = ()  # the sweep's axes and the fields each sets (``RunSpec.axes``); not in the id
 
     @functools.cached_property
     def code(self) -> str:
@@ -87,10 +88,18 @@ class Group:
         return len(self.configs) * len(self.seeds) * env_steps(self.configs[0])
 
     def label(self) -> str:
+        """What the group trains: plant, actor, setting, then the values of the grid's other
+        axes (several for a traced axis, whose values share the program), T, seeds."""
         c = self.configs[0]
         temps = sorted({x.temperature for x in self.configs}) if config_actor_info(c).uses_temperature else []
         t = f" T={','.join(map(str, temps))}" if temps else ""
-        return f"{c.plant} {c.actor.upper()} ({c.a_l},{c.a_hid},{c.batch_size}){t} x{len(self.seeds)} seeds"
+        extra = ""
+        names = [name for name, _ in self.axes]
+        points = [results.grid_axes({"axes": RunSpec(x, 0, self.axes).axis_values(), "axis_names": names})
+                  for x in self.configs]
+        for name in dict.fromkeys(k for p in points for k in p):
+            extra += f" {name}={','.join(dict.fromkeys(results.axis_cell(p[name]) for p in points))}"
+        return f"{c.plant} {c.actor.upper()} ({c.a_l},{c.a_hid},{c.batch_size}){extra}{t} x{len(self.seeds)} seeds"
 
 
 def shape_key(config: Config) -> tuple:
@@ -111,12 +120,14 @@ def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None)
     by_config: dict[Config, list[int]] = {}
     for s in specs:
         by_config.setdefault(s.config, []).append(s.seed)
+    axes = specs[0].axes if specs else ()
     groups: dict[tuple, Group] = {}
     for config, seeds in by_config.items():
         k = (shape_key(config), tuple(seeds))
         fp = "+".join([fingerprints.get(config.plant, "")]
-                      + [fingerprints[n] for n in (config.actor, config.rule) if n in fingerprints])
-        groups.setdefault(k, Group([], list(seeds), fp)).configs.append(config)
+                      + [fingerprints[n] for n in (config.actor, config.rule) + evaluation.names(config)
+                         if n in fingerprints])
+        groups.setdefault(k, Group([], list(seeds), fp, axes)).configs.append(config)
     return list(groups.values())
 
 
@@ -131,7 +142,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
     per_block = group.configs[0].eval_every
     for g, config in enumerate(group.configs):
         for s, seed in enumerate(group.seeds):
-            spec = RunSpec(config, seed)
+            spec = RunSpec(config, seed, group.axes)
             pick = lambda a: np.asarray(a[g, s])
             final = {k: pick(result.final[k]) for k in results.TRAJECTORY_KEYS}
             fc, vp = num(result.final_cost[g, s]), num(ev["V_pred"][g, s, -1])
@@ -145,11 +156,16 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                 "options": config.option_set, "seed": seed, "fingerprint": group.fingerprint,
                 "code": group.code,
                 "setting": {"a_l": config.a_l, "a_hid": config.a_hid, "bs": config.batch_size},
-                "temperature": spec.temperature, "config": config.to_dict(),
+                "temperature": spec.temperature, "axes": spec.axis_values(),
+                "axis_names": [name for name, _ in group.axes],  # their declared order (JSON keys are sorted)
+                "config": config.to_dict(),
                 "train_J": [num(v) for v in pick(ep["train_J"])],
+                # every key the evaluations measured (C, V_pred, the config's own metrics), as
+                # they came from the program (prl_jax.evaluation), then the rule's block means
                 "eval": {"episodes": [int(e) for e in result.eval_episodes],
-                         "C": [num(c) for c in pick(ev["C"])], "J": [num(-c) for c in pick(ev["C"])],
-                         "V_pred": [num(v) for v in pick(ev["V_pred"])], **blocks},
+                         **{k: [num(v) for v in pick(a)] for k, a in ev.items() if k != "stopped"},
+                         "J": [num(-c) for c in pick(ev["C"])], **blocks},
+                "summary_metrics": list(evaluation.summary_keys(evaluation.resolve(config))),
                 "final_cost": fc, "final_J": None if fc is None else -fc,
                 "best_cost": num(result.best_cost[g, s]), "best_episode": int(result.best_episode[g, s]),
                 "critic_bias": None if fc is None or vp is None else num(vp - fc),
