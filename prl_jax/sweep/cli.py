@@ -108,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"option set: {', '.join(option_sets.OPTION_SETS)} (default paper, the "
                         f"paper's method; see prl_jax/options.py)")
     p.add_argument("--track", choices=trackers.TRACKERS, default=None,
-                   help="a live view: tensorboard writes each group's chunk metrics to --out/tensorboard "
-                        "(the trackers extra)")
+                   help="a live view: each group's chunk metrics to --out/tensorboard (TensorBoard event "
+                        "files) or --out/wandb (an offline Weights & Biases run; the trackers extra)")
     p.add_argument("--config-class", metavar="MODULE:ATTR", default=None,
                    help="a Config subclass with fields of its own (set them with --set FIELD=VALUE)")
     p.add_argument("--plant", type=_csv(str), help="plants: registered names or package.module:attr, comma-separated")
