@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 
 from prl_jax import checkpoints
+from prl_jax.config import Config
 from prl_jax.devices import use_host_devices
-from prl_jax.train import Config, launch, run
+from prl_jax.execution import launch, run
 
 
 def main() -> None:

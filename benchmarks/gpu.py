@@ -26,8 +26,12 @@ from prl_jax.devices import use_host_devices
 use_host_devices()  # on a CPU: one host device per core; on a GPU: the GPU(s), unchanged
 import jax  # noqa: E402
 
-from prl_jax.config import stack_hparams  # noqa: E402
-from prl_jax.train import Config, env_steps, run  # noqa: E402
+from prl_jax.config import (
+    Config,  # noqa: E402
+    stack_hparams,  # noqa: E402
+)
+from prl_jax.execution import run  # noqa: E402
+from prl_jax.train import env_steps  # noqa: E402
 
 
 def _updates_per_run(config: Config) -> int:

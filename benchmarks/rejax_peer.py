@@ -25,7 +25,9 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 from prl_jax import optimal, systems  # noqa: E402
-from prl_jax.train import Config, env_steps, run  # noqa: E402
+from prl_jax.config import Config  # noqa: E402
+from prl_jax.execution import run  # noqa: E402
+from prl_jax.train import env_steps  # noqa: E402
 
 
 def rejax_row(name: str, env, steps: int, seeds: int, c_star: float) -> dict:

@@ -81,7 +81,7 @@ def shapes(runs_per_device: int, width: int, batch: int = BATCH) -> float:
 def startup_s(repeat: int = 3) -> float:
     """Fastest of ``repeat`` fresh processes that import the trainer and start JAX."""
     code = ("from prl_jax.devices import use_host_devices; use_host_devices()\n"
-            "import jax, prl_jax.train\njax.devices()")
+            "import jax, prl_jax.execution\njax.devices()")
     best = float("inf")
     for _ in range(repeat):
         t0 = time.perf_counter()

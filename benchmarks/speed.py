@@ -41,14 +41,18 @@ from pathlib import Path
 
 from prl_jax.devices import use_host_devices
 
-use_host_devices()  # one host device per core, as train.run and the sweep get them
+use_host_devices()  # one host device per core, as execution.run and the sweep get them
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from prl_jax.config import stack_hparams  # noqa: E402
+from prl_jax.config import (
+    Config,  # noqa: E402
+    stack_hparams,  # noqa: E402
+)
+from prl_jax.execution import run  # noqa: E402
 from prl_jax.rules import nstep  # noqa: E402
-from prl_jax.train import Config, env_steps, make_trainer, run  # noqa: E402
+from prl_jax.train import env_steps, make_trainer  # noqa: E402
 
 NET = dict(a_l=2, a_hid=64, c_l=2, c_hid=64, batch_size=64)
 
@@ -106,7 +110,8 @@ def options(q):
 
 FRESH = """
 import time; t0 = time.perf_counter()
-from prl_jax.train import Config, run
+from prl_jax.config import Config
+from prl_jax.execution import run
 r = run(Config(plant="fo", actor="rl", episodes={episodes}), seeds=5)
 print(r.compile_s, r.run_s, time.perf_counter() - t0)
 """
@@ -343,7 +348,7 @@ def compile_threads(q):
     """A run's three programs (start, chunk, finish) compiled side by side in threads, as
     ``run`` does, against one after the other: the in-process caches emptied before each
     call and the persistent cache off, so every call compiles; ``RunResult.compile_s``."""
-    import prl_jax.train as T
+    import prl_jax.execution as T
     out, saved = {}, (T.COMPILE_THREADS, jax.config.jax_enable_compilation_cache)
     jax.config.update("jax_enable_compilation_cache", False)
     try:
@@ -408,7 +413,7 @@ def memory(q):
     seeds, episodes = (20, 2) if q else (100, 10)
     code = (
         "import resource, sys\n"
-        "from prl_jax.train import Config, run\n"
+        "from prl_jax.config import Config\nfrom prl_jax.execution import run\n"
         f"r = run(Config(plant='mr', actor='prl', episodes={episodes}, eval_every={episodes}), seeds={seeds})\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

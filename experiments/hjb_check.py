@@ -23,8 +23,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from prl_jax import hjb
+from prl_jax.execution import evaluate
 from prl_jax.plots.trajectories import best_runs
-from prl_jax.train import evaluate, load_policy
+from prl_jax.records import load_policy
 
 
 def main():

@@ -21,8 +21,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from prl_jax.execution import evaluate
+from prl_jax.records import load_policy
 from prl_jax.refine import make_refiner
-from prl_jax.train import evaluate, load_policy
 
 
 def pick(runs, plant, actor, setting, temperature):

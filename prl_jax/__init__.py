@@ -1,6 +1,6 @@
 """prl_jax: piecewise reinforcement learning for hybrid systems, in JAX.
 
-Importing prl_jax changes nothing global. ``train.run`` and the sweep, when they first
+Importing prl_jax changes nothing global. ``execution.run`` and the sweep, when they first
 run, choose the CPU device count (one host device per core by default,
 ``prl_jax.devices``) and turn on JAX's persistent compilation cache in prl_jax's cache
 directory unless you set one (``PRL_JAX_CACHE=off`` leaves it off; see docs/speed.md).

@@ -22,6 +22,8 @@ from typing import Any
 import jax
 import numpy as np
 
+from . import options
+
 HParams = dict  # {traced field name: scalar array}; a pytree, so it vmaps and stacks
 
 
@@ -241,15 +243,13 @@ class Config:
         ``overrides``. The set assigns every option field (``options.OPTION_FIELDS``), so an
         option changed *before* is replaced: change options through ``overrides`` (or
         ``.replace`` after), e.g. ``Config().with_options("tuned", n_step=5)``."""
-        from .options import apply
-        return apply(self, name).replace(**overrides)
+        return options.apply(self, name).replace(**overrides)
 
     @property
     def option_set(self) -> str:
         """Which option set this config is: 'paper', 'tuned', or 'tuned + sigma=0.1' when a
         set was changed (derived from the values, so a result always names what it ran)."""
-        from .options import describe
-        return describe(self)
+        return options.describe(self)
 
 
 def field_problem(field: dataclasses.Field, value) -> str | None:

@@ -1,9 +1,9 @@
 """How many CPU devices JAX gets: one per core by default, decided at run time.
 
 On a CPU, XLA runs one program per device on one core at these network sizes, so
-``train.run`` (and the sweep) shard their runs over one host device per core. JAX fixes
+``execution.run`` (and the sweep) shard their runs over one host device per core. JAX fixes
 its CPU device count when its backend starts -- at the first JAX operation, not at
-``import jax`` -- so ``use_host_devices`` asks for it then: ``train.run`` calls it before
+``import jax`` -- so ``use_host_devices`` asks for it then: ``execution.run`` calls it before
 it touches JAX. ``import prl_jax`` changes nothing.
 
 Choose with ``PRL_JAX_HOST_DEVICES=N`` (``=off``: leave JAX's own choice, one CPU

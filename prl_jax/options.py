@@ -19,8 +19,10 @@ with: ``'tuned'``, or ``'tuned + sigma=0.1'`` after a change.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
-from .config import Config
+if TYPE_CHECKING:  # config imports this module; this one reads a config's class from the config
+    from .config import Config
 
 #: the fields an option set governs
 OPTION_FIELDS = ("rule", "n_step", "n_envs", "policy_delay", "normalize_time",
@@ -47,17 +49,18 @@ def names() -> list[str]:
     return list(OPTION_SETS)
 
 
-def values(name: str) -> dict:
-    """Every option field's value in the named set."""
+def values(name: str, config_class: type[Config]) -> dict:
+    """Every option field's value in the named set: the set's own, and the declared
+    defaults of ``config_class`` (``Config``, or a subclass) for the rest."""
     if name not in OPTION_SETS:
         raise ValueError(f"unknown option set {name!r}; choose from {', '.join(OPTION_SETS)}")
-    defaults = {f.name: f.default for f in dataclasses.fields(Config) if f.name in OPTION_FIELDS}
+    defaults = {f.name: f.default for f in dataclasses.fields(config_class) if f.name in OPTION_FIELDS}
     return {**defaults, **OPTION_SETS[name]}
 
 
 def apply(config: Config, name: str) -> Config:
     """``config`` with every option field set to the named set's value."""
-    return config.replace(**values(name))
+    return config.replace(**values(name, type(config)))
 
 
 def describe(config: Config) -> str:
@@ -67,7 +70,7 @@ def describe(config: Config) -> str:
     from .rules import ignored_options
     best, diff = None, None
     for name in OPTION_SETS:
-        d = {k: getattr(config, k) for k, v in values(name).items() if getattr(config, k) != v}
+        d = {k: getattr(config, k) for k, v in values(name, type(config)).items() if getattr(config, k) != v}
         if diff is None or len(d) < len(diff):
             best, diff = name, d
     label = best if not diff else best + " + " + ", ".join(f"{k}={v}" for k, v in sorted(diff.items()))

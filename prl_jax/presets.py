@@ -258,7 +258,7 @@ def validate_sweep(sweep: dict[str, Any]) -> dict[str, Any]:
     unknown = set(cfg) - {f.name for f in cls.fields_of()}
     need(not unknown, f"config: unknown {cls.__name__} fields {sorted(unknown)}"
          + ("" if cls is not Config else " (a field of your own: give config_class, a Config subclass)"))
-    for rule in grid.get("rule", [cfg.get("rule", option_sets.values(opts)["rule"])]):
+    for rule in grid.get("rule", [cfg.get("rule", option_sets.values(opts, cls)["rule"])]):
         need(isinstance(rule, str) and registry.known("rule", rule),
              f"{'grid' if 'rule' in grid else 'config'}.rule: unknown learning rule {rule!r}; choose from "
              f"{', '.join(registry.names('rule'))} or give 'package.module:attribute'")
@@ -292,8 +292,8 @@ def expand(sweep: dict[str, Any]) -> list[RunSpec]:
     option set first, then the ``config`` table, then its point on the grid."""
     from .networks import config_actor_info
     sweep = validate_sweep(sweep)
-    base = option_sets.values(sweep["options"])
     cls = config_class(sweep.get("config_class"))
+    base = option_sets.values(sweep["options"], cls)
     grid = sweep["grid"]
     axes = tuple((name, _axis_fields(name, values, cls)) for name, values in grid.items())
     runs: list[RunSpec] = []

@@ -1,5 +1,8 @@
 """PureJaxRL-style trainer: ``make_train(config)`` returns a pure ``train(key, hp)``.
 
+This module is the pure program only; running it (caches, devices, chunks, ``run``,
+``RunResult``) is ``prl_jax.execution``'s.
+
 One run is one program: ``lax.scan`` over blocks of ``eval_every`` episodes, each a scan
 over episodes, each a scan over the N environment steps (act with exploration noise,
 store, one update of the learning rule once the buffer holds a batch), and a
@@ -14,14 +17,7 @@ the scan indices (see buffer.py), so it is shared by all seeds and never copied.
 
 from __future__ import annotations
 
-import dataclasses
-import os
-import threading
-import time
-from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -31,15 +27,26 @@ import optax
 
 from . import buffer as replay
 from . import evaluation, systems
-from .config import Config, HParams, stack_hparams
-from .devices import use_host_devices
-from .metrics import best_label_agreement, selector_report
-from .networks import Critic, actor_info, make_actor
+from .compilation_cache import cache_dir
+from .config import Config, HParams
+from .networks import Critic, make_actor
 from .rules import LearningRule, RuleContext, exploration, make_rule
 
-__all__ = ["Config", "HParams", "stack_hparams", "make_trainer", "make_train", "run", "launch", "evaluate",
-           "load_policy",
-           "RunResult", "Trainer", "best_label_agreement", "selector_report", "env_steps"]
+__all__ = ["make_trainer", "make_train", "Trainer", "RunnerState", "env_steps", "load_plant", "check_policy"]
+
+#: what moved out of this module, and where to: still importable from here, so that
+#: ``from prl_jax.train import Config, run`` (the older spelling) keeps working
+_MOVED = {**dict.fromkeys(("run", "launch", "Launched", "RunResult", "cached_trainer", "evaluate", "check_seeds",
+                           "check_grid", "run_sharding"), "execution"),
+          "load_policy": "records", "cache_dir": "compilation_cache", "use_compilation_cache": "compilation_cache",
+          "stack_hparams": "config", "best_label_agreement": "metrics", "selector_report": "metrics"}
+
+
+def __getattr__(name: str):
+    if name in _MOVED:
+        import importlib
+        return getattr(importlib.import_module(f".{_MOVED[name]}", __package__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def load_plant(config: Config, plant=None):
@@ -269,7 +276,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
                    episodes // per_block, system, params, actor, critic, config)
 
 
-def _join_blocks(parts: list, eval0) -> tuple[dict, dict]:
+def join_blocks(parts: list, eval0) -> tuple[dict, dict]:
     """Block outputs ((n_runs, n_blocks, per_block) episode metrics, (n_runs, n_blocks)
     evaluations) of one or more chunks -> episode metrics (n_runs, episodes) and
     evaluations (n_runs, n_evals) with the initial evaluation first."""
@@ -294,7 +301,7 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None, rule=None
         state, eval0 = trainer.start(key, hp)
         state, out = trainer.blocks(state, hp, 0, trainer.n_blocks)
         add_axis = lambda t: jax.tree.map(lambda a: a[None], t)
-        ep, ev = _join_blocks([add_axis(out)], add_axis(eval0))
+        ep, ev = join_blocks([add_axis(out)], add_axis(eval0))
         metrics = {"episode": jax.tree.map(lambda a: a[0], ep), "eval": jax.tree.map(lambda a: a[0], ev),
                    **{k: v for k, v in trainer.finish(state, hp).items() if k != "actor"},
                    "diverged_at": state.diverged_at, "stopped_at": state.stopped_at,
@@ -303,240 +310,6 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None, rule=None
 
     train.trainer = trainer
     return train
-
-
-# ---------------------------------------------------------------------------------------
-# Python entry point
-
-
-@dataclasses.dataclass
-class RunResult:
-    """Per-run results of ``run`` as numpy arrays (leading axes: [grid,] seeds)."""
-
-    config: Config
-    seeds: list[int]
-    episode_metrics: dict      # name -> (..., episodes): train_J (with exploration noise) and
-                               # the rule's metrics (critic_loss, actor_loss, ...), per episode
-    eval_episodes: np.ndarray  # (n_evals,)
-    eval_metrics: dict         # "C" (deterministic cost), "V_pred" (critic's V(x0, 0)): (..., n_evals)
-    final: dict                # final policy: cost, states, controls, modes, choices
-    best: dict                 # the best-evaluated policy (keep-best), same keys
-    best_episode: np.ndarray   # (...,) episode whose evaluation was best
-    diverged_at: np.ndarray    # (...,) first non-finite episode, -1 if none
-    actor_params: Any          # pytree, leaves stacked over the leading axes
-    critic_params: Any
-    best_actor_params: Any
-    compile_s: float
-    run_s: float
-    n_devices: int = 1         # devices the run axis was sharded over (see prl_jax.devices)
-    trainer: Trainer = dataclasses.field(repr=False, default=None)
-    stopped_at: np.ndarray | None = None  # (...,) episode at which learning stopped (Config.patience), -1 if never
-    episodes_run: int = 0      # episodes the program ran: config.episodes, or fewer when every run stopped
-    population: dict | None = None  # Config.population_every > 0: per run and evaluation block,
-                               # "source" (the run it copied at that block's step, -1 if none) and
-                               # each explored field's value after the block, (..., n_blocks)
-
-    @property
-    def train_J(self) -> np.ndarray:
-        return self.episode_metrics["train_J"]
-
-    @property
-    def eval_C(self) -> np.ndarray:
-        return self.eval_metrics["C"]
-
-    @property
-    def eval_J(self) -> np.ndarray:
-        return -self.eval_C
-
-    @property
-    def final_cost(self) -> np.ndarray:
-        return self.final["cost"]
-
-    @property
-    def best_cost(self) -> np.ndarray:
-        return self.best["cost"]
-
-    @property
-    def diverged(self) -> np.ndarray:
-        return self.diverged_at >= 0
-
-
-# ---------------------------------------------------------------------------------------
-# compiled programs are reused: in the process by the static part of the configuration,
-# across processes by JAX's persistent compilation cache
-
-_TRAINERS: OrderedDict[tuple, tuple] = OrderedDict()
-_PROGRAMS: OrderedDict[tuple, tuple] = OrderedDict()
-_MAX_CACHED = 32
-
-
-def _remember(cache: OrderedDict, key, build: Callable):
-    if key in cache:
-        cache.move_to_end(key)
-        return cache[key]
-    value = cache[key] = build()
-    if len(cache) > _MAX_CACHED:
-        cache.popitem(last=False)
-    return value
-
-
-def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=None) -> Trainer:
-    """``make_trainer``, built once per distinct static configuration in this process:
-    the config's static fields, the plant's fingerprint (``systems.fingerprint``: its
-    functions and parameters), and the identity of any actor, critic or rule passed in.
-    The traced hyperparameters are arguments of the programs, so they never miss."""
-    system, params = load_plant(config, plant)
-    key = (type(config), config.static_key(), systems.fingerprint(system, params),
-           *(None if obj is None else id(obj) for obj in (actor, critic, rule)))
-    entry = _remember(_TRAINERS, key, lambda: (
-        make_trainer(config, actor=actor, critic=critic, plant=(system, params), rule=rule),
-        (actor, critic, rule)))  # holding the objects keeps their ids from being reused
-    return entry[0]
-
-
-#: threads that compile a run's three programs side by side (1: one after the other)
-COMPILE_THREADS = 3
-
-
-def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int, donate: bool = True):
-    """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
-    this device layout, lowered and compiled before anything runs (so compile time is
-    measured apart from run time). The three are lowered one after the other (tracing
-    holds the GIL) and compiled side by side in threads (XLA compiles without it), so
-    the compile costs about the largest of the three instead of their sum.
-
-    ``chunk(states, hp, first_block, key) -> (states, hp, outputs)``: the traced values
-    come back because a population (``Config.population_every``, over the ``n_members``
-    real runs) changes them; ``key`` draws its steps. ``donate``: the chunk reuses its
-    input carry's buffers (off for a checkpointed run, whose carry is read meanwhile)."""
-    shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
-    key = (id(trainer), per_chunk, n_members, donate, tuple(d.id for d in sharding.mesh.devices.flat),
-           str(shape_of(keys)), str(shape_of(hp)))
-
-    def build():
-        if trainer.config.population_every:
-            from .population import population_blocks
-            pop_blocks = population_blocks(trainer, n_members)
-            chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
-        else:
-            per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
-            chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
-        # every array carries the run axis first: one sharding for all of them, in and
-        # out, so each chunk's carry is already where the next chunk wants it
-        replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
-        start_l = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
-                          ).lower(keys, hp)
-        state_shapes = start_l.out_info[0]
-        chunk_l = jax.jit(chunk, donate_argnums=0 if donate else (),
-                          in_shardings=(sharding, sharding, replicated, replicated), out_shardings=sharding
-                          ).lower(state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0))
-        finish_l = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
-                           ).lower(state_shapes, hp)
-        with ThreadPoolExecutor(COMPILE_THREADS) as pool:
-            start_c, chunk_c, finish_c = pool.map(lambda lowered: lowered.compile(),
-                                                  (start_l, chunk_l, finish_l))
-        return start_c, chunk_c, finish_c, trainer
-
-    return _remember(_PROGRAMS, key, build)[:3]
-
-
-def cache_dir() -> str | None:
-    """prl_jax's cache directory (compiled programs, plants that passed their check):
-    ``PRL_JAX_CACHE`` (a directory, or ``off``), default ``$XDG_CACHE_HOME/prl_jax``
-    (``~/.cache/prl_jax``); None when off or not writable."""
-    choice = os.environ.get("PRL_JAX_CACHE", "").strip()
-    if choice.lower() == "off":
-        return None
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    path = choice or os.path.join(base, "prl_jax")
-    try:
-        os.makedirs(path, exist_ok=True)
-    except OSError:
-        return None
-    return path if os.access(path, os.W_OK) else None
-
-
-def use_compilation_cache() -> str | None:
-    """Turn on JAX's persistent compilation cache (compiled programs on disk, reused by
-    later processes) in ``cache_dir()/jax``, unless it is off or the user already set
-    ``jax_compilation_cache_dir``. Returns the directory in use."""
-    current = jax.config.jax_compilation_cache_dir
-    root = cache_dir()
-    if current or root is None:
-        return current
-    path = os.path.join(root, "jax")
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
-    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    return path
-
-
-def run_sharding(n_runs: int, devices=None):
-    """A 1-D mesh over ``devices`` (default: all of ``jax.devices()``) for the run axis,
-    and the padded run count (a multiple of the device count)."""
-    devices = list(jax.devices() if devices is None else devices)
-    mesh = jax.sharding.Mesh(np.array(devices), ("runs",))
-    padded = -(-n_runs // len(devices)) * len(devices)
-    return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("runs")), padded
-
-
-def _global_array(a, sharding) -> jax.Array:
-    """An array laid out by ``sharding`` from the same host data on every process (with
-    ``jax.distributed.initialize`` each process supplies only its addressable shards)."""
-    a = np.asarray(a)
-    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
-
-
-def _to_host(a) -> np.ndarray:
-    """The whole array on this host (gathered from the other processes of a cluster)."""
-    if jax.process_count() > 1 and isinstance(a, jax.Array) and not a.is_fully_addressable:
-        from jax.experimental import multihost_utils
-        return np.asarray(multihost_utils.process_allgather(a, tiled=True))
-    return np.asarray(a)
-
-
-def check_seeds(seeds) -> list[int]:
-    """``seeds`` as a list of ints: a count n >= 1 (0..n-1) or a non-empty list of integers
-    in [0, 2**32); TypeError for another type, ValueError for a bad value."""
-    is_int = lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
-    if is_int(seeds):
-        if seeds < 1:
-            raise ValueError(f"run: seeds must be a count >= 1 or a list of seeds, got {seeds!r}")
-        return list(range(int(seeds)))
-    if not isinstance(seeds, (list, tuple, np.ndarray)) or not all(is_int(s) for s in seeds):
-        raise TypeError(f"run: seeds must be an int count or a list of ints, got {seeds!r}")
-    if not len(seeds) or min(seeds) < 0 or max(seeds) >= 2 ** 32:
-        raise ValueError(f"run: seeds must be a non-empty list of integers in [0, 2**32), got {seeds!r}")
-    return [int(s) for s in seeds]
-
-
-def check_grid(config: Config, grid) -> int:
-    """The grid's length; ValueError naming the problem unless ``grid`` maps every traced
-    field of ``config`` (and nothing else) to a 1-D array of one common length."""
-    if not isinstance(grid, dict):
-        raise TypeError(f"run: grid must be a dict of traced values (e.g. stack_hparams(configs)), "
-                        f"got {type(grid).__name__}")
-    names = set(type(config).traced_names())
-    unknown, missing = sorted(set(grid) - names), sorted(names - set(grid))
-    if unknown or missing:
-        raise ValueError(f"run: grid keys must be the traced fields of {type(config).__name__} "
-                         f"(stack_hparams builds them): " + "; ".join(
-                             p for p in (f"unknown {unknown}" if unknown else "",
-                                         f"missing {missing}" if missing else "") if p))
-    shapes = {k: np.shape(v) for k, v in grid.items()}
-    bad = sorted(k for k, sh in shapes.items() if len(sh) != 1 or sh[0] < 1)
-    if bad:
-        raise ValueError(f"run: grid[{bad[0]!r}] has shape {shapes[bad[0]]}; every grid value must be a "
-                         f"non-empty 1-D array")
-    lengths = {sh[0] for sh in shapes.values()}
-    if len(lengths) > 1:
-        by = {n: sorted(k for k, sh in shapes.items() if sh[0] == n) for n in sorted(lengths)}
-        raise ValueError("run: grid arrays have different lengths: " +
-                         ", ".join(f"{n} ({', '.join(ks[:3])}{', ...' if len(ks) > 3 else ''})" for n, ks in by.items()))
-    nonfinite = sorted(k for k, v in grid.items() if not np.all(np.isfinite(np.asarray(v, float))))
-    if nonfinite:
-        raise ValueError(f"run: grid[{nonfinite[0]!r}] is not finite")
-    return lengths.pop()
 
 
 def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> int | None:
@@ -564,315 +337,3 @@ def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> i
     if len(leads) != 1 or any(len(g) != len(w) + 1 or g[1:] != w for w, g in pairs):
         raise ValueError(f"{where}: the actor parameters need one common leading policy axis")
     return leads.pop()[0]
-
-
-@dataclasses.dataclass
-class Launched:
-    """A run whose programs are compiled and whose chunks are dispatched: JAX executes
-    them asynchronously, so the caller may compile and launch other runs (on other
-    devices) meanwhile. ``chunks_done()`` polls progress; ``result()`` blocks.
-
-    Without a convergence rule every chunk is dispatched at launch. With one
-    (``Config.patience`` > 0 for some run) chunks go out one ahead of the last finished
-    one, and none is dispatched once every run has stopped learning: the run ends early,
-    with ``episodes_run`` < ``config.episodes``. With a ``checkpoint`` path the carry is
-    written there after every ``checkpoint_every`` chunks (``prl_jax.checkpoints``), by a
-    thread of its own while the next chunks run."""
-
-    config: Config
-    seeds: list[int]
-    trainer: Trainer
-    lead: tuple
-    n_runs: int
-    n_devices: int
-    compile_s: float
-    t_launch: float
-    eval0: Any
-    parts: list
-    state: Any
-    ends: Any
-    n_chunks: int = 1
-    programs: tuple = ()   # (chunk, finish) compiled programs, chunk length, population key
-    hp: Any = None         # the runs' traced values (a population changes them chunk by chunk)
-    watcher: Any = None    # a thread that notes when the run's last program has finished
-    t_done: float | None = None
-    checkpoint: Any = None     # a checkpoints.Writer, or None
-    resumed_chunks: int = 0    # chunks restored from a checkpoint at launch
-
-    @property
-    def finished(self) -> bool:
-        """Everything this run will execute has been dispatched."""
-        return self.ends is not None
-
-    def _dispatch(self, block: bool) -> None:
-        """Dispatch chunks while the convergence rule allows (one ahead of the newest
-        finished chunk), then the finish program."""
-        while not self.finished:
-            done = len(self.parts) == self.n_chunks
-            if not done and len(self.parts) >= 2:
-                latest_known = self.parts[-2]
-                if not block and not all(leaf.is_ready() for leaf in jax.tree.leaves(latest_known)):
-                    return
-                stopped = _to_host(latest_known[1]["stopped"])[:self.n_runs, -1]
-                done = bool(np.all(stopped))  # every run stopped learning
-            chunk_c, finish_c, per_chunk, pop_key = self.programs
-            if done:
-                self.ends = finish_c(self.state, self.hp)
-                # run_s is this run's own time: noted when it finishes, not when the caller
-                # (a sweep busy compiling its next group) asks for the result
-                self.watcher = threading.Thread(target=self._note_done, daemon=True)
-                self.watcher.start()
-                return
-            self.state, self.hp, out = chunk_c(self.state, self.hp, jnp.int32(len(self.parts) * per_chunk),
-                                               pop_key)
-            self._dispatched(out)
-
-    def _dispatched(self, out) -> None:
-        """Note a dispatched chunk's outputs; queue its carry if a checkpoint is due."""
-        self.parts.append(out)
-        n = len(self.parts)
-        if self.checkpoint is not None and self.checkpoint.due(n):
-            self.checkpoint.put(n, self.state, self.hp, self.parts)
-
-    def _note_done(self) -> None:
-        jax.block_until_ready((self.state, self.ends))
-        self.t_done = time.perf_counter()
-
-    def chunks_done(self) -> int:
-        """How many of the dispatched chunks have finished (without blocking)."""
-        self._dispatch(block=False)
-        return sum(all(leaf.is_ready() for leaf in jax.tree.leaves(p)) for p in self.parts)
-
-    def wait_chunk(self, c: int) -> bool:
-        """Block until chunk ``c`` has finished; False if it will never run (the run
-        converged before it)."""
-        while len(self.parts) <= c and not self.finished:
-            jax.block_until_ready(self.parts[-2])  # the next dispatch waits on this chunk's flags
-            self._dispatch(block=False)
-        if c >= len(self.parts):
-            return False
-        jax.block_until_ready(self.parts[c])
-        if self.checkpoint is not None and self.checkpoint.kept(c + 1):
-            self.checkpoint.wait(c + 1)  # a checkpoint due after chunk c is on disk before this returns
-        return True
-
-    def chunk_metrics(self, c: int) -> dict:
-        """What chunk ``c`` (finished) measured, as numpy arrays with the run's leading axes
-        ([grid,] seeds): the evaluation that ended it (``C``, ``V_pred``, ``stopped``) and the
-        mean over its last block of each episode metric (``train_J``, the rule's); plus
-        ``episodes``, the run's total -- what ``run``'s ``progress`` and a tracker receive."""
-        episode, evals = self.parts[c][0], self.parts[c][1]
-        out = {k: self._unflat(v[:, -1]) for k, v in evals.items()}
-        out.update({k: self._unflat(jnp.mean(v[:, -1], axis=-1)) for k, v in episode.items()})
-        return {"episodes": self.config.episodes, **out}
-
-    def _unflat(self, a) -> np.ndarray:
-        """A run-axis array on the host, padding dropped, with the run's leading axes."""
-        return _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
-
-    def result(self) -> RunResult:
-        self._dispatch(block=True)
-        jax.block_until_ready((self.state, self.ends))
-        self.watcher.join()
-        if self.checkpoint is not None:  # nothing is written after the result (its caller deletes it)
-            self.checkpoint.close()
-        run_s = self.t_done - self.t_launch
-        unflat = self._unflat
-        ep, ev = _join_blocks(self.parts, self.eval0)
-        state, ends, config = self.state, self.ends, self.config
-        episodes_run = int(ep["train_J"].shape[1])
-        population = None
-        if config.population_every:
-            population = {k: unflat(jnp.concatenate([p[2][k] for p in self.parts], axis=1))
-                          for k in self.parts[0][2]}
-        return RunResult(
-            config=config, seeds=self.seeds, episode_metrics=jax.tree.map(unflat, ep),
-            eval_episodes=np.arange(0, episodes_run + 1, config.eval_every),
-            eval_metrics=jax.tree.map(unflat, ev), final=jax.tree.map(unflat, ends["final"]),
-            best=jax.tree.map(unflat, ends["best"]), best_episode=unflat(state.best_episode),
-            diverged_at=unflat(state.diverged_at),
-            actor_params=jax.tree.map(unflat, ends["actor"]),
-            # per run: a rule's critic_params sees one run's state (td3 and sac pick a critic
-            # from a stacked pair, which on the batched state would pick a run)
-            critic_params=jax.tree.map(unflat, jax.vmap(self.trainer.rule.critic_params)(state.learner)),
-            best_actor_params=jax.tree.map(unflat, state.best_actor),
-            compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer,
-            stopped_at=unflat(state.stopped_at), episodes_run=episodes_run, population=population)
-
-
-def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-           actor=None, critic=None, plant=None, rule=None, chunks: int | None = None,
-           devices=None, checkpoint=None, checkpoint_every: int = 1) -> Launched:
-    """Compile the programs of a run (or take them from the cache) and dispatch it -- the
-    start, the chunks, the finish -- without waiting; see ``run``."""
-    if not isinstance(config, Config):
-        raise TypeError(f"run: config must be a prl_jax Config, got {type(config).__name__}")
-    if not (isinstance(checkpoint_every, int) and not isinstance(checkpoint_every, bool) and checkpoint_every >= 1):
-        raise ValueError(f"run: checkpoint_every={checkpoint_every!r} must be a whole number of chunks >= 1")
-    seed_list = check_seeds(seeds)
-    n_devices = use_host_devices() if devices is None else len(devices)
-    use_compilation_cache()
-    # Every eager operation of the launch (the plant check, keys, hyperparameters) runs on
-    # this run's own first device: on the default device it would queue behind whatever
-    # another run (a sweep's other group) is executing there, and wait for it to finish.
-    with jax.default_device(list(jax.devices() if devices is None else devices)[0]):
-        return _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices,
-                       checkpoint, checkpoint_every)
-
-
-def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices,
-            checkpoint=None, checkpoint_every=1) -> Launched:
-    if grid is not None:
-        check_grid(config, grid)
-    trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
-    n_blocks = trainer.n_blocks
-    hp = config.hparams() if grid is None else grid
-    converging = bool(np.any(np.asarray(hp["patience"]) > 0))
-    n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
-    if config.population_every:
-        if converging:
-            raise ValueError("run: a population (Config.population_every > 0) cannot use the convergence "
-                             "rule: the grid gives patience > 0")
-        if n_grid * len(seed_list) < 2:
-            raise ValueError(f"run: a population (Config.population_every={config.population_every}) needs "
-                             f"at least 2 runs (grid x seeds), got {n_grid * len(seed_list)}")
-    if chunks is None:  # with a convergence rule: a chance to stop after every evaluation
-        chunks = n_blocks if converging else 1
-    if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
-        raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
-    per_chunk = n_blocks // chunks
-    n_seeds = len(seed_list)
-    n_runs = n_grid * n_seeds
-    sharding, padded = run_sharding(n_runs, devices)
-    # run r = (grid g, seed s) with r = g * n_seeds + s; padding repeats the last run
-    take = np.minimum(np.arange(padded), n_runs - 1)
-    seeds_flat = np.tile(np.asarray(seed_list, np.uint32), n_grid)[take]
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds_flat))
-    hp_flat = jax.tree.map(lambda v: jnp.repeat(jnp.broadcast_to(jnp.asarray(v), (n_grid,)),
-                                                n_seeds)[take], hp)
-    keys, hp_flat = jax.tree.map(lambda a: _global_array(a, sharding), (keys, hp_flat))
-
-    # a population's steps draw from their own key, fixed by the seeds (same seeds, same run)
-    pop_key = jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs)
-    saved_content = None
-    if checkpoint is not None and Path(checkpoint).is_file():
-        from . import checkpoints
-        saved_content = checkpoints.read(checkpoint)  # a torn file is refused before compiling
-    t0 = time.perf_counter()
-    # a checkpointed run keeps each chunk's carry readable while the next runs (no donation)
-    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
-                                           donate=checkpoint is None)
-    compile_s = time.perf_counter() - t0
-    t_launch = time.perf_counter()
-    state, eval0 = start_c(keys, hp_flat)
-    lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
-    parts, saved = [], None
-    if checkpoint is not None:
-        from . import checkpoints
-        custom = [None if x is None else f"{type(x).__module__}.{type(x).__qualname__}"
-                  for x in (actor, critic, plant, rule)]
-        key = checkpoints.fingerprint(config.to_dict(), seed_list, hp_flat, chunks, n_devices, custom,
-                                      [(str(a.dtype), a.shape) for a in jax.tree.leaves(state)])
-        if saved_content is not None:
-            part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
-            state, hp_flat, parts = checkpoints.restore(checkpoint, saved_content, key=key, state=state,
-                                                        hp=hp_flat, part_tree=part_tree)[:3]
-        saved = checkpoints.Writer(checkpoint, key, checkpoint_every, chunks, on_disk=len(parts))
-    launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
-                        eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,
-                        checkpoint=saved, resumed_chunks=len(parts))
-    if not converging:  # all of it at once
-        for c in range(len(parts), chunks):
-            launched.state, launched.hp, out = chunk_c(launched.state, launched.hp,
-                                                       jnp.int32(c * per_chunk), pop_key)
-            launched._dispatched(out)
-    launched._dispatch(block=False)
-    return launched
-
-
-def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
-        actor=None, critic=None, plant=None, rule=None, chunks: int | None = None, devices=None,
-        progress: Callable[[int, dict], None] | None = None, checkpoint=None,
-        checkpoint_every: int = 1) -> RunResult:
-    """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
-
-    With ``grid`` (traced hyperparameters as 1-D arrays, e.g. from ``stack_hparams``) the
-    grid x seeds is one program and every array gets a leading grid axis. Internally all
-    runs (grid x seeds) form one vmapped run axis, sharded across ``devices`` (default:
-    every device JAX sees), padded to a multiple of the device count. ``chunks`` > 1 runs
-    the episodes in that many calls of the same compiled program (carry passed along,
-    results identical) and calls ``progress(episodes_done, metrics)`` after each
-    (``Launched.chunk_metrics``: the evaluation that ended the chunk and the last block's
-    mean episode metrics, per run, with ``"episodes"`` the run's total); the default is 1,
-    or one chunk per evaluation block when a convergence rule (``Config.patience``) may
-    end the run early. Programs are compiled once per static
-    configuration and reused (``cached_trainer``).
-
-    ``checkpoint`` (a file path) keeps the run's carry there after every
-    ``checkpoint_every`` chunks: a run killed midway and started again with the same
-    arguments resumes from it, with results bit-identical to an uninterrupted run, and
-    the file is deleted once the result is in hand (``prl_jax.checkpoints``).
-    """
-    if progress is not None and not callable(progress):
-        raise TypeError(f"run: progress must be a callable (episodes_done, metrics), got {progress!r}")
-    launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
-                      chunks=chunks, devices=devices, checkpoint=checkpoint, checkpoint_every=checkpoint_every)
-    if progress is not None:
-        per_chunk = launched.trainer.n_blocks // launched.n_chunks
-        for c in range(launched.resumed_chunks, launched.n_chunks):
-            if not launched.wait_chunk(c):
-                break
-            progress((c + 1) * per_chunk * config.eval_every, launched.chunk_metrics(c))
-    result = launched.result()
-    if checkpoint is not None:
-        Path(checkpoint).unlink(missing_ok=True)
-    return result
-
-
-def load_policy(out_dir, run: dict) -> tuple[Trainer, Any, Any]:
-    """The trainer of a sweep's run (a record of its ``results.json``) and its trained
-    (actor_params, critic_params): ``evaluate(trainer, actor_params)`` replays it."""
-    from .results import load_params
-    out_dir = Path(out_dir)
-    missing = [k for k in ("group", "index_in_group", "config") if k not in run]
-    if missing:
-        raise ValueError(f"load_policy: the run record has no {missing} (pass a run of "
-                         f"{out_dir / 'results.json'})")
-    if not out_dir.is_dir():
-        raise ValueError(f"load_policy: {out_dir} is not a directory (a sweep's --out)")
-    path = out_dir / "params" / f"{run['group']}.npz"
-    if not path.is_file():
-        raise ValueError(f"load_policy: {path} is missing: {out_dir} does not hold this run's trained "
-                         f"parameters (another sweep's run, or params/ was not kept)")
-    from .presets import config_class
-    config = config_class(run.get("config_class")).from_dict(run["config"])
-    trained_on = run.get("fingerprint", "").split("+")[0]
-    if trained_on and trained_on != systems.fingerprint(*systems.make(config.plant)):
-        raise ValueError(f"load_policy: plant {config.plant!r} changed since this run was trained "
-                         f"(its fingerprint differs): replaying it would evaluate another plant")
-    actor, critic = load_params(path)
-    g, s = run["index_in_group"]
-    shape = np.shape(jax.tree.leaves(actor)[0])[:2]
-    if not (0 <= g < shape[0] and 0 <= s < shape[1]):
-        raise ValueError(f"load_policy: index_in_group {[g, s]} is outside {path}'s {shape[0]} configs x "
-                         f"{shape[1]} seeds (a record of another sweep?)")
-    pick = lambda tree: jax.tree.map(lambda a: a[g, s], tree)
-    return cached_trainer(config), pick(actor), pick(critic)
-
-
-def evaluate(trainer: Trainer, actor_params) -> dict:
-    """Deterministic evaluation of one policy: trajectory, modes, switching times, the
-    acting sub-policy per step, and the selector report (regions visited; agreement with
-    the plant's region when at least two are visited)."""
-    check_policy(trainer, actor_params, "evaluate", batched=False)
-    t = jax.jit(trainer.trajectory)(actor_params)
-    system = trainer.system
-    choices, modes = np.asarray(t["choices"]), np.asarray(t["modes"])
-    n_choices = actor_info(trainer.actor).n_choices
-    return {
-        "cost": float(t["cost"]), "J": -float(t["cost"]),
-        "times": np.arange(system.n_steps + 1) * system.dt,
-        "states": np.asarray(t["states"]), "controls": np.asarray(t["controls"]), "modes": modes,
-        "switch_times": systems.switch_times(modes, system.dt), "choices": choices,
-        **selector_report(choices, modes, n_choices, system.n_regions),
-    }

@@ -17,6 +17,6 @@ if "PRL_JAX_CACHE" not in os.environ:
 
 from prl_jax.devices import use_host_devices  # noqa: E402
 
-use_host_devices()  # one host device per core, as train.run and the CLI get them
+use_host_devices()  # one host device per core, as execution.run and the CLI get them
 
 sys.path.insert(0, str(Path(__file__).parent))

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from helpers import SMALL, records
 
-from prl_jax.train import Config, launch, run
+from prl_jax.config import Config
+from prl_jax.execution import launch, run
 
 
 def _same(a, b) -> None:
@@ -62,8 +63,8 @@ def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
 
 @pytest.mark.parametrize("content", [b"not a checkpoint", b"PK\x03\x04 torn"])
 def test_checkpoint_arguments_are_checked_before_anything_compiles(tmp_path, content, monkeypatch):
-    import prl_jax.train
-    monkeypatch.setattr(prl_jax.train, "_programs", lambda *a, **k: pytest.fail("compiled before refusing"))
+    import prl_jax.execution
+    monkeypatch.setattr(prl_jax.execution, "_programs", lambda *a, **k: pytest.fail("compiled before refusing"))
     config = Config(**{**SMALL, "actor": "prl", "eval_every": 5})
     with pytest.raises(ValueError, match="checkpoint_every=0"):
         run(config, seeds=2, chunks=4, checkpoint=tmp_path / "c.npz", checkpoint_every=0)

@@ -93,12 +93,12 @@ def test_option_sets():
     assert (tuned.plant, tuned.actor, tuned.a_hid) == ("mr", "rl", 128)
     assert tuned.static_key() != base.static_key()
     assert any(tuned.hparams()[k] != v for k, v in base.hparams().items())
-    assert {name: getattr(tuned, name) for name in options.values("tuned")} == options.values("tuned")
+    assert {name: getattr(tuned, name) for name in options.values("tuned", Config)} == options.values("tuned", Config)
     assert tuned.replace(sigma=0.2).option_set == "tuned + sigma=0.2"
     with pytest.raises(ValueError, match="unknown option set 'best'"):
         Config().with_options("best")
     # the paper set is the declared defaults, field by field
-    for name, value in options.values("paper").items():
+    for name, value in options.values("paper", Config).items():
         assert value == Config.__dataclass_fields__[name].default
     # the scaled set is tuned in the plant's own units, and names itself
     scaled = base.with_options("scaled")

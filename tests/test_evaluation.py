@@ -8,7 +8,8 @@ import pytest
 from helpers import SMALL
 
 from prl_jax import evaluation, registry, results
-from prl_jax.train import Config, make_trainer
+from prl_jax.config import Config
+from prl_jax.train import make_trainer
 
 
 def _view():

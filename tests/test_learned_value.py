@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from prl_jax import hjb
-from prl_jax.train import Config, run
+from prl_jax.config import Config
+from prl_jax.execution import run
 
 
 @pytest.mark.slow

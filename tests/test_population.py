@@ -11,7 +11,8 @@ import pytest
 
 from prl_jax import population
 from prl_jax.config import Config
-from prl_jax.train import RunnerState, run
+from prl_jax.execution import run
+from prl_jax.train import RunnerState
 
 BOUNDS = {"actor_lr": (0.0, math.inf), "sigma_decay": (0.0, 1.0)}
 

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from prl_jax import systems
+from prl_jax.config import Config
 from prl_jax.refine import make_refiner, neighbours, violation
-from prl_jax.train import Config, make_trainer
+from prl_jax.train import make_trainer
 
 C_STAR_FO = 6.600004  # prl_jax.optimal's discrete optimum (tests/test_optimal.py)
 

@@ -17,10 +17,11 @@ from helpers import SMALL
 
 from prl_jax import sweep, systems
 from prl_jax.config import Config
+from prl_jax.execution import evaluate, run
 from prl_jax.optimal import __main__ as optimal_cli
 from prl_jax.presets import RunSpec
+from prl_jax.records import load_policy
 from prl_jax.sweep import runner
-from prl_jax.train import evaluate, load_policy, run
 
 TINY = ["--actor", "rl", "--seeds", "1", "--episodes", "10", "--eval-every", "10", "--setting", "1,8,16",
         "--c-hid", "16", "--buffer-size", "500", "--no-figures", "--quiet"]
@@ -180,7 +181,7 @@ def test_results_name_their_device_count_and_a_late_backend_start_is_announced()
         from prl_jax.devices import use_host_devices
         with warnings.catch_warnings(record=True) as w:
             warnings.simplefilter("always")
-            n = use_host_devices()  # what train.run calls first, and records as n_devices
+            n = use_host_devices()  # what execution.run calls first, and records as n_devices
         print(n, len(jax.devices()), any("may differ from those of the same seeds" in str(x.message) for x in w))
     """)
     env = {**os.environ, "PRL_JAX_HOST_DEVICES": "2"}
@@ -545,8 +546,8 @@ def test_a_combination_the_rule_refuses_is_caught_before_anything_is_written(tmp
 @pytest.mark.slow
 def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
     from prl_jax.config import stack_hparams
+    from prl_jax.execution import evaluate
     from prl_jax.refine import make_refiner
-    from prl_jax.train import evaluate
     config = Config(**{**SMALL, "actor": "rl", "episodes": 10})
     r = run(config, seeds=2)
     one = jax.tree.map(lambda a: a[0], r.actor_params)
@@ -621,8 +622,9 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     import prl_jax
     from prl_jax.attributes import package_sources
     core = {str(p).split("prl_jax/")[-1] for p in package_sources(
-        "prl_jax.train", exclude=("prl_jax.systems", "prl_jax.rules.ddpg", "prl_jax.rules.td3", "prl_jax.rules.sac"))}
-    assert {"train.py", "networks.py", "buffer.py", "population.py", "rules/exploration.py"} <= core
+        "prl_jax.execution", exclude=("prl_jax.systems", "prl_jax.rules.ddpg", "prl_jax.rules.td3", "prl_jax.rules.sac"))}
+    assert {"execution.py", "train.py", "evaluation.py", "networks.py", "buffer.py", "population.py",
+            "rules/exploration.py"} <= core
     assert not any(f.startswith("systems/") for f in core)  # plants: their own fingerprints
     # an isolated copy of the package, edited file by file
     shutil.copytree(Path(prl_jax.__file__).parent, tmp_path / "prl_jax",
@@ -655,7 +657,11 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     third = fourth
     with open(tmp_path / "prl_jax" / "train.py", "a") as f:
         f.write("\n# edited\n")
-    assert all(a != b for a, b in zip(digests(), third))                           # the trainer: every group
+    fifth = digests()
+    assert all(a != b for a, b in zip(fifth, third))                               # the trainer: every group
+    with open(tmp_path / "prl_jax" / "execution.py", "a") as f:
+        f.write("\n# edited\n")
+    assert all(a != b for a, b in zip(digests(), fifth))                           # its execution: every group
 
 
 @pytest.mark.slow

@@ -10,10 +10,11 @@ from helpers import SMALL, lq_plant
 
 from prl_jax import buffer as replay
 from prl_jax.config import Config
+from prl_jax.execution import run
 from prl_jax.networks import Critic, PiecewiseActor, RLActor
 from prl_jax.rules import LearningRule, RuleContext, make_rule, nstep
 from prl_jax.rules.actor_loss import balance_penalty, dpg_loss
-from prl_jax.train import make_trainer, run
+from prl_jax.train import make_trainer
 
 
 def _episode_buffer(rewards, capacity=64, n_envs=1):

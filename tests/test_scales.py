@@ -6,8 +6,10 @@ import pytest
 from helpers import SMALL, lq_plant
 
 from prl_jax import systems
+from prl_jax.config import Config
+from prl_jax.execution import run
 from prl_jax.scales import plant_scales, probe_controls
-from prl_jax.train import Config, make_trainer, run
+from prl_jax.train import make_trainer
 
 
 def test_scales_of_a_plant_that_never_moves_are_hand_computed():

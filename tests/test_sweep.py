@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from prl_jax import presets, sweep, systems
+from prl_jax.execution import evaluate
+from prl_jax.records import load_policy
 from prl_jax.results import episodes_to_within
 from prl_jax.sweep import runner
-from prl_jax.train import evaluate, load_policy
 
 # its tests share expensive module/session fixtures: one xdist worker runs them all
 pytestmark = [pytest.mark.xdist_group("sweep"), pytest.mark.slow]

@@ -1,7 +1,7 @@
 """Trackers: what a run's chunks measured, written live and read back."""
 
-import importlib.util
 import csv
+import importlib.util
 import json
 
 import numpy as np

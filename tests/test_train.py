@@ -9,11 +9,13 @@ from helpers import SMALL, lq_plant
 
 from prl_jax import buffer as replay
 from prl_jax import systems
-from prl_jax.metrics import selector_report
+from prl_jax.config import Config, stack_hparams
+from prl_jax.execution import evaluate, run
+from prl_jax.metrics import best_label_agreement, selector_report
 from prl_jax.networks import MLP, Critic, PiecewiseActor, RLActor, gumbel_softmax_st
 from prl_jax.rules import RuleContext, make_rule
 from prl_jax.rules.optim import polyak
-from prl_jax.train import Config, best_label_agreement, evaluate, make_train, run, stack_hparams
+from prl_jax.train import make_train
 
 #: tests that train Config(actor="prl", **SMALL) on one or two seeds run on one worker,
 #: which compiles that program once for all of them
@@ -416,7 +418,7 @@ def test_a_second_identical_run_reuses_its_compiled_programs():
 
 @pytest.mark.slow
 def test_programs_compiled_in_threads_equal_programs_compiled_one_by_one(monkeypatch):
-    import prl_jax.train as T
+    import prl_jax.execution as T
     config = Config(actor="prl", **SMALL)
     threaded = run(config, seeds=[5, 6])  # COMPILE_THREADS = 3, as every run
     monkeypatch.setattr(T, "COMPILE_THREADS", 1)
@@ -435,7 +437,7 @@ def test_programs_compiled_in_threads_equal_programs_compiled_one_by_one(monkeyp
 
 
 def test_cache_directory_choice(monkeypatch, tmp_path):
-    from prl_jax.train import cache_dir
+    from prl_jax.compilation_cache import cache_dir
     monkeypatch.setenv("PRL_JAX_CACHE", "off")
     assert cache_dir() is None
     monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path / "c"))
@@ -449,7 +451,7 @@ def test_cache_directory_choice(monkeypatch, tmp_path):
 def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     """The sweep trains groups side by side, one per device: launching (and finishing) a
     run on device 1 must not queue behind a long run that occupies device 0."""
-    from prl_jax.train import launch
+    from prl_jax.execution import launch
     d = jax.devices()
     short = Config(actor="rl", **SMALL)
     run(short, seeds=2, devices=d[1:2])  # compiled once: the second launch only dispatches
@@ -505,7 +507,7 @@ def test_run_s_is_the_runs_own_time():
     compiled and ran other work: ``run_s`` ends when the run finished, not when it is read."""
     import time
 
-    from prl_jax.train import launch
+    from prl_jax.execution import launch
     short = Config(actor="rl", **SMALL)
     run(short, seeds=2)  # compiled: the launch below only dispatches
     job = launch(short, seeds=2)

@@ -91,8 +91,9 @@ def optima(names) -> dict:
 
 
 def train(names, variants, actors) -> None:
+    from prl_jax.config import Config
+    from prl_jax.execution import run
     from prl_jax.metrics import selector_report
-    from prl_jax.train import Config, run
     cstars = optima(names)
     out_path = HERE / "results.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []

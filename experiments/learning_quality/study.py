@@ -108,8 +108,8 @@ def summarise(result, idx: tuple, cstar: float) -> dict:
 
 
 def screen(round_name: str, plants=None) -> None:
-    from prl_jax.config import stack_hparams
-    from prl_jax.train import Config, run
+    from prl_jax.config import Config, stack_hparams
+    from prl_jax.execution import run
     round_plants, static, variants = ROUNDS[round_name]
     for plant in plants or round_plants:
         cstar = c_star(plant)
@@ -128,8 +128,9 @@ def screen(round_name: str, plants=None) -> None:
 
 
 def confirm(plants=tuple(PLANTS), refine=True) -> None:
+    from prl_jax.config import Config
+    from prl_jax.execution import run
     from prl_jax.refine import make_refiner
-    from prl_jax.train import Config, run
     out_path = HERE / "confirm.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
     done = {(r["plant"], r["actor"], r["options"]) for r in rows}
@@ -163,7 +164,8 @@ def confirm(plants=tuple(PLANTS), refine=True) -> None:
 def converge(plants=("mr", "fo"), patience=100.0, max_episodes=1000) -> None:
     """The convergence rule: tuned PRL on seeds 0-4 with a generous budget; where it stops,
     and the gap and wall time against the fixed-length screening row (S0) of the same seeds."""
-    from prl_jax.train import Config, run
+    from prl_jax.config import Config
+    from prl_jax.execution import run
     out_path = HERE / "converge.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
     for plant in plants:

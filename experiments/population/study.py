@@ -75,7 +75,8 @@ def _rows() -> list:
 
 
 def _train(stage, plants, variants, actors, seeds, episodes_of, cstar_of) -> None:
-    from prl_jax.train import Config, run
+    from prl_jax.config import Config
+    from prl_jax.execution import run
     rows = _rows()
     done = {(r["stage"], r["plant"], r["actor"], r["variant"]) for r in rows}
     for plant in plants:

@@ -61,7 +61,8 @@ def _ddpg_from_population(rows) -> list:
 
 
 def _train(stage, plants, rules, actors, seeds, episodes_of, cstar_of) -> None:
-    from prl_jax.train import Config, run
+    from prl_jax.config import Config
+    from prl_jax.execution import run
     rows = [r for r in _rows() if "from" not in r]
     done = {(r["stage"], r["plant"], r["actor"], r["rule"]) for r in _rows()}
     for plant in plants:

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import options as option_sets
 from .. import evaluation, presets, registry, results, systems, trackers
+from .. import options as option_sets
 from ..attributes import load_attribute, source_digest
 from ..config import Config
 from ..devices import fmt_bytes as _gb
@@ -83,7 +83,7 @@ class _InOrder(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         setattr(namespace, self.dest, values)
         order = getattr(namespace, "field_order", None) or []
-        setattr(namespace, "field_order", [d for d in order if d != self.dest] + [self.dest])
+        namespace.field_order = [d for d in order if d != self.dest] + [self.dest]
 
 
 #: Config fields with a flag of their own: every declared field but the sweep's axes
@@ -368,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"group {g.label()} needs about {_gb(need)} of memory ({len(g.configs) * len(g.seeds)} "
                          f"runs x {g.configs[0].buffer_size}-transition buffers), more than the {_gb(available)} "
                          f"available: use fewer seeds, a smaller --buffer-size or fewer settings")
-    from ..train import cache_dir
+    from ..compilation_cache import cache_dir
     for name, (system, params) in plants.items():  # before any compute is spent on it
         try:
             warnings = systems.require_ok(system, params, cache_dir())
@@ -543,7 +543,7 @@ def main(argv: list[str] | None = None) -> int:
             if g.id in finished and args.refine and any("refined" not in r for r in finished[g.id]["runs"]):
                 log(f"refining the finished group {g.label()} (model-based)")
                 actor, _ = results.load_params(out_dir / "params" / f"{g.id}.npz")
-                from ..train import cached_trainer
+                from ..execution import cached_trainer
                 record = runner.refine_record(finished[g.id], cached_trainer(g.configs[0]), actor)
                 results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
         import jax

@@ -24,11 +24,12 @@ import numpy as np
 
 from .. import evaluation, results, systems
 from ..config import Config, stack_hparams
+from ..execution import Launched, RunResult, launch
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
 from ..presets import RunSpec, class_name
 from ..results import num
-from ..train import Launched, RunResult, env_steps, launch
+from ..train import env_steps
 
 #: the layout of group records and parameter files; part of every group id, so that a
 #: resumed sweep never reuses a group written by an incompatible version (2: PRL
@@ -38,8 +39,8 @@ RECORD_FORMAT = 2
 
 @functools.cache
 def code_digest(rule: str) -> str:
-    """A digest of the prl_jax code a group of ``rule`` runs: the trainer and everything it
-    imports (networks, buffer, config, options, population, scales, rules' seam), plus the
+    """A digest of the prl_jax code a group of ``rule`` runs: its execution, the trainer and
+    everything they import (networks, buffer, config, options, population, scales, rules' seam), plus the
     built-in rule's own module and what it imports. Part of every group id, so that editing
     the trainer retrains every group and editing a rule retrains that rule's groups only.
     Plants are left out (each group's plant fingerprint covers what its plant computes),
@@ -49,7 +50,7 @@ def code_digest(rule: str) -> str:
     from ..attributes import digest_files, imported_modules, package_sources
     from ..rules import RULES
     rules = tuple(f"prl_jax.rules.{r}" for r in RULES)
-    files = package_sources("prl_jax.train", exclude=("prl_jax.systems",) + rules)
+    files = package_sources("prl_jax.execution", exclude=("prl_jax.systems",) + rules)
     if rule in RULES:
         # the rule's module and the rule modules it imports itself (td3 uses ddpg's
         # pieces); not the others that the rules package names for lookup

@@ -24,6 +24,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from . import env
+
 Array = jax.Array
 Guard = Callable[["PlantParams", Array], Array]
 VectorField = Callable[["PlantParams", Array, Array], Array]
@@ -203,12 +205,10 @@ class HybridSystem:
 
     # -- gymnax-style environment (see env.py) -------------------------------------
     def reset(self, key: Array, params: PlantParams):
-        from .env import reset
-        return reset(self, key, params)
+        return env.reset(self, key, params)
 
     def step(self, key: Array, state, action: Array, params: PlantParams):
-        from .env import step
-        return step(self, key, state, action, params)
+        return env.step(self, key, state, action, params)
 
     def __repr__(self):
         return (f"HybridSystem({self.name!r}, n_x={self.n_x}, n_u={self.n_u}, "

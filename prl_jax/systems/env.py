@@ -9,11 +9,14 @@ trainer resets on its own schedule.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 from flax import struct
 
-from .core import HybridSystem, PlantParams
+if TYPE_CHECKING:  # core imports this module (HybridSystem.reset/step); this one only calls a system's methods
+    from .core import HybridSystem, PlantParams
 
 
 @struct.dataclass
