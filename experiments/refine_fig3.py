@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from prl_jax.execution import evaluate
-from prl_jax.records import load_policy
+from prl_jax.records import RunRecord, load_policy
 from prl_jax.refine import make_refiner
 
 
@@ -32,7 +32,7 @@ def pick(runs, plant, actor, setting, temperature):
             and r["temperature"] in (None, temperature)]  # None: an actor without one
 
 
-def refine_runs(out_dir: Path, runs: list[dict]) -> dict:
+def refine_runs(out_dir: Path, runs: list[RunRecord]) -> dict:
     loaded = [load_policy(out_dir, r) for r in runs]
     trainer = loaded[0][0]
     stacked = jax.tree.map(lambda *a: jnp.stack(a), *[actor for _, actor, _ in loaded])
@@ -78,7 +78,7 @@ def main():
             write(args.sweep_dir, setting, args.temperature, results)  # after every row
 
 
-def row(plant: str, actor: str, r: dict) -> str:
+def row(plant: str, actor: str, r: RunRecord) -> str:
     lg, rg = 100 * np.array(r["learned_gap"]), 100 * np.array(r["refined_gap"])
     return (f"| {plant} | {actor.upper()} | {len(lg)} | {np.median(lg):.1f} % / {lg.max():.1f} % | "
             f"{np.median(rg):.1f} % / {rg.max():.1f} % | {r['seconds']:.0f} s |")

@@ -192,7 +192,6 @@ class Config:
         if self.population_every:
             need(self.patience == 0, "patience", "must be 0 with population_every > 0 (a population "
                  "member that stopped learning would still be copied and ranked)")
-            from .population import field_bounds
             for name in self.population_fields.split(","):
                 try:
                     field_bounds(type(self), name.strip())
@@ -260,6 +259,20 @@ def field_problem(field: dataclasses.Field, value) -> str | None:
     if msg is None and value is not None and meta["check"] is not None:
         msg = meta["check"](value)
     return None if msg is None else msg + ("" if "got" in msg else f", got {value!r}")
+
+
+def field_bounds(config_cls, name: str) -> tuple[float, float]:
+    """[lo, hi] a population (``prl_jax.population``) clips an explored value of the traced
+    field ``name`` to: 0 and +inf, or the 1 that the field's declared check enforces
+    (``unit`` fields, tau), just below it if 1 itself is refused."""
+    field = next((f for f in config_cls.fields_of("traced") if f.name == name), None)
+    if field is None:
+        raise ValueError(f"population: {name!r} is not a traced field of {config_cls.__name__}; "
+                         f"choose from {', '.join(config_cls.traced_names())}")
+    check = field.metadata["check"] or (lambda v: None)
+    if check(2.0) is None:
+        return 0.0, math.inf
+    return 0.0, 1.0 if check(1.0) is None else 1.0 - 1e-6
 
 
 def stack_hparams(configs: list[Config]) -> HParams:

@@ -18,13 +18,12 @@ population axis first; ``population_blocks`` puts them between the trainer's blo
 
 from __future__ import annotations
 
-import math
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from .config import Config, HParams
+from .config import Config, HParams, field_bounds
 
 
 class Exploit(NamedTuple):
@@ -32,19 +31,6 @@ class Exploit(NamedTuple):
 
     source: jax.Array   # (P,) int32: the member whose learner each member now holds (itself if kept)
     hp: HParams          # the traced values after explore
-
-
-def field_bounds(config_cls, name: str) -> tuple[float, float]:
-    """[lo, hi] an explored value is clipped to: 0 and +inf, or the 1 that the field's
-    declared check enforces (``unit`` fields, tau), just below it if 1 itself is refused."""
-    field = next((f for f in config_cls.fields_of("traced") if f.name == name), None)
-    if field is None:
-        raise ValueError(f"population: {name!r} is not a traced field of {config_cls.__name__}; "
-                         f"choose from {', '.join(config_cls.traced_names())}")
-    check = field.metadata["check"] or (lambda v: None)
-    if check(2.0) is None:
-        return 0.0, math.inf
-    return 0.0, 1.0 if check(1.0) is None else 1.0 - 1e-6
 
 
 def select(key: jax.Array, costs: jax.Array, n_members: int, fraction: float) -> jax.Array:

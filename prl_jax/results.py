@@ -21,6 +21,8 @@ from pathlib import Path
 import flax.traverse_util as tu
 import numpy as np
 
+from .records import RunRecord
+
 TRAJECTORY_KEYS = ("states", "controls", "modes", "choices")
 
 
@@ -114,13 +116,13 @@ def read_groups(out_dir: Path, log=None) -> dict[str, dict]:
     return groups
 
 
-def ordered_runs(groups: dict[str, dict], order: list[tuple]) -> list[dict]:
+def ordered_runs(groups: dict[str, dict], order: list[tuple]) -> list[RunRecord]:
     """All runs of the finished groups, in sweep order (``order``: run keys)."""
     by_key = {tuple(r["key"]): r for g in groups.values() for r in g["runs"]}
     return [by_key[k] for k in order if k in by_key]
 
 
-def with_gaps(runs: list[dict], optima: dict[str, float | None]) -> list[dict]:
+def with_gaps(runs: list[RunRecord], optima: dict[str, float | None]) -> list[RunRecord]:
     """Each run with ``optimal_cost`` C*, ``gap`` (final policy) and ``best_gap``
     (the best-evaluated policy), (C - C*)/C*; None without C* or for a diverged run."""
     out = []
@@ -135,12 +137,12 @@ def with_gaps(runs: list[dict], optima: dict[str, float | None]) -> list[dict]:
     return out
 
 
-def write_results(out_dir: Path, runs: list[dict]) -> None:
+def write_results(out_dir: Path, runs: list[RunRecord]) -> None:
     public = [{k: v for k, v in r.items() if k not in ("key", "trajectory")} for r in runs]
     atomic_write(out_dir / "results.json", json.dumps({"runs": public}, indent=1, sort_keys=True))
 
 
-def write_curves(out_dir: Path, runs: list[dict]) -> None:
+def write_curves(out_dir: Path, runs: list[RunRecord]) -> None:
     """Long format, one row per run x episode (``pandas.read_csv`` reads it directly):
     the training J of every episode (episode 0, the evaluation before training, has none)
     and, on evaluation episodes, every evaluation metric
@@ -167,14 +169,14 @@ def write_curves(out_dir: Path, runs: list[dict]) -> None:
     atomic_write(out_dir / "curves.csv", buf.getvalue())
 
 
-def n_choices(record: dict) -> int:
+def n_choices(record: RunRecord) -> int:
     """The sub-policies a run's actor picks among, from its record (records written before
     they carried ``n_choices`` know only the actor's name: PRL's is at least 2)."""
     n = record.get("n_choices")
     return int(n) if n is not None else (2 if record.get("actor") == "prl" else 1)
 
 
-def grid_axes(record: dict) -> dict:
+def grid_axes(record: RunRecord) -> dict:
     """A run's values of the grid's own axes (``n_step``, ``rule``, ...: every declared axis
     but plant, actor, setting and temperature); {} for a record of a sweep with none."""
     from .presets import BUILTIN_AXES
@@ -188,11 +190,11 @@ def axis_cell(value) -> str:
     return json.dumps(value, sort_keys=True, separators=(",", ":")) if isinstance(value, dict) else str(value)
 
 
-def curve_groups(runs: list[dict]) -> dict[tuple, list[dict]]:
+def curve_groups(runs: list[RunRecord]) -> dict[tuple, list[RunRecord]]:
     """Runs grouped by (plant, temperature panel, actor, a_l, a_hid, bs, the grid's own
     axes as ((name, cell), ...)); a T-independent actor (temperature None) joins every T
     panel of its plant."""
-    out: dict[tuple, list[dict]] = {}
+    out: dict[tuple, list[RunRecord]] = {}
     for plant in dict.fromkeys(r["plant"] for r in runs):
         mine = [r for r in runs if r["plant"] == plant]
         temps = sorted({r["temperature"] for r in mine if r["temperature"] is not None}, reverse=True)
@@ -222,7 +224,7 @@ def _median(values):
     return float(np.median(values)) if values else None
 
 
-def summary_rows(runs: list[dict]) -> list[dict]:
+def summary_rows(runs: list[RunRecord]) -> list[dict]:
     """Statistics over the seeds of each curve group; diverged seeds are counted, not averaged."""
     rows = []
     for (plant, T, actor, a_l, a_hid, bs, extra), all_rs in curve_groups(runs).items():
@@ -260,7 +262,7 @@ def _pct(v) -> str:
     return "n/a" if v is None else f"{100 * v:.1f} %"
 
 
-def write_summary(out_dir: Path, runs: list[dict], title: str) -> None:
+def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
     options = sorted({r["options"] for r in runs})
     lines = [f"# Sweep `{title}` (option set: {', '.join(options) or 'n/a'})", "",
              "J = -C (higher is better). *final J*: the deterministic (noise-free) policy after the "

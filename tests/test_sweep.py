@@ -61,7 +61,10 @@ def test_outputs_exist_and_agree(tiny_sweep):
     # RL once (T-independent), PRL at two temperatures; 2 seeds each
     assert [(r["actor"], r["temperature"], r["seed"]) for r in runs] == [
         ("rl", None, 0), ("rl", None, 1), ("prl", 0.01, 0), ("prl", 0.01, 1), ("prl", 0.1, 0), ("prl", 0.1, 1)]
+    from prl_jax.records import RunRecord
     for r in runs:
+        # the record's keys are the declared ones (results.json leaves out key and trajectory)
+        assert set(r) == set(RunRecord.__annotations__) - {"key", "trajectory", "refined"}
         assert len(r["train_J"]) == 10 and r["eval"]["episodes"] == [0, 5, 10]
         assert r["setting"] == {"a_l": 1, "a_hid": 8, "bs": 16}
         assert r["final_cost"] == r["eval"]["C"][-1] == -r["final_J"]

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..records import RunRecord
 from ..results import curve_groups, n_choices, save_figure
 
 
@@ -25,7 +26,7 @@ def _smooth(J: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
     return J, np.arange(1, J.shape[1] + 1)
 
 
-def fig3(runs: list[dict], path: Path, smooth: int = 5) -> Path:
+def fig3(runs: list[RunRecord], path: Path, smooth: int = 5) -> Path:
     """Rows: temperatures (as panels (a)-(c), (d)-(f)); columns: plants."""
     groups = curve_groups(runs)
     plants = list(dict.fromkeys(k[0] for k in groups))

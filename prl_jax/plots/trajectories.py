@@ -10,12 +10,13 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ..metrics import best_relabelling
+from ..records import RunRecord
 from ..results import n_choices, save_figure
 
 REGION_COLORS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
 
 
-def best_runs(runs: list[dict], key: str = "actor") -> dict[str, dict]:
+def best_runs(runs: list[RunRecord], key: str = "actor") -> dict[str, RunRecord]:
     """The non-diverged run with the lowest final cost per value of ``run[key]``."""
     best: dict[str, dict] = {}
     for r in runs:
@@ -37,7 +38,7 @@ def _shade_modes(ax, times, modes, names):
         ax.plot([], [], color=REGION_COLORS[q % 6], alpha=0.3, lw=6, label=name)
 
 
-def plant_figure(runs: list[dict], reference: dict | None, path: Path, *, dt: float,
+def plant_figure(runs: list[RunRecord], reference: dict | None, path: Path, *, dt: float,
                  region_names, state_names=None) -> Path | None:
     """One figure for the runs of one plant (records with a ``trajectory``); None when
     every run diverged."""

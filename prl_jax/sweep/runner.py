@@ -25,6 +25,7 @@ import numpy as np
 from .. import evaluation, results, systems
 from ..config import Config, stack_hparams
 from ..execution import Launched, RunResult, launch
+from ..records import RunRecord
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
 from ..presets import RunSpec, class_name
@@ -133,7 +134,7 @@ def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None)
 
 
 def group_record(group: Group, result: RunResult) -> dict[str, Any]:
-    """JSON record of a finished group: one entry per (config, seed), with the final
+    """JSON record of a finished group: one ``RunRecord`` per (config, seed), with the final
     policy's trajectory (for the figures) and every metric the run produced."""
     runs = []
     n_d = actor_info(result.trainer.actor).n_choices
@@ -150,7 +151,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
             # the rule's metrics, averaged over each block of episodes before an evaluation
             blocks = {k: [None] + [num(v) for v in pick(a).reshape(-1, per_block).mean(axis=1)]
                       for k, a in ep.items() if k != "train_J"}
-            runs.append({
+            record: RunRecord = {
                 "key": list(run_key(spec)), "group": group.id, "index_in_group": [g, s],
                 "plant": config.plant, "actor": config.actor, "n_choices": n_d, "rule": config.rule,
                 "config_class": class_name(type(config)),
@@ -183,7 +184,8 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                 "compile_s": result.compile_s, "run_s": result.run_s, "n_devices": result.n_devices,
                 "trajectory": {k: np.round(v.astype(float), 7).tolist() if v.dtype.kind == "f"
                                else v.tolist() for k, v in final.items()},
-            })
+            }
+            runs.append(record)
     return {"id": group.id, "label": group.label(), "seeds": group.seeds,
             "configs": [c.to_dict() for c in group.configs], "runs": runs,
             "compile_s": result.compile_s, "run_s": result.run_s}
@@ -450,7 +452,7 @@ def _read_reference(path: Path) -> dict | None:
 
 
 def assemble(out_dir: Path, groups: list[Group], specs: list[RunSpec], title: str,
-             references: dict, figures: bool = True) -> list[dict]:
+             references: dict, figures: bool = True) -> list[RunRecord]:
     """Rebuild results.json, curves.csv, summary.md (and the figures) from the group
     files of this sweep's groups (never from a stale or foreign file in groups/)."""
     ids = {g.id for g in groups}

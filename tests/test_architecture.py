@@ -1,0 +1,85 @@
+"""The package's layout: imports point one way (no circle, lazy imports included, but for
+two by design), and names that moved keep their old import path."""
+
+import ast
+from pathlib import Path
+
+import prl_jax
+
+ROOT = Path(prl_jax.__file__).parent
+#: circles that exist by design, through imports inside functions: the rules package
+#: names its built-in rules (loaded when first asked for), and a launcher's job calls
+#: the sweep's main
+BY_DESIGN = {frozenset({"prl_jax.rules", "prl_jax.rules.ddpg"}), frozenset({"prl_jax.rules", "prl_jax.rules.td3"}),
+             frozenset({"prl_jax.rules", "prl_jax.rules.sac"}), frozenset({"prl_jax.sweep.cli", "prl_jax.sweep.launchers"})}
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in ROOT.rglob("*.py"):
+        parts = ("prl_jax",) + path.relative_to(ROOT).with_suffix("").parts
+        out[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    return out
+
+
+def _imports(name: str, path: Path, modules, lazy: bool) -> set[str]:
+    """The package modules ``name`` imports: at module level, or anywhere with ``lazy``
+    (never under ``if TYPE_CHECKING``)."""
+    package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+
+    def walk(node):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.If) and "TYPE_CHECKING" in ast.unparse(child.test):
+                continue
+            yield child
+            if lazy:
+                yield from walk(child)
+
+    out = set()
+    for node in walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = package
+            for _ in range(node.level - 1):
+                base = base.rsplit(".", 1)[0]
+            module = (f"{base}.{node.module}" if node.module else base) if node.level else node.module
+            out |= {f"{module}.{a.name}" if f"{module}.{a.name}" in modules else module for a in node.names}
+    return {m for m in out if m in modules and m != name}
+
+
+def _circles(lazy: bool) -> set[frozenset]:
+    modules = _modules()
+    graph = {m: _imports(m, p, modules, lazy) for m, p in modules.items()}
+    found = set()
+
+    def visit(start, node, path):
+        for nxt in graph[node]:
+            if nxt == start:
+                found.add(frozenset(path))
+            elif nxt not in path and len(path) < 6:
+                visit(start, nxt, path + [nxt])
+
+    for m in graph:
+        visit(m, m, [m])
+    return found
+
+
+def test_module_level_imports_have_no_circle():
+    assert _circles(lazy=False) == set()
+
+
+def test_lazy_imports_close_no_circle_but_the_designed_ones():
+    extra = {c for c in _circles(lazy=True) if not any(c <= d or d <= c for d in BY_DESIGN)
+             and not all(m.startswith("prl_jax.rules") for m in c)}
+    assert extra == set(), sorted(map(sorted, extra))
+    # the two the platform issue named are gone
+    assert not any({"prl_jax.config", "prl_jax.options"} <= c or {"prl_jax.systems.core", "prl_jax.systems.env"} <= c
+                   for c in _circles(lazy=True))
+
+
+def test_moved_names_keep_their_old_import_path():
+    from prl_jax import compilation_cache, execution, records, train
+    assert train.run is execution.run and train.RunResult is execution.RunResult
+    assert train.load_policy is records.load_policy and train.cache_dir is compilation_cache.cache_dir
+    assert "run" not in vars(train)  # the trainer module holds the pure program only
