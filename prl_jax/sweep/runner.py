@@ -25,10 +25,10 @@ import numpy as np
 from .. import evaluation, results, systems
 from ..config import Config, stack_hparams
 from ..execution import Launched, RunResult, launch
-from ..records import RunRecord
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
 from ..presets import RunSpec, class_name
+from ..records import RunRecord
 from ..results import num
 from ..train import env_steps
 
