@@ -5,11 +5,13 @@ failed, 2 bad input, 130 interrupted)."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from datetime import datetime
 from pathlib import Path
 
@@ -285,7 +287,58 @@ def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | N
 STEPS_PER_CORE_S = {"rl": 14_000, "prl": 7_500}
 
 
+@dataclasses.dataclass
+class Plan:
+    """Everything the sweep decided before any work: its runs and groups, where they go,
+    which are finished; every input checked (``plan`` exits with code 2 otherwise)."""
+
+    parser: argparse.ArgumentParser
+    argv: list[str]
+    args: argparse.Namespace
+    sweep: dict
+    title: str
+    out_dir: Path
+    specs: list
+    groups: list
+    fingerprints: dict
+    finished: dict      # group id -> record of the groups already in --out
+    todo: list          # the groups this process is to train (or send to the launcher)
+    launcher_opts: dict
+    log: Callable
+    err: Callable
+
+
+@dataclasses.dataclass
+class Outcome:
+    """What ``execute`` did: the groups trained (here or by another process) and failed."""
+
+    references: dict
+    trained: list
+    failed: list
+    seconds: float
+
+
 def main(argv: list[str] | None = None) -> int:
+    """plan (check everything, print the plan line) -> execute (references, training) ->
+    report (assemble the outputs, print the summary); the exit code of the first that
+    stops."""
+    planned = plan(argv)
+    outcome = execute(planned)
+    return outcome if isinstance(outcome, int) else report(planned, outcome)
+
+
+def _out_of_space(out_dir: Path, e: OSError, err) -> int:
+    kept = len(results.read_groups(out_dir, lambda m: None))
+    err(f"--out {out_dir}: no space left on the device ({e.filename or 'writing'}): {kept} finished "
+        f"group(s) are kept whole and nothing half-written is left; free space and rerun with "
+        f"--out {out_dir} to resume")
+    return 1
+
+
+def plan(argv: list[str] | None = None) -> Plan:
+    """Parse and check the command line, expand the sweep into runs and groups, claim
+    ``--out`` and read what it holds: no training, no reference solve (bad input exits
+    with code 2 here, before any work)."""
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
@@ -417,6 +470,18 @@ def main(argv: list[str] | None = None) -> int:
     log(f"sweep {title!r} (options {sweep['options']}): {len(specs)} runs in {len(groups)} compiled "
         f"groups ({len(finished)} already done) -> {out_dir}; {steps:,} env steps to go, "
         f"roughly {runner.fmt_time(steps * per_step / n_devices)} on {n_devices} device(s) plus compilation")
+    return Plan(parser, argv, args, sweep, title, out_dir, specs, groups, fingerprints, finished, todo,
+                launcher_opts, log, err)
+
+
+def execute(p: Plan) -> Outcome | int:
+    """The reference optima, then the groups of ``p.todo``: trained here on the device
+    slots (claims shared with other processes on ``--out``) or sent to ``--launcher``.
+    An exit code when it stops early (130 interrupted, 1 out of space, 2 a bad reference)."""
+    parser, argv, args, sweep, title, out_dir = p.parser, p.argv, p.args, p.sweep, p.title, p.out_dir
+    specs, groups, fingerprints, finished, todo = p.specs, p.groups, p.fingerprints, p.finished, p.todo
+    launcher_opts, log, err = p.launcher_opts, p.log, p.err
+
     try:
         references = ({p: None for p in presets.plants(sweep)} if args.no_reference
                       else runner.reference_optima(specs, out_dir, fingerprints, log))
@@ -531,13 +596,6 @@ def main(argv: list[str] | None = None) -> int:
 
     t_train = time.perf_counter()
 
-    def out_of_space(e) -> int:
-        kept = len(results.read_groups(out_dir, lambda m: None))
-        err(f"--out {out_dir}: no space left on the device ({e.filename or 'writing'}): {kept} finished "
-            f"group(s) are kept whole and nothing half-written is left; free space and rerun with "
-            f"--out {out_dir} to resume")
-        return 1
-
     try:
         for g in groups:
             if g.id in finished and args.refine and any("refined" not in r for r in finished[g.id]["runs"]):
@@ -575,17 +633,26 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         if not results.disk_full(e):
             raise
-        return out_of_space(e)
+        return _out_of_space(out_dir, e, err)
+    return Outcome(references, trained, failed, time.perf_counter() - t_train)
+
+
+def report(p: Plan, outcome: Outcome) -> int:
+    """Assemble results.json, curves.csv, summary.md and the figures from the finished
+    groups and print the summary; exit code 1 if a group failed."""
+    args, out_dir, todo, log, err = p.args, p.out_dir, p.todo, p.log, p.err
+    trained, failed = outcome.trained, outcome.failed
+
     if todo:
-        log(f"trained {len(trained)} group(s) in {runner.fmt_time(time.perf_counter() - t_train)}"
+        log(f"trained {len(trained)} group(s) in {runner.fmt_time(outcome.seconds)}"
             + (f" ({len(todo) - len(trained) - len(failed)} by another process)"
                if len(todo) - len(trained) - len(failed) else ""))
     try:
-        runs = runner.assemble(out_dir, groups, specs, title, references, figures=not args.no_figures)
+        runs = runner.assemble(out_dir, p.groups, p.specs, p.title, outcome.references, figures=not args.no_figures)
     except OSError as e:
         if not results.disk_full(e):
             raise
-        return out_of_space(e)
+        return _out_of_space(out_dir, e, err)
     log(f"wrote {len(runs)} runs: {out_dir}/results.json, curves.csv, summary.md"
         + ("" if args.no_figures else ", fig3.png, trajectories_*.png"))
     if not args.quiet:
