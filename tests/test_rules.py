@@ -116,6 +116,11 @@ def test_one_step_target_is_the_paper_formula_and_a_piece_makes_a_huber_ddpg():
     hp = config.hparams()
     # a variant is one piece replaced: the Huber loss (delta 0.5) in place of the squared error
     huber = build(ctx, pieces(ctx)._replace(critic_loss=lambda q, y: jnp.mean(optax.huber_loss(q, y, delta=0.5))))
+    # the actor's loss is a piece too: one that gives the actor no gradient leaves it where it is
+    frozen = build(ctx, pieces(ctx)._replace(actor_loss=lambda actor, params, q_fn, obs, key, hp: (
+        0.0 * sum(jnp.sum(a) for a in jax.tree.leaves(params)), {"extra": jnp.float32(7.0)})))
+    from prl_jax.rules.actor_loss import dpg_loss
+    assert pieces(ctx).actor_loss is dpg_loss and pieces(ctx).explore is None and rule.explore is None
 
     @jax.jit  # one program: eagerly, each of its ~200 operations would compile on its own
     def rule_and_reference():
@@ -130,12 +135,15 @@ def test_one_step_target_is_the_paper_formula_and_a_piece_makes_a_huber_ddpg():
         plain = replay.sample(buf, jax.random.PRNGKey(2), jnp.int32(40), 16)
         _, m = rule.update(state, batch, jax.random.PRNGKey(3), hp)
         _, m_huber = huber.update(state, batch, jax.random.PRNGKey(3), hp)
+        s_frozen, m_frozen = frozen.update(state, batch, jax.random.PRNGKey(3), hp)
         nu, _ = ctx.actor.apply(state.actor_target, plain.next_obs)
         y = plain.reward + (1 - plain.done) * ctx.critic.apply(state.critic_target, plain.next_obs, nu)
         q = ctx.critic.apply(state.critic, plain.obs, plain.action)
-        return batch.obs, plain.obs, m, m_huber, y, q
+        return batch.obs, plain.obs, m, m_huber, m_frozen, y, q, (s_frozen.actor, state.actor)
 
-    obs, plain_obs, m, m_huber, y, q = rule_and_reference()
+    obs, plain_obs, m, m_huber, m_frozen, y, q, (moved, before) = rule_and_reference()
+    chex.assert_trees_all_equal(moved, before)
+    assert m_frozen["extra"] == 7.0 and m_frozen["critic_loss"] == m["critic_loss"]  # the critic step as DDPG's
     np.testing.assert_array_equal(obs, plain_obs)  # the same rows as plain uniform sampling
     np.testing.assert_allclose(m["critic_loss"], jnp.mean((q - y) ** 2), rtol=1e-5)
     np.testing.assert_allclose(m["target_mean"], jnp.mean(y), rtol=1e-5)

@@ -9,7 +9,8 @@ targets: Polyak averaging theta' <- tau theta + (1 - tau) theta'.
 The target actor acts deterministically (argmax selector), as at evaluation.
 
 The pieces (``Pieces``): how many critics, the critic's regression ``target``, the
-``critic_loss`` and the ``delay`` of the actor. ``build(ctx, pieces)`` makes the rule;
+``critic_loss``, the ``delay`` of the actor, the ``actor_loss`` and the exploration
+(``explore``). ``build(ctx, pieces)`` makes the rule;
 ``make`` is ``build(ctx, pieces(ctx))``. TD3 is DDPG with twin critics, a smoothed
 min-target and a delayed actor (``td3.py``); a Huber-loss DDPG replaces ``critic_loss``::
 
@@ -55,12 +56,19 @@ class Pieces(NamedTuple):
         key the actor loss draws from.
     critic_loss: ``(q, y) -> scalar``: q (B,) or (k, B), y (B,).
     delay: critic updates per actor and target update (TD3's policy delay; 1 for DDPG).
+    actor_loss: ``(actor, params, q_fn, obs, key, hp) -> (loss, metrics)``, minimised by the
+        actor step against ``q_fn(obs, u)`` of the just-updated first critic
+        (``actor_loss.dpg_loss``: -Q(s, mu(s)) plus the guard and balance terms).
+    explore: how the rule acts while it learns (``LearningRule.explore``; None: the
+        trainer's Gaussian AR(1) noise on the actor, ``exploration.gaussian``).
     """
 
     n_critics: int | None
     target: Callable
     critic_loss: Callable
     delay: int
+    actor_loss: Callable = dpg_loss
+    explore: Callable | None = None
 
 
 def init_nets(ctx: RuleContext, key: jax.Array, n_critics: int | None = None):
@@ -128,7 +136,7 @@ def build(ctx: RuleContext, p: Pieces) -> LearningRule:
         ascended = first(new_critic)
         q_fn = lambda o, u: ctx.critic.apply(ascended, o, u)
         (a_loss, terms), a_grad = jax.value_and_grad(
-            lambda params: dpg_loss(actor, params, q_fn, batch.obs, k_actor, hp), has_aux=True)(s.actor)
+            lambda params: p.actor_loss(actor, params, q_fn, batch.obs, k_actor, hp), has_aux=True)(s.actor)
         a_upd, actor_opt = actor_tx(hp).update(a_grad, s.actor_opt, s.actor)
         new_actor = optax.apply_updates(s.actor, a_upd)
 
@@ -145,7 +153,7 @@ def build(ctx: RuleContext, p: Pieces) -> LearningRule:
                        **terms}
 
     return LearningRule(init=init, update=update, sample=sampler(ctx),
-                        actor_params=lambda s: s.actor, critic_params=lambda s: first(s.critic))
+                        actor_params=lambda s: s.actor, critic_params=lambda s: first(s.critic), explore=p.explore)
 
 
 @ignores("target_noise", "target_noise_clip", "alpha_init", "entropy_target", "log_std_init")
