@@ -17,11 +17,13 @@ import json
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import flax.traverse_util as tu
 import numpy as np
 
-from .records import RunRecord
+if TYPE_CHECKING:  # records.load_policy reads params files through this module
+    from .records import RunRecord
 
 TRAJECTORY_KEYS = ("states", "controls", "modes", "choices")
 

@@ -77,13 +77,13 @@ hjb_residual.summary = ("hjb_rms",)
 @pytest.mark.slow
 @needs_tensorboardx
 def test_the_sweep_reports_every_chunk_of_every_group_live_with_a_users_metric(tmp_path, monkeypatch):
-    (tmp_path / "my_metrics.py").write_text(USER_METRIC)
+    (tmp_path / "hjb_metrics.py").write_text(USER_METRIC)
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "out"
     assert sweep.main(["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "20", "--eval-every", "5",
                        "--setting", "1,8,16", "--c-hid", "16", "--buffer-size", "500", "--no-reference",
                        "--no-figures", "--quiet", "--out", str(out), "--track", "tensorboard",
-                       "--eval-metrics", "my_metrics:hjb_residual"]) == 0
+                       "--eval-metrics", "hjb_metrics:hjb_residual"]) == 0
     back = trackers.read_tensorboard(out / "tensorboard")
     runs = json.loads((out / "results.json").read_text())["runs"]
     curves = list(csv.DictReader((out / "curves.csv").open()))

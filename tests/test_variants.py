@@ -55,11 +55,11 @@ def test_each_variant_is_under_30_lines():
 
 @pytest.mark.slow
 def test_a_huber_ddpg_and_a_soft_gated_actor_run_from_the_sweep_by_module_and_attribute(tmp_path, monkeypatch):
-    (tmp_path / "my_rules.py").write_text(HUBER_DDPG)
-    (tmp_path / "my_actors.py").write_text(SOFT_GATE)
+    (tmp_path / "huber_rules.py").write_text(HUBER_DDPG)
+    (tmp_path / "gated_actors.py").write_text(SOFT_GATE)
     monkeypatch.syspath_prepend(str(tmp_path))
     out = tmp_path / "out"
-    assert sweep.main(["--actor", "my_actors:soft_gate", "--rule", "my_rules:huber_ddpg", "--temperature", "1.0,0.5",
+    assert sweep.main(["--actor", "gated_actors:soft_gate", "--rule", "huber_rules:huber_ddpg", "--temperature", "1.0,0.5",
                        "--episodes", "10", "--eval-every", "5", "--setting", "1,8,16", "--c-hid", "16",
                        "--buffer-size", "2000", "--seeds", "2", "--no-reference", "--no-figures", "--quiet",
                        "--out", str(out)]) == 0
@@ -67,9 +67,9 @@ def test_a_huber_ddpg_and_a_soft_gated_actor_run_from_the_sweep_by_module_and_at
     # the actor uses T (it declares nothing): both temperatures, stacked in one program
     assert [(r["temperature"], r["seed"]) for r in runs] == [(1.0, 0), (1.0, 1), (0.5, 0), (0.5, 1)]
     assert len({r["group"] for r in runs}) == 1
-    assert {(r["actor"], r["rule"], r["n_choices"]) for r in runs} == {("my_actors:soft_gate", "my_rules:huber_ddpg", 2)}
+    assert {(r["actor"], r["rule"], r["n_choices"]) for r in runs} == {("gated_actors:soft_gate", "huber_rules:huber_ddpg", 2)}
     # the records' option set names what the rule ignores only where the set changed them
-    assert {r["options"] for r in runs} == {"paper + rule=my_rules:huber_ddpg"}
+    assert {r["options"] for r in runs} == {"paper + rule=huber_rules:huber_ddpg"}
     assert all(np.isfinite(r["final_cost"]) and r["eval"]["critic_loss"][-1] > 0 for r in runs)
     # the user's sources are in the group's fingerprint: an edited rule is a new group
     assert all(len(r["fingerprint"].split("+")) == 3 for r in runs)
