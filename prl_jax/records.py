@@ -60,10 +60,6 @@ class RunRecord(TypedDict, total=False):
     refined: dict             # with --refine: cost, gap, regions_visited, switch_times, seconds
 
 
-#: the keys ``results.with_gaps`` adds; every other key is the runner's
-ASSEMBLED_KEYS = ("gap", "best_gap", "optimal_cost", "refined")
-
-
 def load_policy(out_dir, run: RunRecord) -> tuple[Any, Any, Any]:
     """The trainer of a sweep's run (a record of its ``results.json``) and its trained
     (actor_params, critic_params): ``execution.evaluate(trainer, actor_params)`` replays it."""
