@@ -326,6 +326,10 @@ class Launched:
             self.checkpoint.wait(c + 1)  # a checkpoint due after chunk c is on disk before this returns
         return True
 
+    def episodes_after(self, chunks: int) -> int:
+        """Episodes each run has trained once ``chunks`` chunks have finished."""
+        return chunks * self.config.episodes // self.n_chunks
+
     def chunk_metrics(self, c: int) -> dict:
         """What chunk ``c`` (finished) measured, as numpy arrays with the run's leading axes
         ([grid,] seeds): the evaluation that ended it (``C``, ``V_pred``, ``stopped``) and the
@@ -488,11 +492,10 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     launched = launch(config, seeds, grid=grid, actor=actor, critic=critic, plant=plant, rule=rule,
                       chunks=chunks, devices=devices, checkpoint=checkpoint, checkpoint_every=checkpoint_every)
     if progress is not None:
-        per_chunk = launched.trainer.n_blocks // launched.n_chunks
         for c in range(launched.resumed_chunks, launched.n_chunks):
             if not launched.wait_chunk(c):
                 break
-            progress((c + 1) * per_chunk * config.eval_every, launched.chunk_metrics(c))
+            progress(launched.episodes_after(c + 1), launched.chunk_metrics(c))
     result = launched.result()
     if checkpoint is not None:
         Path(checkpoint).unlink(missing_ok=True)

@@ -334,7 +334,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                 try:
                     job = launch_group(g, slot, None if checkpoint is None else checkpoint(g), checkpoint_every)
                     active[i] = (g, job)
-                    progress.show(g, job.resumed_chunks * g.configs[0].episodes // job.n_chunks)
+                    progress.show(g, job.episodes_after(job.resumed_chunks))
                 except KeyboardInterrupt:
                     raise
                 except Exception as e:  # a broken group is reported; the others go on
@@ -345,11 +345,11 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
         finished = False
         for i, (g, job) in list(active.items()):
             n = job.chunks_done()
-            progress.show(g, n * g.configs[0].episodes // job.n_chunks)
+            progress.show(g, job.episodes_after(n))
             if track is not None:  # the chunks trained here (a resumed group's restored ones were reported)
                 try:
                     for c in range(reported.get(g.id, job.resumed_chunks), n):
-                        track((c + 1) * g.configs[0].episodes // job.n_chunks, job.chunk_metrics(c), run=g.label())
+                        track(job.episodes_after(c + 1), job.chunk_metrics(c), run=g.label())
                 except Exception as e:  # a live view is no reason to stop training
                     print(f"tracker: {type(e).__name__}: {e}; the sweep goes on without it", file=sys.stderr)
                     track = None
