@@ -16,6 +16,7 @@ import io
 import json
 import math
 import os
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -37,9 +38,12 @@ def num(v) -> float | None:
 
 def atomic_write(path: Path, data: bytes | str) -> None:
     """Write via a temporary file and ``os.replace``: a kill leaves the old file or the new,
-    and a failed write (a full disk) leaves the old file and no temporary one."""
+    and a failed write (a full disk) leaves the old file and no temporary one. The
+    temporary file is this process's and thread's own: two sweeps on one ``--out``
+    assembling results.json at the same instant each replace it whole (a shared name let
+    one replace the other's temporary file from under it)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
     try:
         with open(tmp, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)

@@ -599,7 +599,8 @@ def test_a_full_disk_is_one_line_and_leaves_whole_files_only(tmp_path, capsys, m
 
     def open_(path, *a, **k):
         f = builtins.open(path, *a, **k)
-        return Full(f) if str(path).endswith("results.json.tmp") else f
+        name = Path(path).name
+        return Full(f) if name.startswith("results.json.") and name.endswith(".tmp") else f
 
     monkeypatch.setattr(results_io, "open", open_, raising=False)
     code, err = _main(args, capsys)
