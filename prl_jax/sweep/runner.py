@@ -142,6 +142,8 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
     ev = result.eval_metrics
     ep = result.episode_metrics
     per_block = group.configs[0].eval_every
+    # the metrics are static: one list for the group's configs
+    summary_metrics = list(evaluation.summary_keys(evaluation.resolve(group.configs[0])))
     for g, config in enumerate(group.configs):
         for s, seed in enumerate(group.seeds):
             spec = RunSpec(config, seed, group.axes)
@@ -167,7 +169,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
                 "eval": {"episodes": [int(e) for e in result.eval_episodes],
                          **{k: [num(v) for v in pick(a)] for k, a in ev.items() if k != "stopped"},
                          "J": [num(-c) for c in pick(ev["C"])], **blocks},
-                "summary_metrics": list(evaluation.summary_keys(evaluation.resolve(config))),
+                "summary_metrics": summary_metrics,
                 "final_cost": fc, "final_J": None if fc is None else -fc,
                 "best_cost": num(result.best_cost[g, s]), "best_episode": int(result.best_episode[g, s]),
                 "critic_bias": None if fc is None or vp is None else num(vp - fc),
