@@ -13,20 +13,32 @@ interface, which the hard switch turns into chattering.
 
 So the refinement works as the hybrid-systems literature does (fix the switching
 sequence, optimise the continuous part, then move the switches): with the region of every
-step fixed -- a schedule q_0..q_{N-1} -- the closed loop
-``x_{k+1} = x_k + f_{q_k}(x_k, mu_theta(x_k, t_k)) dt`` and its cost are smooth in theta,
-and a hinge penalty on the plant's margins (``HybridSystem.margins``) keeps each state in
-its scheduled region, where the forced cost is the true one. A round tries, in parallel,
-the current schedule and its neighbours -- every switch moved by 1-8 steps, a segment
-inserted (this is how a trajectory starts to cross an interface) or removed -- descends
-each for ``steps`` Adam steps, and keeps the parameters with the lowest *true* cost. The
-best parameters seen are returned, starting from the input's, so the result is never
-worse than the policy given. For PRL the selector's argmax has no gradient: its
-partition is kept and the sub-policies are refined.
+step fixed -- a schedule q_0..q_{N-1} -- the dynamics ``x_{k+1} = x_k + f_{q_k}(x_k, u_k) dt``
+and the cost are smooth, and a hinge penalty on the plant's margins
+(``HybridSystem.margins``) keeps each state in its scheduled region, where the forced cost
+is the true one. A round has two stages, in the manner of guided policy search:
+
+1. **Schedule search in the open loop**, where it is cheap (N x n_u numbers instead of a
+   network): from the policy's own controls, every neighbouring schedule -- each switch
+   moved by 1-8 steps, a segment inserted (how a trajectory starts to cross an
+   interface) or removed -- is descended by L-BFGS, all policies and schedules at once;
+   the best by *true* cost is moved to, until no neighbour improves. The winner is
+   polished with smaller margins too (an optimum that runs along an interface pays for
+   the margin).
+2. **The policy follows**: on its own schedule (plain descent), and on the best
+   schedules found, first regressed onto their open-loop controls along their states,
+   then descended in closed loop through the forced dynamics. The parameters with the
+   lowest true cost are kept, starting from the input's, so the result is never worse
+   than the policy given.
+
+For PRL the selector's argmax has no gradient: its partition is kept and the
+sub-policies are refined. Measured (experiments/refine): one group of 5 policies in
+27-77 s on a 2-core CPU, compiling included.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -36,8 +48,10 @@ import numpy as np
 import optax
 
 from . import systems
+from .optimal import lbfgs
 
 SHIFTS = (1, 2, 4, 8)
+POLISH = (1.0, 0.3, 0.1, 0.03)  # margins (relative) the best open-loop schedule is polished with
 
 
 class RefineResult(NamedTuple):
@@ -60,13 +74,12 @@ def violation(system, params, x, q, delta) -> jax.Array:
     return jnp.sum(jnp.where(j < q, jax.nn.relu(m + delta), 0.0) + jnp.where(j == q, jax.nn.relu(delta - m), 0.0))
 
 
-def scheduled_cost(system, params, policy: Callable, schedule, rho, delta) -> tuple[jax.Array, jax.Array]:
-    """(cost of the closed loop forced through ``schedule`` + rho * sum violation^2,
-    total violation)."""
+def forced_cost(system, params, act: Callable, schedule, rho, delta) -> tuple[jax.Array, jax.Array]:
+    """(cost of the controls ``act(k, x)`` with step k forced through region
+    ``schedule[k]`` + rho * sum violation^2, total violation)."""
     def body(x, inp):
         k, q = inp
-        obs = systems.observe(system, systems.EnvState(x=x, k=k))
-        u = system.clip(params, jnp.reshape(policy(obs), (system.n_u,)))
+        u = system.clip(params, jnp.reshape(act(k, x), (system.n_u,)))
         x_next = x + system.f(params, x, u, q) * system.dt
         return x_next, (system.stage_cost(params, x, u, q) * system.dt, violation(system, params, x, q, delta))
 
@@ -76,10 +89,17 @@ def scheduled_cost(system, params, policy: Callable, schedule, rho, delta) -> tu
     return cost + rho * jnp.sum(viol ** 2), jnp.sum(viol)
 
 
+def scheduled_cost(system, params, policy: Callable, schedule, rho, delta) -> tuple[jax.Array, jax.Array]:
+    """``forced_cost`` of the closed loop u_k = policy(x_k, t_k)."""
+    act = lambda k, x: policy(systems.observe(system, systems.EnvState(x=x, k=k)))
+    return forced_cost(system, params, act, schedule, rho, delta)
+
+
 def neighbours(schedule: np.ndarray, n_regions: int, n_inserts: int = 8) -> list[np.ndarray]:
-    """The schedule itself, then every switch moved by +-SHIFTS steps, a segment of each
-    other region inserted at ``n_inserts`` steps (until the next switch), and every inner
-    segment removed (merged into the one before)."""
+    """The schedule itself, then every switch moved by +-SHIFTS steps, all switches moved
+    together by +-SHIFTS steps, a segment of each other region inserted at ``n_inserts``
+    steps (until the next switch), and every inner segment removed (merged into the one
+    before)."""
     q = np.asarray(schedule)
     N = len(q)
     cuts = list(np.nonzero(q[1:] != q[:-1])[0] + 1)
@@ -93,6 +113,10 @@ def neighbours(schedule: np.ndarray, n_regions: int, n_inserts: int = 8) -> list
                     s = q.copy()
                     s[min(c, new):max(c, new)] = q[c - 1] if new > c else q[c]
                     out.append(s)
+    if len(cuts) > 1:
+        for d in SHIFTS:
+            out.append(np.concatenate([np.full(d, q[0]), q[:-d]]))    # every switch d steps later
+            out.append(np.concatenate([q[d:], np.full(d, q[-1])]))    # and earlier
     for k in np.linspace(N // 16, N - 1, n_inserts).astype(int):
         end = next((c for c in cuts if c > k), N)
         for r in range(n_regions):
@@ -113,72 +137,209 @@ def neighbours(schedule: np.ndarray, n_regions: int, n_inserts: int = 8) -> list
     return unique
 
 
-def make_refiner(trainer, *, rounds: int = 4, steps: int = 300, lr: float = 1e-2, rho: float = 1e3,
-                 clip_norm: float = 1.0, max_candidates: int = 48) -> Callable[[Any], RefineResult]:
+def _pad(rows: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Stack per-policy lists of schedules into (policies, k, N), each list padded with
+    copies of its first; and the count of real ones per policy."""
+    return (np.stack([np.stack(r[:k] + [r[0]] * (k - len(r[:k]))) for r in rows]),
+            np.array([min(len(r), k) for r in rows], np.int32))
+
+
+def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3, rho: float = 1e3,
+                 clip_norm: float = 1.0, schedules: int = 3, search_rounds: int = 8, search_steps: int = 20,
+                 max_candidates: int = 48, check_every: int = 10, tol: float = 1e-4, fit_steps: int = 1000,
+                 fit_lr: float = 3e-3) -> Callable[[Any], RefineResult]:
     """``refine(actor_params) -> RefineResult`` for a batch of policies of ``trainer``'s
     plant (parameter leaves with a leading policy axis, e.g. the seeds of a run).
 
-    Each of ``rounds`` rounds descends up to ``max_candidates`` schedules per policy in
-    parallel (``steps`` Adam steps of ``lr``, gradients clipped to ``clip_norm``,
-    violation weight ``rho``)."""
+    Up to ``rounds`` rounds (fewer once no policy improves by more than ``tol``,
+    relative). Open loop: up to ``max_candidates`` neighbouring schedules per policy,
+    ``search_steps`` L-BFGS steps each, at most ``search_rounds`` moves. Closed loop: the
+    policy's own schedule and ``schedules - 1`` found ones; ``fit_steps`` Adam steps of
+    ``fit_lr`` regress it onto a found schedule's controls, then ``steps`` Adam steps of
+    ``lr`` (gradients clipped to ``clip_norm``) descend its forced cost, the true cost
+    checked every ``check_every`` steps. ``rho`` weighs the squared violation of the
+    scheduled regions, whose margin is 1e-3 (1 + the largest |margin| on the policy's
+    trajectory)."""
     system, params = trainer.system, trainer.params
     if system.margins is None:
         raise ValueError(f"plant {system.name!r}: the refinement needs margins (smooth "
                          f"surrogates of the guards, HybridSystem(margins=...))")
+    for name, v in (("rounds", rounds), ("steps", steps), ("schedules", schedules),
+                    ("search_steps", search_steps), ("max_candidates", max_candidates),
+                    ("check_every", check_every), ("search_rounds", search_rounds), ("fit_steps", fit_steps)):
+        least = 0 if name in ("search_rounds", "fit_steps") else 1
+        if not (isinstance(v, int) and v >= least):
+            raise ValueError(f"make_refiner: {name} must be an integer >= {least}, got {v!r}")
+    dtype = params.x0.dtype
     policy = lambda theta: (lambda obs: trainer.policy(theta, obs)[0])
     tx = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(lr))
+    tx_fit = optax.adam(fit_lr)
+    span = params.u_high - params.u_low
 
-    def true_cost(theta):
-        return trainer.evaluate(theta).cost
+    def keep_best(best, best_c, now, new):
+        better = jnp.isfinite(now) & (now < best_c)
+        return jax.tree.map(lambda a, b: jnp.where(better, a, b), new, best), jnp.where(better, now, best_c)
 
-    def descend(theta, schedule, delta):
-        loss = jax.grad(lambda th: scheduled_cost(system, params, policy(th), schedule, rho, delta)[0])
+    def descend_controls(u0, schedule, delta):
+        """L-BFGS on an open-loop control sequence forced through ``schedule``: the
+        controls (clipped to the box), their true cost and the regions they visit."""
+        u = lbfgs.minimize(lambda u: forced_cost(system, params, lambda k, x: u[k], schedule, rho, delta)[0],
+                           u0, search_steps)
+        traj = systems.rollout(system, params, system.clip(params, u))
+        return traj.controls, traj.cost, traj.modes
+
+    search = jax.jit(jax.vmap(jax.vmap(descend_controls, (None, 0, 0)), (0, 0, 0)))
+
+    def fit_controls(theta, target):
+        """Regress the policy onto open-loop ``target`` controls along their own states
+        (full batch, in units of the control range)."""
+        traj = systems.rollout(system, params, target)
+        ks = jnp.arange(system.n_steps, dtype=jnp.int32)
+        obs = jax.vmap(lambda x, k: systems.observe(system, systems.EnvState(x=x, k=k)))(traj.states[:-1], ks)
+        scale = jnp.where(jnp.isfinite(span), span, 1.0)
+
+        def loss(th):
+            u = jax.vmap(lambda o: system.clip(params, jnp.reshape(policy(th)(o), (system.n_u,))))(obs)
+            return jnp.mean(((u - target) / scale) ** 2)
+
+        g = jax.grad(loss)
 
         def step(c, _):
-            th, opt, best, best_c = c
-            upd, opt = tx.update(loss(th), opt, th)
-            th = optax.apply_updates(th, upd)
-            now = true_cost(th)
-            better = jnp.isfinite(now) & (now < best_c)
-            best = jax.tree.map(lambda a, b: jnp.where(better, a, b), th, best)
-            return (th, opt, best, jnp.where(better, now, best_c)), None
+            th, st = c
+            upd, st = tx_fit.update(g(th), st, th)
+            return (optax.apply_updates(th, upd), st), None
 
-        init = (theta, tx.init(theta), theta, jnp.asarray(jnp.inf, params.x0.dtype))
-        (_, _, best, best_c), _ = jax.lax.scan(step, init, None, length=steps)
+        (theta, _), _ = jax.lax.scan(step, (theta, tx_fit.init(theta)), None, length=fit_steps)
+        return theta
+
+    def descend_policy(theta, schedule, target, fit, delta):
+        """The policy's parameters, its closed loop forced through ``schedule``; the best
+        parameters by true cost and that cost."""
+        if fit_steps > 0:
+            fitted = fit_controls(theta, target)
+            theta = jax.tree.map(lambda a, b: jnp.where(fit, a, b), fitted, theta)
+        fun = lambda th: scheduled_cost(system, params, policy(th), schedule, rho, delta)[0]
+        loss = jax.grad(fun)
+
+        def inner(c, _):
+            th, st = c
+            upd, st = tx.update(loss(th), st, th)
+            return (optax.apply_updates(th, upd), st), None
+
+        def outer(c, _):
+            th, st, best, best_c = c
+            (th, st), _ = jax.lax.scan(inner, (th, st), None, length=check_every)
+            best, best_c = keep_best(best, best_c, trainer.evaluate(th).cost, th)
+            return (th, st, best, best_c), None
+
+        init = (theta, tx.init(theta), theta, trainer.evaluate(theta).cost)
+        (_, _, best, best_c), _ = jax.lax.scan(outer, init, None, length=max(1, steps // check_every))
         return best, best_c
 
-    # policies x candidate schedules, one program
-    descend_all = jax.jit(jax.vmap(jax.vmap(descend, (None, 0, None)), (0, 0, 0)))
+    @jax.jit
+    def descend(thetas, cands, targets, n_valid, deltas):
+        """Every policy on each of its candidate schedules; the best per policy."""
+        fit = jnp.arange(cands.shape[1]) > 0          # the policy's own schedule: no fit
+        best, best_c = jax.vmap(jax.vmap(descend_policy, (None, 0, 0, 0, 0)), (0, 0, 0, None, 0))(
+            thetas, cands, targets, fit, deltas)
+        best_c = jnp.where(jnp.arange(cands.shape[1])[None] < n_valid[:, None], best_c, jnp.inf)
+        i = jnp.argmin(best_c, axis=1)
+        pick = lambda a: jax.vmap(lambda x, j: x[j])(a, i)
+        return jax.tree.map(pick, best), pick(best_c)
 
     @jax.jit
+    @jax.vmap
     def inspect(theta):
         traj = trainer.evaluate(theta)
         m = jax.vmap(lambda x: jnp.stack([jnp.abs(g(params, x)) for g in system.margins[: system.n_regions - 1]]))
-        return traj.cost, traj.modes, jnp.max(m(traj.states)) if system.n_regions > 1 else jnp.zeros(())
+        return traj.cost, traj.modes, traj.controls, jnp.max(m(traj.states)) if system.n_regions > 1 else jnp.zeros(())
 
-    inspect_all = jax.vmap(inspect)
+    def open_loop(controls, modes, cost, delta):
+        """Per policy, its own schedule first, then up to ``schedules - 1`` others (the
+        regions visited by the best open-loop controls found), best first; with the
+        controls to regress onto and the margin each was found with."""
+        found = [{} for _ in modes]          # schedule bytes -> (cost, schedule, controls, margin)
+        u, q, c = controls, modes.copy(), cost.copy()
+        live = np.ones(len(modes), bool)
+        for _ in range(search_rounds):
+            cands, n = _pad([neighbours(s, system.n_regions) for s in q], max_candidates)
+            deltas = jnp.broadcast_to(delta[:, None], cands.shape[:2])
+            new_u, new_c, new_m = (np.asarray(a) for a in search(u, jnp.asarray(cands, jnp.int32), deltas))
+            new_c = np.where((np.arange(max_candidates)[None] < n[:, None]) & np.isfinite(new_c), new_c, np.inf)
+            for p in np.nonzero(live)[0]:
+                for j in np.argsort(new_c[p])[: schedules]:
+                    if np.isfinite(new_c[p, j]):
+                        old = found[p].get(new_m[p, j].tobytes())
+                        if old is None or new_c[p, j] < old[0]:
+                            found[p][new_m[p, j].tobytes()] = (new_c[p, j], new_m[p, j], new_u[p, j], delta[p])
+                j = int(np.argmin(new_c[p]))
+                if new_c[p, j] < c[p] - tol * abs(c[p]):
+                    u = u.at[p].set(new_u[p, j])
+                    q[p], c[p] = new_m[p, j], new_c[p, j]
+                else:
+                    live[p] = False
+            if not live.any():
+                break
+        # the margin keeps a forced state clear of its interface, which costs where the
+        # optimum runs along one: polish the best schedule with smaller margins too
+        cands = np.repeat(q[:, None], len(POLISH), axis=1)
+        deltas = jnp.asarray(delta)[:, None] * jnp.asarray(POLISH, dtype)[None]
+        new_u, new_c, new_m = (np.asarray(a) for a in search(u, jnp.asarray(cands, jnp.int32), deltas))
+        for p in range(len(modes)):
+            for j in range(len(POLISH)):
+                old = found[p].get(new_m[p, j].tobytes())
+                if np.isfinite(new_c[p, j]) and (old is None or new_c[p, j] < old[0]):
+                    found[p][new_m[p, j].tobytes()] = (new_c[p, j], new_m[p, j], new_u[p, j], float(deltas[p, j]))
+        out, targets, margins = [], [], []
+        for p, own in enumerate(modes):
+            others = [f for f in sorted(found[p].values(), key=lambda f: f[0]) if not np.array_equal(f[1], own)]
+            others = others[: schedules - 1]
+            out.append([own] + [f[1] for f in others])
+            targets.append([np.asarray(controls[p])] + [f[2] for f in others])
+            margins.append([np.asarray(delta[p])] + [np.asarray(f[3]) for f in others])
+        return out, targets, margins
 
     def refine(thetas) -> RefineResult:
         from .train import check_policy
         check_policy(trainer, thetas, "refine", batched=True)
-        cost, modes, scale = (np.asarray(a) for a in inspect_all(thetas))
+        cost, modes, controls, scale = (np.asarray(a) for a in inspect(thetas))
         c0 = cost.copy()
-        delta = jnp.asarray(1e-3 * (1.0 + scale), cost.dtype)
+        delta = jnp.asarray(1e-3 * (1.0 + scale), dtype)
         best, history = thetas, []
         for _ in range(rounds):
-            cands = []
-            for q in modes:
-                c = neighbours(q, system.n_regions)[:max_candidates]
-                cands.append(np.stack(c + [c[0]] * (max_candidates - len(c))))  # one shape
-            new, costs = descend_all(best, jnp.asarray(np.stack(cands), jnp.int32), delta)
-            costs = np.where(np.isfinite(np.asarray(costs)), np.asarray(costs), np.inf)
-            i = np.argmin(costs, axis=1)
-            won = costs[np.arange(len(i)), i] < cost
-            pick = lambda a, b: jnp.where(jnp.asarray(won).reshape((-1,) + (1,) * (b.ndim - 1)),
-                                          a[jnp.arange(len(i)), jnp.asarray(i)], b)
+            scheds, targets, margins = open_loop(jnp.asarray(controls), modes, cost, delta)
+            cands, n = _pad(scheds, schedules)
+            targets, _ = _pad(targets, schedules)
+            margins, _ = _pad(margins, schedules)
+            new, costs = descend(best, jnp.asarray(cands, jnp.int32), jnp.asarray(targets), jnp.asarray(n),
+                                 jnp.asarray(margins, dtype))
+            won = np.asarray(costs) < cost
+            pick = lambda a, b: jnp.where(jnp.asarray(won).reshape((-1,) + (1,) * (b.ndim - 1)), a, b)
             best = jax.tree.map(pick, new, best)
-            cost, modes, _ = (np.asarray(a) for a in inspect_all(best))
+            before = cost
+            cost, modes, controls, _ = (np.asarray(a) for a in inspect(best))
             history.append(cost.copy())
+            if np.all(before - cost <= tol * np.abs(before)):
+                break
         return RefineResult(best, cost, c0, np.stack(history, axis=1), modes)
 
     return refine
+
+
+_REFINERS: OrderedDict = OrderedDict()
+
+
+def refiner(trainer, **settings) -> Callable[[Any], RefineResult]:
+    """``make_refiner(trainer, **settings)``, kept for the process: the groups of a sweep
+    that share a trainer (``execution.cached_trainer``: the same plant, actor and static
+    fields) share its compiled programs."""
+    key = (id(trainer), tuple(sorted(settings.items())))
+    hit = _REFINERS.get(key)
+    if hit is not None and hit[0] is trainer:
+        _REFINERS.move_to_end(key)
+        return hit[1]
+    fn = make_refiner(trainer, **settings)
+    _REFINERS[key] = (trainer, fn)
+    while len(_REFINERS) > 8:
+        _REFINERS.popitem(last=False)
+    return fn

@@ -257,11 +257,16 @@ def summary_rows(runs: list[RunRecord]) -> list[dict]:
             "refined_multi_region": sum(len(r["refined"]["regions_visited"]) >= 2
                                         for r in rs if "refined" in r),
             "refined": sum("refined" in r for r in rs),
+            "refine_s": max([r["refined"].get("seconds") or 0.0 for r in rs if "refined" in r], default=None),
             # the metrics' own summary keys: median over the seeds of the final evaluation
             "metrics": {k: _median([r["eval"][k][-1] for r in rs if r["eval"].get(k)])
                         for k in dict.fromkeys(k for r in all_rs for k in r.get("summary_metrics") or [])},
         })
     return rows
+
+
+def _seconds(s) -> str:
+    return "n/a" if s is None else f"{s:.1f} s"
 
 
 def _pct(v) -> str:
@@ -312,13 +317,16 @@ def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
                     f"{r['episodes_to_5pct'] or 'n/a'} | {r['diverged']} |{m_cells(r)}")
             lines.append("")
             if any(r["refined"] for r in sel):
-                lines += ["**Model-based** refinement of the final policies (`prl_jax.refine`: gradient "
-                          "on the rollout cost through the plant, over mode schedules that move, insert and remove switches; "
-                          "never worse than its input) -- not a model-free result:", "",
-                          f"| actor | (a_l, a_hid, bs) |{ax_head} refined gap median | refined gap worst | ≥ 2 regions |",
-                          f"|---|---|{ax_rule}---|---|---|"]
-                lines += [f"| {r['actor'].upper()} + refine | {r['setting']} |{ax_cells(r)} {_pct(r['refined_gap_median'])} | "
-                          f"{_pct(r['refined_gap_worst'])} | {r['refined_multi_region']}/{r['refined']} |"
+                lines += ["**Model-based** refinement of the final policies beside them (`prl_jax.refine`: a schedule "
+                          "search in the open loop, the policy fitted to it and descended through the plant; never "
+                          "worse than its input) -- the refined columns are not a model-free result:", "",
+                          f"| actor | (a_l, a_hid, bs) |{ax_head} model-free gap median | model-free gap worst | "
+                          f"refined gap median | refined gap worst | ≥ 2 regions | refine time |",
+                          f"|---|---|{ax_rule}---|---|---|---|---|---|"]
+                lines += [f"| {r['actor'].upper()} + refine | {r['setting']} |{ax_cells(r)} {_pct(r['gap_median'])} | "
+                          f"{_pct(r['gap_worst'])} | {_pct(r['refined_gap_median'])} | "
+                          f"{_pct(r['refined_gap_worst'])} | {r['refined_multi_region']}/{r['refined']} | "
+                          f"{_seconds(r['refine_s'])} |"
                           for r in sel if r["refined"]]
                 lines.append("")
     atomic_write(out_dir / "summary.md", "\n".join(lines))

@@ -1,5 +1,5 @@
-"""Model-based refinement: it crosses an interface that plain descent cannot, and never
-returns a policy worse than its input."""
+"""Model-based refinement: it crosses an interface that plain descent cannot, reaches the
+optimum, and never returns a policy worse than its input."""
 
 import jax
 import jax.numpy as jnp
@@ -8,7 +8,7 @@ import pytest
 
 from prl_jax import systems
 from prl_jax.config import Config
-from prl_jax.refine import make_refiner, neighbours, violation
+from prl_jax.refine import forced_cost, make_refiner, neighbours, refiner, violation
 from prl_jax.train import make_trainer
 
 C_STAR_FO = 6.600004  # prl_jax.optimal's discrete optimum (tests/test_optimal.py)
@@ -36,6 +36,33 @@ def test_neighbouring_schedules():
     assert any(np.all(c == 0) for c in cands)  # the second segment removed
 
 
+def test_forced_cost_is_the_true_cost_on_the_natural_schedule():
+    """Controls forced through the regions they visit anyway cost what they cost, with
+    no violation; forced through another schedule they cost something else."""
+    system, params = systems.make("mr")
+    u = jnp.linspace(-3.0, 3.0, system.n_steps)[:, None]
+    traj = systems.rollout(system, params, u)
+    assert len(set(np.asarray(traj.modes).tolist())) >= 2
+    cost, viol = forced_cost(system, params, lambda k, x: u[k], traj.modes, 1e3, 0.0)
+    assert float(viol) == 0.0
+    assert float(cost) == pytest.approx(float(traj.cost), rel=1e-6)
+    other = jnp.zeros_like(traj.modes)
+    cost, viol = forced_cost(system, params, lambda k, x: u[k], other, 0.0, 0.0)
+    assert float(viol) > 0 and float(cost) != pytest.approx(float(traj.cost), rel=1e-3)
+
+
+def test_refiner_settings_are_checked_and_refiners_are_kept():
+    trainer = make_trainer(Config(plant="fo", actor="rl", a_hid=16))
+    for bad, message in ((dict(rounds=0), "rounds must be an integer >= 1, got 0"),
+                         (dict(fit_steps=-1), "fit_steps must be an integer >= 0, got -1"),
+                         (dict(schedules=2.5), "schedules must be an integer >= 1, got 2.5")):
+        with pytest.raises(ValueError, match=message):
+            make_refiner(trainer, **bad)
+    assert refiner(trainer) is refiner(trainer)                  # compiled once per trainer
+    assert refiner(trainer, rounds=1) is not refiner(trainer)
+    assert refiner(make_trainer(Config(plant="fo", actor="rl", a_hid=16))) is not refiner(trainer)
+
+
 @pytest.mark.slow
 def test_refine_crosses_an_interface_and_is_never_worse():
     """From u = -4 (x stays at 2, in R1) descent on a fixed schedule can only reach the
@@ -51,10 +78,39 @@ def test_refine_crosses_an_interface_and_is_never_worse():
 
     stuck = make_refiner(trainer, rounds=2, max_candidates=1)(batch)  # the schedule never moves
     assert set(stuck.schedules[0].tolist()) == {0} and stuck.cost[0] > 6.9
-    out = make_refiner(trainer, rounds=3)(batch)
+    out = make_refiner(trainer)(batch)
     assert set(out.schedules[0].tolist()) == {0, 1}
-    assert out.cost[0] < 6.944 and (out.cost[0] - C_STAR_FO) / C_STAR_FO < 0.02
+    assert out.cost[0] < 6.944 and (out.cost[0] - C_STAR_FO) / C_STAR_FO < 0.005
     assert np.all(np.diff(out.history[0]) <= 0) and out.cost[0] <= out.initial_cost[0]
     # the reported cost is the true closed-loop cost of the returned parameters
     theta = jax.tree.map(lambda a: a[0], out.params)
     assert float(trainer.evaluate(theta).cost) == pytest.approx(out.cost[0], rel=1e-6)
+
+
+@pytest.mark.slow
+def test_the_sweep_reports_model_free_and_refined_side_by_side(tmp_path, capsys):
+    """``--refine``: every run gets a refined cost no higher than its own, the summary's
+    model-based table puts both gaps and the refine time beside each other, and the
+    group's line says what the refinement reached."""
+    import json
+
+    from prl_jax import sweep
+    out = tmp_path / "out"
+    code = sweep.main(["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "10", "--eval-every", "10",
+                       "--setting", "1,8,16", "--c-hid", "16", "--buffer-size", "500", "--no-figures",
+                       "--refine", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0
+    runs = json.loads((out / "results.json").read_text())["runs"]
+    assert len(runs) == 2
+    for r in runs:
+        assert r["refined"]["cost"] <= r["final_cost"] + 1e-6
+        assert r["refined"]["gap"] == pytest.approx((r["refined"]["cost"] - r["optimal_cost"]) / r["optimal_cost"])
+        assert r["refined"]["seconds"] > 0
+    summary = (out / "summary.md").read_text()
+    head = next(line for line in summary.splitlines() if "refined gap median" in line)
+    assert head.index("model-free gap median") < head.index("refined gap median") and "refine time" in head
+    row = next(line for line in summary.splitlines() if line.startswith("| RL + refine"))
+    median = lambda key: float(np.median([r[key] if key != "refined" else r["refined"]["gap"] for r in runs]))
+    assert f"{100 * median('gap'):.1f} %" in row and f"{100 * median('refined'):.1f} %" in row
+    assert "refined (model-based) C median" in err

@@ -555,8 +555,11 @@ def execute(p: Plan) -> Outcome | int:
         progress.finish_group(g)
         n_div = sum(r["diverged"] for r in record["runs"])
         costs = [r["final_cost"] for r in record["runs"] if r["final_cost"] is not None]
+        refined = [r["refined"]["cost"] for r in record["runs"] if r.get("refined", {}).get("cost") is not None]
         line = (f"done {g.label()}: final C median {np.median(costs) if costs else float('nan'):.4f}"
                 f", compile {result.compile_s:.1f} s, run {result.run_s:.1f} s"
+                + (f"; refined (model-based) C median {np.median(refined):.4f} in "
+                   f"{record['runs'][0]['refined']['seconds']:.1f} s" if refined else "")
                 + (f", {n_div} of {len(record['runs'])} seed(s) DIVERGED" if n_div else ""))
         (err if n_div else log)(line)
         runner.assemble(out_dir, groups, specs, title, references, figures=False)

@@ -376,11 +376,11 @@ def refine_record(record: dict, trainer, actor_params) -> dict:
     """Add the model-based refinement (``prl_jax.refine``) of every run of a group record:
     ``run["refined"] = {cost, regions_visited, seconds}``. ``actor_params`` are stacked
     [grid, seed] as the group trained them; all runs are refined together."""
-    from ..refine import make_refiner
+    from ..refine import refiner
     lead = np.shape(jax.tree.leaves(actor_params)[0])[:2]
     flat = jax.tree.map(lambda a: jnp.reshape(jnp.asarray(a), (-1,) + np.shape(a)[2:]), actor_params)
     t0 = time.perf_counter()
-    out = make_refiner(trainer)(flat)
+    out = refiner(trainer)(flat)
     seconds = time.perf_counter() - t0
     for r in record["runs"]:
         g, s = r["index_in_group"]
