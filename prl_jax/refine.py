@@ -20,11 +20,13 @@ is the true one. A round has two stages, in the manner of guided policy search:
 
 1. **Schedule search in the open loop**, where it is cheap (N x n_u numbers instead of a
    network): from the policy's own controls, every neighbouring schedule -- each switch
-   moved by 1-8 steps, a segment inserted (how a trajectory starts to cross an
-   interface) or removed -- is descended by L-BFGS, all policies and schedules at once;
-   the best by *true* cost is moved to, until no neighbour improves. The winner is
-   polished with smaller margins too (an optimum that runs along an interface pays for
-   the margin).
+   moved by 1-8 steps, all of them together, a segment inserted (how a trajectory starts
+   to cross an interface) or removed -- is descended by L-BFGS, all policies and
+   schedules at once; the best by *true* cost is moved to. When no neighbour improves,
+   every two switches are moved at once, each by 1-2 steps of its own (``joint_moves``:
+   on ``mr`` no single move improves where such a pair does), before the search stops.
+   The winner is polished with smaller margins too (an optimum that runs along an
+   interface pays for the margin).
 2. **The policy follows**: on its own schedule (plain descent), and on the best
    schedules found, first regressed onto their open-loop controls along their states,
    then descended in closed loop through the forced dynamics. The parameters with the
@@ -33,7 +35,7 @@ is the true one. A round has two stages, in the manner of guided policy search:
 
 For PRL the selector's argmax has no gradient: its partition is kept and the
 sub-policies are refined. Measured (experiments/refine): one group of 5 policies in
-27-77 s on a 2-core CPU, compiling included.
+26-87 s on a 2-core CPU, compiling included.
 """
 
 from __future__ import annotations
@@ -135,6 +137,26 @@ def neighbours(schedule: np.ndarray, n_regions: int, n_inserts: int = 8) -> list
             seen.add(key)
             unique.append(s)
     return unique
+
+
+def joint_moves(schedule: np.ndarray, shifts=(1, 2)) -> list[np.ndarray]:
+    """The schedule with every two of its switches moved at once, each by +-``shifts``
+    steps of its own (a switch can be one whose single moves all cost more while the
+    pair's move costs less: on ``mr`` the optimum is two such steps away), nearest first."""
+    q = np.asarray(schedule)
+    N = len(q)
+    cuts = list(np.nonzero(q[1:] != q[:-1])[0] + 1)
+    regions = [q[0]] + [q[c] for c in cuts]
+    steps = sorted({d for s in shifts for d in (s, -s)}, key=abs)
+    out = []
+    for di, dj in sorted(((a, b) for a in steps for b in steps), key=lambda ab: abs(ab[0]) + abs(ab[1])):
+        for i in range(len(cuts)):
+            for j in range(i + 1, len(cuts)):
+                new = list(cuts)
+                new[i], new[j] = new[i] + di, new[j] + dj
+                if all(a < b for a, b in zip([0] + new, new + [N])):
+                    out.append(np.repeat(regions, np.diff([0] + new + [N])))
+    return out
 
 
 def _pad(rows: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -261,8 +283,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         found = [{} for _ in modes]          # schedule bytes -> (cost, schedule, controls, margin)
         u, q, c = controls, modes.copy(), cost.copy()
         live = np.ones(len(modes), bool)
+        joint = np.zeros(len(modes), bool)   # stuck on single moves: try two switches at once
         for _ in range(search_rounds):
-            cands, n = _pad([neighbours(s, system.n_regions) for s in q], max_candidates)
+            moves = [joint_moves(s) if j else neighbours(s, system.n_regions) for s, j in zip(q, joint)]
+            cands, n = _pad([m or [s] for m, s in zip(moves, q)], max_candidates)
             deltas = jnp.broadcast_to(delta[:, None], cands.shape[:2])
             new_u, new_c, new_m = (np.asarray(a) for a in search(u, jnp.asarray(cands, jnp.int32), deltas))
             new_c = np.where((np.arange(max_candidates)[None] < n[:, None]) & np.isfinite(new_c), new_c, np.inf)
@@ -275,7 +299,9 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
                 j = int(np.argmin(new_c[p]))
                 if new_c[p, j] < c[p] - tol * abs(c[p]):
                     u = u.at[p].set(new_u[p, j])
-                    q[p], c[p] = new_m[p, j], new_c[p, j]
+                    q[p], c[p], joint[p] = new_m[p, j], new_c[p, j], False
+                elif not joint[p] and joint_moves(q[p]):
+                    joint[p] = True
                 else:
                     live[p] = False
             if not live.any():

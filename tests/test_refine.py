@@ -8,7 +8,7 @@ import pytest
 
 from prl_jax import systems
 from prl_jax.config import Config
-from prl_jax.refine import forced_cost, make_refiner, neighbours, refiner, violation
+from prl_jax.refine import forced_cost, joint_moves, make_refiner, neighbours, refiner, violation
 from prl_jax.train import make_trainer
 
 C_STAR_FO = 6.600004  # prl_jax.optimal's discrete optimum (tests/test_optimal.py)
@@ -34,6 +34,19 @@ def test_neighbouring_schedules():
     shifted = {tuple(switch_at(c)) for c in cands if len(switch_at(c)) == 1}
     assert {(9,), (11,), (8,), (12,), (6,), (14,), (2,), (18,)} <= shifted   # moved by 1, 2, 4, 8
     assert any(np.all(c == 0) for c in cands)  # the second segment removed
+
+
+def test_joint_moves_move_two_switches_each_by_its_own_steps():
+    q = np.array([0] * 5 + [1] * 7 + [2] * 8)                    # switches at 5 and 12
+    switch_at = lambda s: tuple(int(k) for k in np.nonzero(np.diff(s))[0] + 1)
+    moves = [switch_at(m) for m in joint_moves(q)]
+    assert len(moves) == 16 and len(set(moves)) == 16             # (+-1, +-2) x (+-1, +-2)
+    assert {(6, 14), (4, 10), (7, 11), (3, 13)} <= set(moves)
+    assert all(abs(a - 5) + abs(b - 12) == 2 for a, b in moves[:4])  # nearest first
+    assert all(set(m.tolist()) == {0, 1, 2} for m in joint_moves(q))
+    assert joint_moves(np.array([0] * 10 + [1] * 10)) == []        # one switch: no pairs
+    tight = np.array([0, 1, 1, 2])                                  # moves that would cross are left out
+    assert all(len(switch_at(m)) == 2 for m in joint_moves(tight))
 
 
 def test_forced_cost_is_the_true_cost_on_the_natural_schedule():
