@@ -281,6 +281,13 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         regions visited by the best open-loop controls found), best first; with the
         controls to regress onto and the margin each was found with."""
         found = [{} for _ in modes]          # schedule bytes -> (cost, schedule, controls, margin)
+
+        def remember(p, cost, schedule, u, margin):
+            """Keep the cheapest open-loop controls seen for each schedule visited."""
+            old = found[p].get(schedule.tobytes())
+            if np.isfinite(cost) and (old is None or cost < old[0]):
+                found[p][schedule.tobytes()] = (cost, schedule, u, margin)
+
         u, q, c = controls, modes.copy(), cost.copy()
         live = np.ones(len(modes), bool)
         joint = np.zeros(len(modes), bool)   # stuck on single moves: try two switches at once
@@ -292,10 +299,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             new_c = np.where((np.arange(max_candidates)[None] < n[:, None]) & np.isfinite(new_c), new_c, np.inf)
             for p in np.nonzero(live)[0]:
                 for j in np.argsort(new_c[p])[: schedules]:
-                    if np.isfinite(new_c[p, j]):
-                        old = found[p].get(new_m[p, j].tobytes())
-                        if old is None or new_c[p, j] < old[0]:
-                            found[p][new_m[p, j].tobytes()] = (new_c[p, j], new_m[p, j], new_u[p, j], delta[p])
+                    remember(p, new_c[p, j], new_m[p, j], new_u[p, j], delta[p])
                 j = int(np.argmin(new_c[p]))
                 if new_c[p, j] < c[p] - tol * abs(c[p]):
                     u = u.at[p].set(new_u[p, j])
@@ -313,9 +317,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         new_u, new_c, new_m = (np.asarray(a) for a in search(u, jnp.asarray(cands, jnp.int32), deltas))
         for p in range(len(modes)):
             for j in range(len(POLISH)):
-                old = found[p].get(new_m[p, j].tobytes())
-                if np.isfinite(new_c[p, j]) and (old is None or new_c[p, j] < old[0]):
-                    found[p][new_m[p, j].tobytes()] = (new_c[p, j], new_m[p, j], new_u[p, j], float(deltas[p, j]))
+                remember(p, new_c[p, j], new_m[p, j], new_u[p, j], float(deltas[p, j]))
         out, targets, margins = [], [], []
         for p, own in enumerate(modes):
             others = [f for f in sorted(found[p].values(), key=lambda f: f[0]) if not np.array_equal(f[1], own)]
