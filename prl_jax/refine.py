@@ -15,8 +15,9 @@ So the refinement works as the hybrid-systems literature does (fix the switching
 sequence, optimise the continuous part, then move the switches): with the region of every
 step fixed -- a schedule q_0..q_{N-1} -- the dynamics ``x_{k+1} = x_k + f_{q_k}(x_k, u_k) dt``
 and the cost are smooth, and a hinge penalty on the plant's margins
-(``HybridSystem.margins``) keeps each state in its scheduled region, where the forced cost
-is the true one. A round has two stages, in the manner of guided policy search:
+(``HybridSystem.margins``, or derived from its guards: ``systems.margins``) keeps each
+state in its scheduled region, where the forced cost is the true one. A round has two
+stages, in the manner of guided policy search:
 
 1. **Schedule search in the open loop**, where it is cheap (N x n_u numbers instead of a
    network): from the policy's own controls, every neighbouring schedule -- each switch
@@ -35,13 +36,14 @@ is the true one. A round has two stages, in the manner of guided policy search:
 
 For PRL the selector's argmax has no gradient: its partition is kept and the
 sub-policies are refined. Measured (experiments/refine): one group of 5 policies in
-26-87 s on a 2-core CPU, compiling included.
+21-63 s on a 2-core CPU, compiling included.
 """
 
 from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -169,26 +171,28 @@ def _pad(rows: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
 def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3, rho: float = 1e3,
                  clip_norm: float = 1.0, schedules: int = 3, search_rounds: int = 8, search_steps: int = 20,
                  max_candidates: int = 48, check_every: int = 10, tol: float = 1e-4, fit_steps: int = 1000,
-                 fit_lr: float = 3e-3) -> Callable[[Any], RefineResult]:
+                 fit_lr: float = 3e-3, linesearch_steps: int = 8) -> Callable[[Any], RefineResult]:
     """``refine(actor_params) -> RefineResult`` for a batch of policies of ``trainer``'s
     plant (parameter leaves with a leading policy axis, e.g. the seeds of a run).
 
     Up to ``rounds`` rounds (fewer once no policy improves by more than ``tol``,
     relative). Open loop: up to ``max_candidates`` neighbouring schedules per policy,
-    ``search_steps`` L-BFGS steps each, at most ``search_rounds`` moves. Closed loop: the
-    policy's own schedule and ``schedules - 1`` found ones; ``fit_steps`` Adam steps of
+    ``search_steps`` L-BFGS steps each (each step's line search at most
+    ``linesearch_steps`` evaluations: vmapped, every candidate waits for the slowest), at
+    most ``search_rounds`` moves. Closed loop: the policy's own schedule and
+    ``schedules - 1`` found ones; ``fit_steps`` Adam steps of
     ``fit_lr`` regress it onto a found schedule's controls, then ``steps`` Adam steps of
     ``lr`` (gradients clipped to ``clip_norm``) descend its forced cost, the true cost
     checked every ``check_every`` steps. ``rho`` weighs the squared violation of the
     scheduled regions, whose margin is 1e-3 (1 + the largest |margin| on the policy's
-    trajectory)."""
-    system, params = trainer.system, trainer.params
-    if system.margins is None:
-        raise ValueError(f"plant {system.name!r}: the refinement needs margins (smooth "
-                         f"surrogates of the guards, HybridSystem(margins=...))")
+    trajectory). A plant without margins has them derived from its guards
+    (``systems.margins``), or is refused in one line that says why not."""
+    params = trainer.params
+    system = systems.with_margins(trainer.system, params)     # the plant's own, or derived from its guards
     for name, v in (("rounds", rounds), ("steps", steps), ("schedules", schedules),
                     ("search_steps", search_steps), ("max_candidates", max_candidates),
-                    ("check_every", check_every), ("search_rounds", search_rounds), ("fit_steps", fit_steps)):
+                    ("check_every", check_every), ("search_rounds", search_rounds), ("fit_steps", fit_steps),
+                    ("linesearch_steps", linesearch_steps)):
         least = 0 if name in ("search_rounds", "fit_steps") else 1
         if not (isinstance(v, int) and v >= least):
             raise ValueError(f"make_refiner: {name} must be an integer >= {least}, got {v!r}")
@@ -206,11 +210,11 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         """L-BFGS on an open-loop control sequence forced through ``schedule``: the
         controls (clipped to the box), their true cost and the regions they visit."""
         u = lbfgs.minimize(lambda u: forced_cost(system, params, lambda k, x: u[k], schedule, rho, delta)[0],
-                           u0, search_steps)
+                           u0, search_steps, linesearch_steps)
         traj = systems.rollout(system, params, system.clip(params, u))
         return traj.controls, traj.cost, traj.modes
 
-    search = jax.jit(jax.vmap(jax.vmap(descend_controls, (None, 0, 0)), (0, 0, 0)))
+    search_fn = jax.jit(jax.vmap(jax.vmap(descend_controls, (None, 0, 0)), (0, 0, 0)))
 
     def fit_controls(theta, target):
         """Regress the policy onto open-loop ``target`` controls along their own states
@@ -234,12 +238,9 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         (theta, _), _ = jax.lax.scan(step, (theta, tx_fit.init(theta)), None, length=fit_steps)
         return theta
 
-    def descend_policy(theta, schedule, target, fit, delta):
+    def descend_policy(theta, schedule, delta):
         """The policy's parameters, its closed loop forced through ``schedule``; the best
         parameters by true cost and that cost."""
-        if fit_steps > 0:
-            fitted = fit_controls(theta, target)
-            theta = jax.tree.map(lambda a, b: jnp.where(fit, a, b), fitted, theta)
         fun = lambda th: scheduled_cost(system, params, policy(th), schedule, rho, delta)[0]
         loss = jax.grad(fun)
 
@@ -259,11 +260,14 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         return best, best_c
 
     @jax.jit
-    def descend(thetas, cands, targets, n_valid, deltas):
-        """Every policy on each of its candidate schedules; the best per policy."""
-        fit = jnp.arange(cands.shape[1]) > 0          # the policy's own schedule: no fit
-        best, best_c = jax.vmap(jax.vmap(descend_policy, (None, 0, 0, 0, 0)), (0, 0, 0, None, 0))(
-            thetas, cands, targets, fit, deltas)
+    def descend_fn(thetas, cands, targets, n_valid, deltas):
+        """Every policy on each of its candidate schedules (the first its own, descended
+        from its parameters; the others from a fit onto their controls); the best per policy."""
+        starts = jax.tree.map(lambda a: jnp.repeat(a[:, None], cands.shape[1], axis=1), thetas)
+        if fit_steps > 0 and cands.shape[1] > 1:
+            fitted = jax.vmap(jax.vmap(fit_controls, (None, 0)))(thetas, targets[:, 1:])
+            starts = jax.tree.map(lambda s, f: s.at[:, 1:].set(f), starts, fitted)
+        best, best_c = jax.vmap(jax.vmap(descend_policy))(starts, cands, deltas)
         best_c = jnp.where(jnp.arange(cands.shape[1])[None] < n_valid[:, None], best_c, jnp.inf)
         i = jnp.argmin(best_c, axis=1)
         pick = lambda a: jax.vmap(lambda x, j: x[j])(a, i)
@@ -271,12 +275,33 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
 
     @jax.jit
     @jax.vmap
-    def inspect(theta):
+    def inspect_fn(theta):
         traj = trainer.evaluate(theta)
         m = jax.vmap(lambda x: jnp.stack([jnp.abs(g(params, x)) for g in system.margins[: system.n_regions - 1]]))
         return traj.cost, traj.modes, traj.controls, jnp.max(m(traj.states)) if system.n_regions > 1 else jnp.zeros(())
 
-    def open_loop(controls, modes, cost, delta):
+    width = max(max_candidates, len(POLISH))   # the search's candidates per policy, polish included
+    programs: dict = {}
+
+    def compiled(thetas):
+        """(inspect, search, descend) compiled for this batch of policies: lowered one
+        after the other (tracing holds the GIL), compiled side by side in threads (XLA
+        compiles without it), so the first call waits for the largest, not their sum."""
+        key = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
+        if key not in programs:
+            _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
+            n_pol, shape = controls.shape[0], jax.ShapeDtypeStruct
+            lowered = (inspect_fn.lower(thetas),
+                       search_fn.lower(controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
+                                       shape((n_pol, width), dtype)),
+                       descend_fn.lower(thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
+                                        shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
+                                        shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype)))
+            with ThreadPoolExecutor(len(lowered)) as pool:
+                programs[key] = tuple(pool.map(lambda low: low.compile(), lowered))
+        return programs[key]
+
+    def open_loop(search, controls, modes, cost, delta):
         """Per policy, its own schedule first, then up to ``schedules - 1`` others (the
         regions visited by the best open-loop controls found), best first; with the
         controls to regress onto and the margin each was found with."""
@@ -293,10 +318,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         joint = np.zeros(len(modes), bool)   # stuck on single moves: try two switches at once
         for _ in range(search_rounds):
             moves = [joint_moves(s) if j else neighbours(s, system.n_regions) for s, j in zip(q, joint)]
-            cands, n = _pad([m or [s] for m, s in zip(moves, q)], max_candidates)
+            cands, n = _pad([(m or [s])[:max_candidates] for m, s in zip(moves, q)], width)
             deltas = jnp.broadcast_to(delta[:, None], cands.shape[:2])
             new_u, new_c, new_m = (np.asarray(a) for a in search(u, jnp.asarray(cands, jnp.int32), deltas))
-            new_c = np.where((np.arange(max_candidates)[None] < n[:, None]) & np.isfinite(new_c), new_c, np.inf)
+            new_c = np.where((np.arange(width)[None] < n[:, None]) & np.isfinite(new_c), new_c, np.inf)
             for p in np.nonzero(live)[0]:
                 for j in np.argsort(new_c[p])[: schedules]:
                     remember(p, new_c[p, j], new_m[p, j], new_u[p, j], delta[p])
@@ -311,12 +336,14 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             if not live.any():
                 break
         # the margin keeps a forced state clear of its interface, which costs where the
-        # optimum runs along one: polish the best schedule with smaller margins too
-        cands = np.repeat(q[:, None], len(POLISH), axis=1)
-        deltas = jnp.asarray(delta)[:, None] * jnp.asarray(POLISH, dtype)[None]
+        # optimum runs along one: polish the best schedule with smaller margins too (the
+        # margins repeated to the search's width, so that it runs the search's program)
+        cands = np.repeat(q[:, None], width, axis=1)
+        scales = np.resize(np.asarray(POLISH, np.float64), width)
+        deltas = jnp.asarray(delta)[:, None] * jnp.asarray(scales, dtype)[None]
         new_u, new_c, new_m = (np.asarray(a) for a in search(u, jnp.asarray(cands, jnp.int32), deltas))
         for p in range(len(modes)):
-            for j in range(len(POLISH)):
+            for j in range(len(POLISH)):            # the rest are repeats
                 remember(p, new_c[p, j], new_m[p, j], new_u[p, j], float(deltas[p, j]))
         out, targets, margins = [], [], []
         for p, own in enumerate(modes):
@@ -330,12 +357,14 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     def refine(thetas) -> RefineResult:
         from .train import check_policy
         check_policy(trainer, thetas, "refine", batched=True)
+        thetas = jax.device_put(jax.tree.map(np.asarray, thetas))   # on the default device, as compiled
+        inspect, search, descend = compiled(thetas)
         cost, modes, controls, scale = (np.asarray(a) for a in inspect(thetas))
         c0 = cost.copy()
         delta = jnp.asarray(1e-3 * (1.0 + scale), dtype)
         best, history = thetas, []
         for _ in range(rounds):
-            scheds, targets, margins = open_loop(jnp.asarray(controls), modes, cost, delta)
+            scheds, targets, margins = open_loop(search, jnp.asarray(controls), modes, cost, delta)
             cands, n = _pad(scheds, schedules)
             targets, _ = _pad(targets, schedules)
             margins, _ = _pad(margins, schedules)

@@ -68,7 +68,8 @@ def test_refiner_settings_are_checked_and_refiners_are_kept():
     trainer = make_trainer(Config(plant="fo", actor="rl", a_hid=16))
     for bad, message in ((dict(rounds=0), "rounds must be an integer >= 1, got 0"),
                          (dict(fit_steps=-1), "fit_steps must be an integer >= 0, got -1"),
-                         (dict(schedules=2.5), "schedules must be an integer >= 1, got 2.5")):
+                         (dict(schedules=2.5), "schedules must be an integer >= 1, got 2.5"),
+                         (dict(linesearch_steps=0), "linesearch_steps must be an integer >= 1, got 0")):
         with pytest.raises(ValueError, match=message):
             make_refiner(trainer, **bad)
     assert refiner(trainer) is refiner(trainer)                  # compiled once per trainer
@@ -77,7 +78,7 @@ def test_refiner_settings_are_checked_and_refiners_are_kept():
 
 
 @pytest.mark.slow
-def test_refine_crosses_an_interface_and_is_never_worse():
+def test_refine_crosses_an_interface_and_is_never_worse(monkeypatch):
     """From u = -4 (x stays at 2, in R1) descent on a fixed schedule can only reach the
     trajectory that hugs x = 1 from above (C ~ 6.96); the schedule moves insert the
     crossing and end near the optimum."""
@@ -91,7 +92,14 @@ def test_refine_crosses_an_interface_and_is_never_worse():
 
     stuck = make_refiner(trainer, rounds=2, max_candidates=1)(batch)  # the schedule never moves
     assert set(stuck.schedules[0].tolist()) == {0} and stuck.cost[0] > 6.9
-    out = make_refiner(trainer)(batch)
+    compiles = []
+    real = jax.stages.Lowered.compile
+    monkeypatch.setattr(jax.stages.Lowered, "compile", lambda self, *a, **k: compiles.append(1) or real(self, *a, **k))
+    refine = make_refiner(trainer)
+    out = refine(batch)
+    assert len(compiles) == 3                   # inspect, search (the polish too), descend: once
+    again = refine(jax.device_put(batch, jax.devices()[-1]))   # wherever the policies live
+    assert len(compiles) == 3 and np.array_equal(again.cost, out.cost)
     assert set(out.schedules[0].tolist()) == {0, 1}
     assert out.cost[0] < 6.944 and (out.cost[0] - C_STAR_FO) / C_STAR_FO < 0.005
     assert np.all(np.diff(out.history[0]) <= 0) and out.cost[0] <= out.initial_cost[0]

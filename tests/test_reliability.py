@@ -472,11 +472,15 @@ def test_summary_title_names_the_sweep_and_rl_only_has_no_temperature(tmp_path, 
     assert systems.switch_times([0] * 82 + [1], 0.01) == [(0.82, 0, 1)]
 
 
-def test_refine_on_a_plant_without_margins_is_refused_before_training(tmp_path, user_module, capsys):
-    name = user_module()  # the user plant declares no margins
+def test_refine_on_a_plant_whose_margins_cannot_be_derived_is_refused_before_training(tmp_path, user_module,
+                                                                                       capsys):
+    """The user plant declares no margins: its guard x > 0.5 gets x - 0.5 derived
+    (tests/test_systems.py); one deciding through == has none, and is refused."""
+    name = user_module(text=USER_PLANT.format(weight=1.0).replace("x[0] > 0.5", "x[0] == 0.5"))
     out = tmp_path / "o"
     _fails(["--plant", name, "--refine", "--out", str(out)] + TINY, capsys,
-           f"--refine: plant '{name}' has no margins")
+           "--refine: plant 'user' gives no margins and guard 0 (R1) has none to derive: its result comes "
+           "through `eq`, which has no margin")
     assert not out.exists()
 
 

@@ -1,5 +1,7 @@
 """Switched-system core: Euler steps, modes, reference costs, rollouts, gradients, errors."""
 
+import dataclasses
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -347,3 +349,49 @@ def test_check_reports_unreached_regions_and_margin_signs():
     wrong = system.replace(margins=(lambda p, x: 1.0 - x[0],))  # sign flipped
     report = S.check(wrong, params)
     assert not report.ok and "margin 0 (R1: x>1): its sign disagrees" in str(report)
+
+
+# ---- margins derived from guards (S.margins) ------------------------------------------
+
+@pytest.mark.parametrize("name", ["fo", "mr", "spring"])
+def test_margins_derived_from_the_guards_are_the_hand_written_ones(name):
+    """fo, mr and spring give margins by hand; derived from their guards alone (comparisons
+    joined by &) they are the same numbers, so a plant without them refines alike."""
+    system, params = S.make(name)
+    bare = dataclasses.replace(system, margins=None)
+    derived = S.with_margins(bare, params)
+    assert S.with_margins(system, params) is system          # its own margins are kept
+    xs = 6.0 * jax.random.normal(jax.random.PRNGKey(0), (400, system.n_x))
+    for own, new in zip(system.margins, derived.margins, strict=True):
+        a = jax.vmap(lambda x: own(params, x))(xs)
+        b = jax.jit(jax.vmap(lambda x: new(params, x)))(xs)
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_derived_margins_follow_and_or_not_all_and_nested_functions():
+    system, params = S.make("fo")
+    x = jnp.array([3.0, 2.0, 1.5])
+    margin = lambda g: float(S.derive_margin(g, params, 3)(params, x))
+    assert margin(lambda p, x: (x[0] > 1.0) & (x[1] <= 2.5)) == pytest.approx(min(2.0, 0.5))
+    assert margin(lambda p, x: (x[0] < 1.0) | ~(x[2] > 2.0)) == pytest.approx(max(-2.0, 0.5))
+    assert margin(lambda p, x: jnp.all(x > 1.0)) == pytest.approx(0.5)
+    assert margin(lambda p, x: jnp.any(x >= 2.5)) == pytest.approx(0.5)
+    assert margin(jax.jit(lambda p, x: x[0] - x[1] > p.x0[0])) == pytest.approx(1.0 - float(params.x0[0]))
+
+
+@pytest.mark.parametrize("guard, why", [
+    (lambda p, x: x[0] == 1.0, "`eq`"),
+    (lambda p, x: (x[0] > 0).astype(jnp.float32) > 0.5, "`convert_element_type`"),
+    (lambda p, x: jnp.where(x[0] > 0, x[1], 0.0) > 1.0, "`select_n`"),
+])
+def test_a_guard_without_a_margin_is_refused_naming_what_it_decides_through(guard, why):
+    system, params = S.make("fo")
+    bare = dataclasses.replace(system, guards=(guard,), margins=None)
+    with pytest.raises(ValueError, match=f"plant 'fo' gives no margins and guard 0 \\(R1: x>1\\) has none to derive: "
+                                         f"its result comes through {why}, which has no margin"):
+        S.with_margins(bare, params)
+    with pytest.raises(ValueError, match="it returns float32\\[\\], not one boolean"):
+        S.with_margins(dataclasses.replace(system, guards=(lambda p, x: x[0],), margins=None), params)
+    by_mode = dataclasses.replace(system, guards=(), mode_fn=lambda p, x: x[0] > 1.0, margins=None)
+    with pytest.raises(ValueError, match="its regions come from mode_fn, not guards"):
+        S.with_margins(by_mode, params)

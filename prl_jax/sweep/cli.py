@@ -363,11 +363,11 @@ def plan(argv: list[str] | None = None) -> Plan:
         if problem:
             parser.error(problem)
         plants = {p: systems.make(p) for p in presets.plants(sweep)}
-        no_margins = [p for p, (system, _) in plants.items() if system.margins is None]
-        if args.refine and no_margins:
-            parser.error(f"--refine: plant {no_margins[0]!r} has no margins (HybridSystem(margins=...), smooth "
-                         f"surrogates of its guards), which the model-based refinement needs; drop --refine "
-                         f"or give the plant margins")
+        for system, params in plants.values() if args.refine else ():
+            try:                   # the refinement's margins: the plant's own, or derived from its guards
+                systems.with_margins(system, params)
+            except ValueError as e:
+                parser.error(f"--refine: {e}, or drop --refine")
         # sizes first, on one seed per config: a million seeds is refused before a million
         # specs are built
         probe = presets.expand({**sweep, "seeds": 1})

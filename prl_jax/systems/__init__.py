@@ -5,6 +5,7 @@ from .check import CheckReport, check, require_ok
 from .core import HybridSystem, PlantParams, make_params, validate_params
 from .env import EnvState, observe, reset, step
 from .fingerprint import fingerprint
+from .margins import derive_margin, with_margins
 from .registry import make, names, register
 from .rollout import Trajectory, rollout, rollout_policy, switch_times
 
@@ -16,5 +17,5 @@ __all__ = [
     "HybridSystem", "PlantParams", "EnvState", "Trajectory", "CheckReport",
     "make_params", "validate_params", "observe", "reset", "step", "rollout",
     "rollout_policy", "switch_times", "make", "names", "register", "check", "require_ok",
-    "fingerprint",
+    "fingerprint", "derive_margin", "with_margins",
 ]
