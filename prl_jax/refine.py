@@ -36,7 +36,7 @@ stages, in the manner of guided policy search:
 
 For PRL the selector's argmax has no gradient: its partition is kept and the
 sub-policies are refined. Measured (experiments/refine): one group of 5 policies in
-21-63 s on a 2-core CPU, compiling included.
+24-68 s on a 2-core CPU, compiling included.
 """
 
 from __future__ import annotations
@@ -170,7 +170,7 @@ def _pad(rows: list[np.ndarray], k: int) -> tuple[np.ndarray, np.ndarray]:
 
 def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3, rho: float = 1e3,
                  clip_norm: float = 1.0, schedules: int = 3, search_rounds: int = 8, search_steps: int = 20,
-                 max_candidates: int = 48, check_every: int = 10, tol: float = 1e-4, fit_steps: int = 1000,
+                 max_candidates: int = 48, check_every: int = 10, tol: float = 1e-4, fit_steps: int = 2000,
                  fit_lr: float = 3e-3, linesearch_steps: int = 8) -> Callable[[Any], RefineResult]:
     """``refine(actor_params) -> RefineResult`` for a batch of policies of ``trainer``'s
     plant (parameter leaves with a leading policy axis, e.g. the seeds of a run).
