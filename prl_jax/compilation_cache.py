@@ -9,6 +9,7 @@ keeps its markers in the same directory (``systems.require_ok``).
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 
@@ -42,3 +43,11 @@ def use_compilation_cache() -> str | None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.2)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+def compile_side_by_side(lowered, threads: int) -> tuple:
+    """Compile programs lowered one after the other (tracing holds the GIL) side by side
+    in ``threads`` threads (XLA compiles without it), so the wait is about the largest
+    compile instead of their sum."""
+    with ThreadPoolExecutor(threads) as pool:
+        return tuple(pool.map(lambda low: low.compile(), lowered))

@@ -17,7 +17,6 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import systems
-from .compilation_cache import use_compilation_cache
+from .compilation_cache import compile_side_by_side, use_compilation_cache
 from .config import Config, HParams
 from .devices import use_host_devices
 from .metrics import selector_report
@@ -160,9 +159,7 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
                           ).lower(state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0))
         finish_l = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
                            ).lower(state_shapes, hp)
-        with ThreadPoolExecutor(COMPILE_THREADS) as pool:
-            start_c, chunk_c, finish_c = pool.map(lambda lowered: lowered.compile(),
-                                                  (start_l, chunk_l, finish_l))
+        start_c, chunk_c, finish_c = compile_side_by_side((start_l, chunk_l, finish_l), COMPILE_THREADS)
         return start_c, chunk_c, finish_c, trainer
 
     return _remember(_PROGRAMS, key, build)[:3]

@@ -43,7 +43,6 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from typing import Any, NamedTuple
 
 import jax
@@ -51,7 +50,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import systems
+from . import execution, systems
+from .compilation_cache import compile_side_by_side
 from .optimal import lbfgs
 
 SHIFTS = (1, 2, 4, 8)
@@ -106,7 +106,7 @@ def neighbours(schedule: np.ndarray, n_regions: int, n_inserts: int = 8) -> list
     before)."""
     q = np.asarray(schedule)
     N = len(q)
-    cuts = list(np.nonzero(q[1:] != q[:-1])[0] + 1)
+    cuts = systems.switch_steps(q)
     out = [q]
     bounds = [0] + cuts + [N]
     for i, c in enumerate(cuts):
@@ -147,7 +147,7 @@ def joint_moves(schedule: np.ndarray, shifts=(1, 2)) -> list[np.ndarray]:
     pair's move costs less: on ``mr`` the optimum is two such steps away), nearest first."""
     q = np.asarray(schedule)
     N = len(q)
-    cuts = list(np.nonzero(q[1:] != q[:-1])[0] + 1)
+    cuts = systems.switch_steps(q)
     regions = [q[0]] + [q[c] for c in cuts]
     steps = sorted({d for s in shifts for d in (s, -s)}, key=abs)
     out = []
@@ -211,7 +211,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         controls (clipped to the box), their true cost and the regions they visit."""
         u = lbfgs.minimize(lambda u: forced_cost(system, params, lambda k, x: u[k], schedule, rho, delta)[0],
                            u0, search_steps, linesearch_steps)
-        traj = systems.rollout(system, params, system.clip(params, u))
+        traj = systems.rollout(system, params, u)          # applies the clipped controls
         return traj.controls, traj.cost, traj.modes
 
     search_fn = jax.jit(jax.vmap(jax.vmap(descend_controls, (None, 0, 0)), (0, 0, 0)))
@@ -219,9 +219,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     def fit_controls(theta, target):
         """Regress the policy onto open-loop ``target`` controls along their own states
         (full batch, in units of the control range)."""
-        traj = systems.rollout(system, params, target)
-        ks = jnp.arange(system.n_steps, dtype=jnp.int32)
-        obs = jax.vmap(lambda x, k: systems.observe(system, systems.EnvState(x=x, k=k)))(traj.states[:-1], ks)
+        obs = systems.observations(system, systems.rollout(system, params, target).states)
         scale = jnp.where(jnp.isfinite(span), span, 1.0)
 
         def loss(th):
@@ -284,9 +282,8 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     programs: dict = {}
 
     def compiled(thetas):
-        """(inspect, search, descend) compiled for this batch of policies: lowered one
-        after the other (tracing holds the GIL), compiled side by side in threads (XLA
-        compiles without it), so the first call waits for the largest, not their sum."""
+        """(inspect, search, descend) compiled for this batch of policies, side by side
+        (``compile_side_by_side``), before anything runs."""
         key = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
         if key not in programs:
             _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
@@ -297,8 +294,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
                        descend_fn.lower(thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
                                         shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
                                         shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype)))
-            with ThreadPoolExecutor(len(lowered)) as pool:
-                programs[key] = tuple(pool.map(lambda low: low.compile(), lowered))
+            programs[key] = compile_side_by_side(lowered, execution.COMPILE_THREADS)
         return programs[key]
 
     def open_loop(search, controls, modes, cost, delta):

@@ -180,8 +180,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
 
     def trajectory(actor_params):
         traj = evaluate(actor_params)
-        ks = jnp.arange(n_steps, dtype=jnp.int32)
-        obs = jax.vmap(lambda x, k: systems.observe(system, systems.EnvState(x=x, k=k)))(traj.states[:-1], ks)
+        obs = systems.observations(system, traj.states)
         return {"cost": traj.cost, "states": traj.states, "controls": traj.controls,
                 "modes": traj.modes, "choices": policy(actor_params, obs)[1]}
 

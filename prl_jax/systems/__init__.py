@@ -3,11 +3,11 @@
 from . import ex1, fo, mr, spring
 from .check import CheckReport, check, require_ok
 from .core import HybridSystem, PlantParams, make_params, validate_params
-from .env import EnvState, observe, reset, step
+from .env import EnvState, observations, observe, reset, step
 from .fingerprint import fingerprint
 from .margins import derive_margin, with_margins
 from .registry import make, names, register
-from .rollout import Trajectory, rollout, rollout_policy, switch_times
+from .rollout import Trajectory, rollout, rollout_policy, switch_steps, switch_times
 
 for _m in (fo, ex1, mr, spring):
     register(_m.__name__.rsplit(".", 1)[-1], _m.make)
@@ -15,7 +15,7 @@ del _m
 
 __all__ = [
     "HybridSystem", "PlantParams", "EnvState", "Trajectory", "CheckReport",
-    "make_params", "validate_params", "observe", "reset", "step", "rollout",
-    "rollout_policy", "switch_times", "make", "names", "register", "check", "require_ok",
+    "make_params", "validate_params", "observe", "observations", "reset", "step", "rollout",
+    "rollout_policy", "switch_steps", "switch_times", "make", "names", "register", "check", "require_ok",
     "fingerprint", "derive_margin", "with_margins",
 ]

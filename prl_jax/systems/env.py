@@ -31,6 +31,13 @@ def observe(system: HybridSystem, state: EnvState) -> jax.Array:
     return jnp.concatenate([state.x, t[None]])
 
 
+def observations(system: HybridSystem, states: jax.Array) -> jax.Array:
+    """The observations (x_k, t_k) at the steps k = 0..N-1 of a trajectory's states
+    (N + 1, n_x): what a policy saw along it, shape (N, n_x + 1)."""
+    ks = jnp.arange(system.n_steps, dtype=jnp.int32)
+    return jax.vmap(lambda x, k: observe(system, EnvState(x=x, k=k)))(states[: system.n_steps], ks)
+
+
 def reset(system: HybridSystem, key: jax.Array, params: PlantParams):
     """Start at x0 (plus N(0, x0_noise^2) per coordinate when x0_noise > 0)."""
     noise = jax.random.normal(key, params.x0.shape, params.x0.dtype) * params.x0_noise

@@ -84,9 +84,14 @@ def rollout_policy(system: HybridSystem, params: PlantParams,
     return _finish(system, params, xs, us, qs, cs)
 
 
+def switch_steps(modes) -> list[int]:
+    """The steps k of a mode sequence whose region differs from step k - 1's."""
+    m = np.asarray(modes)
+    return [int(k) for k in np.nonzero(m[1:] != m[:-1])[0] + 1]
+
+
 def switch_times(modes, dt: float) -> list[tuple[float, int, int]]:
     """Switches of a mode sequence as (t, from_region, to_region); t = k dt of the first
     step spent in the new region, rounded to 12 digits (0.82, not 0.8200000000000001)."""
     m = np.asarray(modes)
-    idx = np.nonzero(m[1:] != m[:-1])[0] + 1
-    return [(round(float(k * dt), 12), int(m[k - 1]), int(m[k])) for k in idx]
+    return [(round(float(k * dt), 12), int(m[k - 1]), int(m[k])) for k in switch_steps(m)]
