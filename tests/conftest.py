@@ -15,6 +15,15 @@ if "PRL_JAX_CACHE" not in os.environ:
     os.environ["PRL_JAX_CACHE"] = tempfile.mkdtemp(prefix="prl_jax_test_cache_")
     atexit.register(shutil.rmtree, os.environ["PRL_JAX_CACHE"], ignore_errors=True)
 
+# LLVM at -O1 rather than XLA's default -O3, unless XLA_FLAGS names a level: the session's
+# programs are compile-bound (a few seconds to compile, tenths to run), and -O1 compiles the
+# trainer's programs about a quarter faster and runs them as fast (measured on the 2-core CI
+# machine: the five slowest slow tests 187 -> 153 s). Rounding differs from -O3 as it does
+# between instruction sets, which the tests already hold across; CI's second lane runs the
+# fast lane at -O3, the level users get.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1").strip()
+
 from prl_jax.devices import use_host_devices  # noqa: E402
 
 use_host_devices()  # one host device per core, as execution.run and the CLI get them
