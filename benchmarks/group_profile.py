@@ -1,0 +1,174 @@
+"""Where a Fig. 3 group's time goes, on one core, against the rates of its own matmul shapes.
+
+    python benchmarks/group_profile.py                 # four tuned Fig. 3 groups
+    python benchmarks/group_profile.py --group mr,prl,2,128,128,10
+
+A sweep runs one group per device, and on a CPU one device is one core, so the process
+pins itself to one core before JAX starts. In the same run, per group:
+
+1. rates of its shapes, (runs, batch, width) chained: the forward product the roofline's
+   *shapes* rate is (``rbi,rij->rbj``), and the two of a layer's backward pass, the
+   input gradient (``rbj,rij->rbi``) and the weight gradient (``rbi,rbj->rij``); a dense
+   layer's forward and backward do equal FLOPs in each, so their harmonic mean is the
+   rate of a layer trained at these shapes;
+2. a block of training (``Trainer.blocks``: acting, buffer, sampling, updates, one
+   evaluation), then the same number of updates alone (sampling from the block's buffer),
+   then updates on one fixed batch, and one evaluation: what is left of the block after
+   the updates is acting and the buffer's writes, and sampling is the difference between
+   the two update scans;
+3. the update's FLOPs (XLA's cost analysis, as ``roofline.py``) over each time: the rate
+   reached, and its share of the forward rate and of the layer rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+# Fig. 3 groups of the tuned set: (plant, actor, a_l, a_hid, batch, runs); one-layer and
+# 128-wide ones, RL and PRL
+GROUPS = [("fo", "prl", 1, 64, 64, 10), ("mr", "rl", 1, 64, 64, 5), ("fo", "prl", 2, 64, 64, 10),
+          ("mr", "prl", 2, 128, 128, 10)]
+LINKS = 500  # length of the rate chains
+
+
+def cpu_name() -> str:
+    try:
+        return next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                    if line.startswith("model name"))
+    except (OSError, StopIteration):
+        return platform.processor() or platform.machine()
+
+
+def best_of(compiled, args, reps: int) -> float:
+    import jax
+    jax.block_until_ready(compiled(*args))
+    best = float("inf")
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(*args))
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
+    """GFLOP/s of the three products of a dense layer at these shapes, chained."""
+    import jax
+    import jax.numpy as jnp
+    x, w = jnp.full((runs, batch, width), 0.01), jnp.full((runs, width, width), 1.0 / width)
+
+    def chain(step):
+        return lambda c, w: jax.lax.scan(lambda h, _: (jnp.tanh(step(h, w)), None), c, None, length=LINKS)[0]
+
+    flop = 2 * runs * batch * width * width * LINKS
+    out = {}
+    for name, step, carry in (("forward", lambda h, w: jnp.einsum("rbi,rij->rbj", h, w), x),
+                              ("input gradient", lambda h, w: jnp.einsum("rbj,rij->rbi", h, w), x),
+                              ("weight gradient", lambda v, w: jnp.einsum("rbi,rbj->rij", x, x + v[:, :1]), w)):
+        f = jax.jit(chain(step)).lower(carry, w).compile()
+        out[name] = flop / best_of(f, (carry, w), reps) / 1e9
+    out["layer"] = 3 / sum(1 / out[k] for k in ("forward", "input gradient", "weight gradient"))
+    return out
+
+
+def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, reps: int) -> dict:
+    import jax
+    import jax.numpy as jnp
+    import roofline
+
+    from prl_jax.config import Config
+    from prl_jax.train import make_trainer
+
+    config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * per_block,
+                    eval_every=per_block).with_options("tuned")
+    trainer, hp = make_trainer(config), config.hparams()
+    rule = trainer.rule
+    keys = jax.random.split(jax.random.PRNGKey(0), runs)
+    state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
+    steps = per_block * trainer.system.n_steps  # updates in a block (one per step once the buffer holds a batch)
+    block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+    state = block(state)[0]                     # a filled buffer for the update scans
+    t_block = best_of(block, (state,), reps)
+    count = jnp.int32(steps * config.n_envs)
+
+    def updates(fixed: bool):
+        def one(learner, buf, key):
+            b0 = rule.sample(buf, key, count)
+
+            def body(learner, k):
+                k_sample, k_update = jax.random.split(k)
+                batch = b0 if fixed else rule.sample(buf, k_sample, count)
+                return rule.update(learner, batch, k_update, hp)[0], None
+            return jax.lax.scan(body, learner, jax.random.split(key, steps))[0]
+        f = jax.jit(jax.vmap(one)).lower(state.learner, state.buffer, keys).compile()
+        return best_of(f, (state.learner, state.buffer, keys), reps)
+
+    t_sampled, t_fixed = updates(False), updates(True)
+    ev = jax.jit(jax.vmap(lambda a: trainer.evaluate(a).cost)).lower(rule.actor_params(state.learner)).compile()
+    t_eval = best_of(ev, (rule.actor_params(state.learner),), reps)
+    rates = shape_rates(runs, batch, a_hid, reps)
+    flop = roofline.update_flops(config) * runs * steps
+    row = {"group": f"{plant} {actor.upper()} ({a_l}, {a_hid}, {batch}) x{runs}", "steps": steps,
+           "mflop_per_update": flop / runs / steps / 1e6, "rates_gflops": rates,
+           "block_ms_per_step": t_block / steps * 1e3, "updates_ms_per_step": t_sampled / steps * 1e3,
+           "fixed_batch_ms_per_step": t_fixed / steps * 1e3, "evaluation_ms": t_eval * 1e3}
+    for name, t in (("block", t_block), ("updates", t_sampled), ("fixed_batch", t_fixed)):
+        row[f"{name}_gflops"] = flop / t / 1e9
+        row[f"{name}_of_forward"] = flop / t / 1e9 / rates["forward"]
+        row[f"{name}_of_layer"] = flop / t / 1e9 / rates["layer"]
+    row["sampling_share"] = (t_sampled - t_fixed) / t_block
+    row["acting_share"] = (t_block - t_sampled - t_eval) / t_block
+    return row
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default "
+                                                     "four tuned Fig. 3 groups)")
+    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
+    p.add_argument("--reps", type=int, default=2, help="timed calls of each program, best kept (default 2)")
+    p.add_argument("--json", help="also write the figures to this JSON file")
+    args = p.parse_args()
+    groups = GROUPS
+    if args.group:
+        try:
+            groups = [(a, b, int(c), int(d), int(e), int(f)) for a, b, c, d, e, f in (g.split(",") for g in args.group)]
+        except ValueError:
+            sys.exit("group_profile: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,2,128,128,10")
+    core = min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {core})            # one group, one core: as a sweep runs it here
+    os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
+    from prl_jax.devices import use_host_devices
+    use_host_devices()
+    import jax
+    print(f"machine: {cpu_name()}, pinned to core {core} of {os.cpu_count()}, "
+          f"jax {jax.__version__}; tuned option set, blocks of {args.episodes} episodes", flush=True)
+    rows = []
+    for g in groups:
+        r = profile(*g, per_block=args.episodes, reps=args.reps)
+        rows.append(r)
+        rt = r["rates_gflops"]
+        print(f"\n{r['group']}: {r['mflop_per_update']:.2f} MFLOP per update, {r['steps']} steps", flush=True)
+        print(f"  rates of its shapes (GFLOP/s): forward {rt['forward']:.1f}, input gradient {rt['input gradient']:.1f}, "
+              f"weight gradient {rt['weight gradient']:.1f}; a layer trained {rt['layer']:.1f}")
+        for name, label in (("block", "block (all of training)"), ("updates", "updates, sampled"),
+                            ("fixed_batch", "updates, one fixed batch")):
+            print(f"  {label:<26} {r[f'{name}_ms_per_step']:7.2f} ms"
+                  f" per step  {r[f'{name}_gflops']:6.1f} GFLOP/s = {r[f'{name}_of_forward']:4.0%} of forward,"
+                  f" {r[f'{name}_of_layer']:4.0%} of a layer's rate")
+        print(f"  of the block: sampling {r['sampling_share']:.0%}, acting and buffer writes {r['acting_share']:.0%}, "
+              f"one evaluation {r['evaluation_ms']:.1f} ms", flush=True)
+    if args.json:
+        Path(args.json).write_text(json.dumps({"machine": cpu_name(), "groups": rows},
+                                              indent=1))
+
+
+if __name__ == "__main__":
+    main()
