@@ -15,7 +15,8 @@ pins itself to one core before JAX starts. In the same run, per group:
    evaluation), then the same number of updates alone (sampling from the block's buffer),
    then updates on one fixed batch, and one evaluation: what is left of the block after
    the updates is acting and the buffer's writes, and sampling is the difference between
-   the two update scans;
+   the two update scans; and, alone, the update's Adam steps and Polyak averages of the
+   actor and the critic (a DDPG-family rule's state);
 3. the update's FLOPs (XLA's cost analysis, as ``roofline.py``) over each time: the rate
    reached, and its share of the forward rate and of the layer rate.
 """
@@ -81,6 +82,7 @@ def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
 def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, reps: int) -> dict:
     import jax
     import jax.numpy as jnp
+    import optax
     import roofline
 
     from prl_jax.config import Config
@@ -111,6 +113,24 @@ def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int,
         return best_of(f, (state.learner, state.buffer, keys), reps)
 
     t_sampled, t_fixed = updates(False), updates(True)
+
+    def optimisers(learner):
+        """The Adam steps, their application and the Polyak averages of one update, on
+        gradients shaped like the parameters: the update's elementwise work over every
+        parameter."""
+        from prl_jax.rules.optim import adam, polyak
+        actor_tx, critic_tx = adam(hp, "actor_lr", steps), adam(hp, "critic_lr", steps)
+
+        def body(s, _):
+            ua, actor_opt = actor_tx.update(jax.tree.map(lambda a: 1e-3 * a, s.actor), s.actor_opt, s.actor)
+            uc, critic_opt = critic_tx.update(jax.tree.map(lambda a: 1e-3 * a, s.critic), s.critic_opt, s.critic)
+            a, c = optax.apply_updates(s.actor, ua), optax.apply_updates(s.critic, uc)
+            return s._replace(actor=a, critic=c, actor_opt=actor_opt, critic_opt=critic_opt,
+                              actor_target=polyak(s.actor_target, a, hp["tau"]),
+                              critic_target=polyak(s.critic_target, c, hp["tau"])), None
+        return jax.vmap(lambda s: jax.lax.scan(body, s, None, length=steps)[0])(learner)
+    opt = jax.jit(optimisers).lower(state.learner).compile()
+    t_opt = best_of(opt, (state.learner,), reps)
     ev = jax.jit(jax.vmap(lambda a: trainer.evaluate(a).cost)).lower(rule.actor_params(state.learner)).compile()
     t_eval = best_of(ev, (rule.actor_params(state.learner),), reps)
     rates = shape_rates(runs, batch, a_hid, reps)
@@ -118,7 +138,8 @@ def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int,
     row = {"group": f"{plant} {actor.upper()} ({a_l}, {a_hid}, {batch}) x{runs}", "steps": steps,
            "mflop_per_update": flop / runs / steps / 1e6, "rates_gflops": rates,
            "block_ms_per_step": t_block / steps * 1e3, "updates_ms_per_step": t_sampled / steps * 1e3,
-           "fixed_batch_ms_per_step": t_fixed / steps * 1e3, "evaluation_ms": t_eval * 1e3}
+           "fixed_batch_ms_per_step": t_fixed / steps * 1e3, "evaluation_ms": t_eval * 1e3,
+           "optimisers_share_of_fixed_batch": t_opt / t_fixed}
     for name, t in (("block", t_block), ("updates", t_sampled), ("fixed_batch", t_fixed)):
         row[f"{name}_gflops"] = flop / t / 1e9
         row[f"{name}_of_forward"] = flop / t / 1e9 / rates["forward"]
@@ -164,7 +185,8 @@ def main():
                   f" per step  {r[f'{name}_gflops']:6.1f} GFLOP/s = {r[f'{name}_of_forward']:4.0%} of forward,"
                   f" {r[f'{name}_of_layer']:4.0%} of a layer's rate")
         print(f"  of the block: sampling {r['sampling_share']:.0%}, acting and buffer writes {r['acting_share']:.0%}, "
-              f"one evaluation {r['evaluation_ms']:.1f} ms", flush=True)
+              f"one evaluation {r['evaluation_ms']:.1f} ms; of the updates on one batch: Adam and the Polyak "
+              f"averages {r['optimisers_share_of_fixed_batch']:.0%}", flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": cpu_name(), "groups": rows},
                                               indent=1))
