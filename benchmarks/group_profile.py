@@ -4,7 +4,7 @@
     python benchmarks/group_profile.py --group mr,prl,2,128,128,10
 
 A sweep runs one group per device, and on a CPU one device is one core, so the process
-pins itself to one core before JAX starts. In the same run, per group:
+pins itself to one core before JAX starts (where the OS allows it). In the same run, per group:
 
 1. rates of its shapes, (runs, batch, width) chained: the forward product the roofline's
    *shapes* rate is (``rbi,rij->rbj``), and the two of a layer's backward pass, the
@@ -163,13 +163,17 @@ def main():
             groups = [(a, b, int(c), int(d), int(e), int(f)) for a, b, c, d, e, f in (g.split(",") for g in args.group)]
         except ValueError:
             sys.exit("group_profile: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,2,128,128,10")
-    core = min(os.sched_getaffinity(0))
-    os.sched_setaffinity(0, {core})            # one group, one core: as a sweep runs it here
+    if hasattr(os, "sched_setaffinity"):       # one group, one core: as a sweep runs it here
+        core = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
+        where = f"pinned to core {core} of {os.cpu_count()}"
+    else:
+        where = f"not pinned (this OS has no sched_setaffinity), {os.cpu_count()} cores"
     os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
     from prl_jax.devices import use_host_devices
     use_host_devices()
     import jax
-    print(f"machine: {cpu_name()}, pinned to core {core} of {os.cpu_count()}, "
+    print(f"machine: {cpu_name()}, {where}, "
           f"jax {jax.__version__}; tuned option set, blocks of {args.episodes} episodes", flush=True)
     rows = []
     for g in groups:
@@ -188,8 +192,7 @@ def main():
               f"one evaluation {r['evaluation_ms']:.1f} ms; of the updates on one batch: Adam and the Polyak "
               f"averages {r['optimisers_share_of_fixed_batch']:.0%}", flush=True)
     if args.json:
-        Path(args.json).write_text(json.dumps({"machine": cpu_name(), "groups": rows},
-                                              indent=1))
+        Path(args.json).write_text(json.dumps({"machine": cpu_name(), "groups": rows}, indent=1))
 
 
 if __name__ == "__main__":
