@@ -19,10 +19,16 @@ if "PRL_JAX_CACHE" not in os.environ:
 # programs are compile-bound (a few seconds to compile, tenths to run), and -O1 compiles the
 # trainer's programs about a quarter faster and runs them as fast (measured on the 2-core CI
 # machine: the five slowest slow tests 187 -> 153 s). Rounding differs from -O3 as it does
-# between instruction sets, which the tests already hold across; CI's second lane runs the
-# fast lane at -O3, the level users get.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1").strip()
+# between instruction sets, which the tests already hold across. Likewise XLA:CPU's older
+# elemental emitters instead of its fusion emitters, unless XLA_FLAGS names them: they
+# compile the trainer's programs another third faster (one SMALL run, RL / PRL, lowering
+# included: 7.0-8.1 -> 5.0-5.4 s and 10.2-10.9 -> 7.5-7.6 s; the full suite's summed
+# compile time 1147 -> 775 s). CI's second lane runs the fast lane at -O3 with the fusion
+# emitters, what users get.
+_FLAGS = {"xla_backend_optimization_level": "1", "xla_cpu_use_fusion_emitters": "false"}
+for _flag, _value in _FLAGS.items():
+    if _flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{_flag}={_value}".strip()
 
 from prl_jax.devices import use_host_devices  # noqa: E402
 

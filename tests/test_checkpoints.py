@@ -78,8 +78,9 @@ def test_checkpoint_arguments_are_checked_before_anything_compiles(tmp_path, con
 def test_a_sweep_killed_mid_group_resumes_from_its_checkpoint(tmp_path, capsys):
     """SIGKILL a sweep as soon as a group's first checkpoint is on disk; the rerun resumes
     that group and its record equals an uninterrupted sweep's, timings apart."""
-    args = ["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "200", "--set", "eval_every=10",
-            "--no-reference", "--no-figures", "--quiet"]
+    # small networks: ten chunks of about 0.2 s each, time enough to kill between two
+    args = ["--plant", "fo", "--actor", "rl", "--seeds", "2", "--episodes", "200", "--setting", "1,16,16",
+            "--set", "eval_every=10", "--set", "c_l=1", "--set", "c_hid=32", "--no-reference", "--no-figures", "--quiet"]
     killed = tmp_path / "killed"
     env = {**os.environ, "PRL_JAX_HOST_DEVICES": "1"}
     proc = subprocess.Popen([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(killed)], env=env,

@@ -11,9 +11,10 @@ from prl_jax import sweep
 from prl_jax.sweep import launchers
 from prl_jax.sweep.cli import key_values
 
-# two groups (RL, PRL), small enough to compile and train in seconds
-ARGS = ["--plant", "fo", "--actor", "rl,prl", "--seeds", "2", "--episodes", "20", "--set", "eval_every=10",
-        "--set", "buffer_size=2000", "--no-reference", "--no-figures", "--quiet"]
+# two groups (RL, PRL), small enough to compile and train in seconds (the programs of the
+# divergence test in test_reliability: its learning rates are traced, the rest is the same)
+ARGS = ["--plant", "fo", "--actor", "rl,prl", "--seeds", "2", "--episodes", "10", "--set", "eval_every=10",
+        "--setting", "1,8,16", "--c-hid", "16", "--buffer-size", "500", "--no-reference", "--no-figures", "--quiet"]
 def _fails(args, capsys, message):
     with pytest.raises(SystemExit) as e:
         sweep.main(args)
