@@ -85,7 +85,8 @@ def main(argv=None) -> int:
                 rows.setdefault((name, variant), []).append(m)
                 print(f"  {name} | {variant} | repeat {r}: compile {m['compile_s']:.2f} s, run {m['run_s']:.3f} s",
                       flush=True)
-    print("| workload | variant | compile, best of repeats | run, best of repeats | compile / default | run / default | final cost, median |")
+    print("| workload | variant | compile, best of repeats | run, best of repeats | compile / default | run / default "
+          "| final cost, median |")
     print("|---|---|---|---|---|---|---|")
     for name in names:
         base = rows[(name, next(iter(VARIANTS)))]

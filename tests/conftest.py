@@ -1,6 +1,7 @@
 import atexit
 import os
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -25,10 +26,24 @@ if "PRL_JAX_CACHE" not in os.environ:
 # included: 7.0-8.1 -> 5.0-5.4 s and 10.2-10.9 -> 7.5-7.6 s; the full suite's summed
 # compile time 1147 -> 775 s). CI's second lane runs the fast lane at -O3 with the fusion
 # emitters, what users get.
+# XLA aborts the process on a flag its version does not know (the emitters' flag is
+# recent, and may go), so each is tried once in a child process before it is kept.
 _FLAGS = {"xla_backend_optimization_level": "1", "xla_cpu_use_fusion_emitters": "false"}
-for _flag, _value in _FLAGS.items():
-    if _flag not in os.environ.get("XLA_FLAGS", ""):
-        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --{_flag}={_value}".strip()
+
+
+def _xla_accepts(flags: str) -> bool:
+    probe = "import jax; jax.devices('cpu')"
+    env = {**os.environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"}
+    return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True).returncode == 0
+
+
+if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:  # decided once, by the process that starts the session
+    _wanted = [f"--{f}={v}" for f, v in _FLAGS.items() if f not in os.environ.get("XLA_FLAGS", "")]
+    _base = os.environ.get("XLA_FLAGS", "")
+    _kept = _wanted if _wanted and _xla_accepts(" ".join([_base, *_wanted])) else [
+        w for w in _wanted if _xla_accepts(f"{_base} {w}")]
+    os.environ["XLA_FLAGS"] = " ".join([_base, *_kept]).strip()
+    os.environ["PRL_JAX_TEST_XLA_FLAGS"] = " ".join(_kept)
 
 from prl_jax.devices import use_host_devices  # noqa: E402
 
