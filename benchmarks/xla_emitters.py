@@ -45,7 +45,8 @@ WORKLOADS = {
 }
 
 CHILD = """
-import json, sys, time
+import json, sys
+import numpy as np
 from prl_jax.config import Config
 from prl_jax.execution import run
 fields, options, seeds = json.loads(sys.argv[1])
@@ -54,7 +55,7 @@ config = config.with_options(options) if options else config
 first = run(config, seeds=seeds)
 second = run(config, seeds=seeds)
 print(json.dumps({"compile_s": first.compile_s, "run_s": second.run_s,
-                  "final_cost_median": float(sorted(second.final_cost.ravel())[len(second.final_cost.ravel()) // 2])}))
+                  "final_cost_median": float(np.median(second.final_cost))}))
 """
 
 

@@ -249,15 +249,16 @@ def table() -> None:
         lines.append("")
     budget_path = HERE / "budget.json"
     if budget_path.is_file():
-        lines += ["## A longer budget: tuned PRL, 4000 episodes (the deterministic gap of one run at each mark; "
+        lines += ["## A longer budget: tuned PRL (the deterministic gap of one run at each mark; "
                   "kept-best: the policy of the run's lowest evaluation)", "",
-                  "| plant | seeds | at 500 | at 1000 | at 2000 | at 3000 | final (4000) | kept-best | every seed below u = 0 "
-                  "| run time |", "|---|---|---|---|---|---|---|---|---|---|"]
+                  "| plant | seeds | episodes | at 500 | at 1000 | at 2000 | at 3000 | final | kept-best "
+                  "| every seed below u = 0 | run time |", "|---|---|---|---|---|---|---|---|---|---|---|"]
         both = lambda v: f"{pct(float(np.median(v)))} / {pct(max(v))}"
         for r in json.loads(budget_path.read_text()):
             marks = [both(r["marks"][m]["gap"]) if m in r["marks"] else "" for m in ("500", "1000", "2000", "3000")]
             below = all(r["c_star"] * (1 + g) < r["zero_cost"] for g in r["final_gap"])
-            lines.append(f"| {r['plant']} | {r['seeds'][0]}-{r['seeds'][-1]} | {' | '.join(marks)} | {both(r['final_gap'])} "
+            lines.append(f"| {r['plant']} | {r['seeds'][0]}-{r['seeds'][-1]} | {r['episodes']} | {' | '.join(marks)} "
+                         f"| {both(r['final_gap'])} "
                          f"| {both(r['best_gap'])} | {'yes' if below else 'no'} | {r['run_s']:.0f} s |")
         lines += ["", "(cells: median / worst seed)", ""]
     screen_path = HERE / "screen.jsonl"
