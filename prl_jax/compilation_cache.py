@@ -48,6 +48,9 @@ def use_compilation_cache() -> str | None:
 def compile_side_by_side(lowered, threads: int) -> tuple:
     """Compile programs lowered one after the other (tracing holds the GIL) side by side
     in ``threads`` threads (XLA compiles without it), so the wait is about the largest
-    compile instead of their sum."""
+    compile instead of their sum. ``lowered`` may be a generator that lowers each program
+    when asked: each compile then starts as soon as its program is lowered, while the
+    next one is traced."""
     with ThreadPoolExecutor(threads) as pool:
-        return tuple(pool.map(lambda low: low.compile(), lowered))
+        futures = [pool.submit(low.compile) for low in lowered]
+        return tuple(f.result() for f in futures)

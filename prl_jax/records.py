@@ -60,9 +60,11 @@ class RunRecord(TypedDict, total=False):
     refined: dict             # with --refine: cost, gap, regions_visited, switch_times, seconds
 
 
-def load_policy(out_dir, run: RunRecord) -> tuple[Any, Any, Any]:
+def load_policy(out_dir, run: RunRecord, kept_best: bool = False) -> tuple[Any, Any, Any]:
     """The trainer of a sweep's run (a record of its ``results.json``) and its trained
-    (actor_params, critic_params): ``execution.evaluate(trainer, actor_params)`` replays it."""
+    (actor_params, critic_params): ``execution.evaluate(trainer, actor_params)`` replays
+    ``run["final_cost"]``. With ``kept_best`` the actor is the one of the run's lowest
+    deterministic evaluation, which replays ``run["best_cost"]`` (the critic stays the final one)."""
     import jax
     import numpy as np
 
@@ -86,7 +88,7 @@ def load_policy(out_dir, run: RunRecord) -> tuple[Any, Any, Any]:
     if trained_on and trained_on != systems.fingerprint(*systems.make(config.plant)):
         raise ValueError(f"load_policy: plant {config.plant!r} changed since this run was trained "
                          f"(its fingerprint differs): replaying it would evaluate another plant")
-    actor, critic = load_params(path)
+    actor, critic = load_params(path, kept_best=kept_best)
     g, s = run["index_in_group"]
     shape = np.shape(jax.tree.leaves(actor)[0])[:2]
     if not (0 <= g < shape[0] and 0 <= s < shape[1]):

@@ -35,8 +35,9 @@ stages, in the manner of guided policy search:
    than the policy given.
 
 For PRL the selector's argmax has no gradient: its partition is kept and the
-sub-policies are refined. Measured (experiments/refine): one group of 5 policies in
-24-68 s on a 2-core CPU, compiling included.
+sub-policies are refined. The policies are sharded over the devices and refined side by
+side. Measured (experiments/refine): one group of 5 policies in 21-61 s on a 2-core CPU,
+compiling included.
 """
 
 from __future__ import annotations
@@ -214,7 +215,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         traj = systems.rollout(system, params, u)          # applies the clipped controls
         return traj.controls, traj.cost, traj.modes
 
-    search_fn = jax.jit(jax.vmap(jax.vmap(descend_controls, (None, 0, 0)), (0, 0, 0)))
+    search_fn = jax.vmap(jax.vmap(descend_controls, (None, 0, 0)), (0, 0, 0))
 
     def fit_controls(theta, target):
         """Regress the policy onto open-loop ``target`` controls along their own states
@@ -257,7 +258,6 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         (_, _, best, best_c), _ = jax.lax.scan(outer, init, None, length=max(1, steps // check_every))
         return best, best_c
 
-    @jax.jit
     def descend_fn(thetas, cands, targets, n_valid, deltas):
         """Every policy on each of its candidate schedules (the first its own, descended
         from its parameters; the others from a fit onto their controls); the best per policy."""
@@ -271,7 +271,6 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         pick = lambda a: jax.vmap(lambda x, j: x[j])(a, i)
         return jax.tree.map(pick, best), pick(best_c)
 
-    @jax.jit
     @jax.vmap
     def inspect_fn(theta):
         traj = trainer.evaluate(theta)
@@ -281,26 +280,37 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     width = max(max_candidates, len(POLISH))   # the search's candidates per policy, polish included
     programs: dict = {}
 
-    def compiled(thetas):
+    def compiled(thetas, sharding):
         """(inspect, search, descend) compiled for this batch of policies, side by side
-        (``compile_side_by_side``), before anything runs."""
-        key = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
+        (``compile_side_by_side``), before anything runs. Every input and output has the
+        policy axis first, sharded over the devices (``execution.run_sharding``: one per
+        core on a CPU), so the policies refine in parallel; each program puts its inputs
+        where it wants them."""
+        key = (str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas)),
+               tuple(d.id for d in sharding.mesh.devices.flat))
         if key not in programs:
+            jit = lambda fn: jax.jit(fn, in_shardings=sharding, out_shardings=sharding)
             _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
             n_pol, shape = controls.shape[0], jax.ShapeDtypeStruct
-            lowered = (inspect_fn.lower(thetas),
-                       search_fn.lower(controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
-                                       shape((n_pol, width), dtype)),
-                       descend_fn.lower(thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
-                                        shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
-                                        shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype)))
-            programs[key] = compile_side_by_side(lowered, execution.COMPILE_THREADS)
+
+            def lowered():   # the largest first: its compile runs while the others are traced
+                yield jit(descend_fn).lower(thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
+                                            shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
+                                            shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype))
+                yield jit(search_fn).lower(controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
+                                           shape((n_pol, width), dtype))
+                yield jit(inspect_fn).lower(thetas)
+
+            descend, search, inspect = compile_side_by_side(lowered(), execution.COMPILE_THREADS)
+            placed = lambda program: (lambda *args: program(*jax.device_put(args, sharding)))
+            programs[key] = tuple(placed(c) for c in (inspect, search, descend))
         return programs[key]
 
-    def open_loop(search, controls, modes, cost, delta):
+    def open_loop(search, controls, modes, cost, delta, n_real):
         """Per policy, its own schedule first, then up to ``schedules - 1`` others (the
         regions visited by the best open-loop controls found), best first; with the
-        controls to regress onto and the margin each was found with."""
+        controls to regress onto and the margin each was found with. Policies from
+        ``n_real`` on are padding: searched alongside, never waited for."""
         found = [{} for _ in modes]          # schedule bytes -> (cost, schedule, controls, margin)
 
         def remember(p, cost, schedule, u, margin):
@@ -309,8 +319,8 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             if np.isfinite(cost) and (old is None or cost < old[0]):
                 found[p][schedule.tobytes()] = (cost, schedule, u, margin)
 
-        u, q, c = controls, modes.copy(), cost.copy()
-        live = np.ones(len(modes), bool)
+        u, q, c = np.array(controls), modes.copy(), cost.copy()
+        live = np.arange(len(modes)) < n_real
         joint = np.zeros(len(modes), bool)   # stuck on single moves: try two switches at once
         for _ in range(search_rounds):
             moves = [joint_moves(s) if j else neighbours(s, system.n_regions) for s, j in zip(q, joint)]
@@ -323,7 +333,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
                     remember(p, new_c[p, j], new_m[p, j], new_u[p, j], delta[p])
                 j = int(np.argmin(new_c[p]))
                 if new_c[p, j] < c[p] - tol * abs(c[p]):
-                    u = u.at[p].set(new_u[p, j])
+                    u[p] = new_u[p, j]
                     q[p], c[p], joint[p] = new_m[p, j], new_c[p, j], False
                 elif not joint[p] and joint_moves(q[p]):
                     joint[p] = True
@@ -353,14 +363,17 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     def refine(thetas) -> RefineResult:
         from .train import check_policy
         check_policy(trainer, thetas, "refine", batched=True)
-        thetas = jax.device_put(jax.tree.map(np.asarray, thetas))   # on the default device, as compiled
-        inspect, search, descend = compiled(thetas)
+        n_pol = int(np.shape(jax.tree.leaves(thetas)[0])[0])
+        sharding, padded = execution.run_sharding(n_pol)    # padded with copies of the first policy
+        fill = lambda a: np.concatenate([a, np.repeat(a[:1], padded - n_pol, axis=0)])
+        thetas = jax.device_put(jax.tree.map(lambda a: fill(np.asarray(a)), thetas), sharding)
+        inspect, search, descend = compiled(thetas, sharding)
         cost, modes, controls, scale = (np.asarray(a) for a in inspect(thetas))
         c0 = cost.copy()
         delta = jnp.asarray(1e-3 * (1.0 + scale), dtype)
         best, history = thetas, []
         for _ in range(rounds):
-            scheds, targets, margins = open_loop(search, jnp.asarray(controls), modes, cost, delta)
+            scheds, targets, margins = open_loop(search, controls, modes, cost, delta, n_pol)
             cands, n = _pad(scheds, schedules)
             targets, _ = _pad(targets, schedules)
             margins, _ = _pad(margins, schedules)
@@ -372,9 +385,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             before = cost
             cost, modes, controls, _ = (np.asarray(a) for a in inspect(best))
             history.append(cost.copy())
-            if np.all(before - cost <= tol * np.abs(before)):
+            if np.all((before - cost <= tol * np.abs(before))[:n_pol]):
                 break
-        return RefineResult(best, cost, c0, np.stack(history, axis=1), modes)
+        best = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)[:n_pol]), best)   # on the default device
+        return RefineResult(best, cost[:n_pol], c0[:n_pol], np.stack(history, axis=1)[:n_pol], modes[:n_pol])
 
     return refine
 

@@ -67,23 +67,34 @@ def disk_full(error: BaseException) -> bool:
     return isinstance(error, OSError) and error.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
-def save_params(path: Path, actor_params, critic_params) -> None:
-    flat = {"actor/" + "/".join(k): np.asarray(v) for k, v in tu.flatten_dict(actor_params).items()}
-    flat.update({"critic/" + "/".join(k): np.asarray(v)
-                 for k, v in tu.flatten_dict(critic_params).items()})
+def save_params(path: Path, actor_params, critic_params, best_actor_params=None) -> None:
+    """A group's final actor and critic and, where given, its kept-best actor (the actor of
+    each run's lowest deterministic evaluation, ``RunResult.best_actor_params``), as one
+    npz written atomically."""
+    nets = {"actor": actor_params, "critic": critic_params}
+    if best_actor_params is not None:
+        nets["best_actor"] = best_actor_params
+    flat = {f"{net}/" + "/".join(k): np.asarray(v)
+            for net, tree in nets.items() for k, v in tu.flatten_dict(tree).items()}
     buf = io.BytesIO()
     np.savez(buf, **flat)
     atomic_write(path, buf.getvalue())
 
 
-def load_params(path: Path) -> tuple[dict, dict]:
-    """(actor_params, critic_params) with their stacked leading axes."""
+def load_params(path: Path, kept_best: bool = False) -> tuple[dict, dict]:
+    """(actor_params, critic_params) with their stacked leading axes; with ``kept_best``
+    the actor is the kept-best one (files written before it was saved have none: an error
+    says so)."""
     with np.load(path) as z:
-        nets = {"actor": {}, "critic": {}}
+        nets = {"actor": {}, "critic": {}, "best_actor": {}}
         for name in z.files:
             net, _, rest = name.partition("/")
             nets[net][tuple(rest.split("/"))] = z[name]
-    return tu.unflatten_dict(nets["actor"]), tu.unflatten_dict(nets["critic"])
+    if kept_best and not nets["best_actor"]:
+        raise ValueError(f"{path} holds no kept-best actor (written by a prl_jax that saved only the "
+                         f"final one); load it with kept_best=False")
+    actor = nets["best_actor"] if kept_best else nets["actor"]
+    return tu.unflatten_dict(actor), tu.unflatten_dict(nets["critic"])
 
 
 def _group_problem(record) -> str | None:
@@ -247,6 +258,7 @@ def summary_rows(runs: list[RunRecord]) -> list[dict]:
             "J_star": None if all_rs[0]["optimal_cost"] is None else -all_rs[0]["optimal_cost"],
             "gap_median": _median(gaps), "gap_worst": max(gaps) if gaps else None,
             "best_gap_median": _median([r["best_gap"] for r in rs]),
+            "best_gap_worst": max([r["best_gap"] for r in rs if r["best_gap"] is not None], default=None),
             "multi_region": sum(len(r["selector"]["regions_visited"]) >= 2 for r in rs),
             "critic_bias": _median([r["critic_bias"] for r in rs]),
             "agreement": _median([r["selector"]["agreement"] for r in rs]),
@@ -278,8 +290,9 @@ def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
     lines = [f"# Sweep `{title}` (option set: {', '.join(options) or 'n/a'})", "",
              "J = -C (higher is better). *final J*: the deterministic (noise-free) policy after the "
              "last episode, mean ± std over seeds. *gap*: (C - C*)/C* of the final policy against "
-             "the discrete optimum (`prl_jax.optimal`), median and worst seed; *kept-best gap*: the "
-             "policy with the best deterministic evaluation during training (median). *≥ 2 regions*: "
+             "the discrete optimum (`prl_jax.optimal`), median and worst seed; *kept-best*: the gap of "
+             "each seed's policy with the best deterministic evaluation during training (model-free: "
+             "a rollout from x0, as the final one), median and worst seed. *≥ 2 regions*: "
              "seeds whose final trajectory visits at least two regions. *critic bias*: the critic's "
              "V(x0, 0) minus the policy's actual C at the end (median; < 0 is optimistic). "
              "*agreement*: how often PRL's acting sub-policy matches the plant's region (best "
@@ -304,8 +317,9 @@ def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
             head = f"## {plant}" + ("" if T is None else f", T = {T:g}")
             lines += [head + ("" if j_star is None else f" (J* = {j_star:.4f})"), "",
                       f"| actor | (a_l, a_hid, bs) |{ax_head} seeds | final J | gap median | gap worst | "
-                      f"kept-best gap | ≥ 2 regions | critic bias | agreement | episodes to 5 % | diverged |{m_head}",
-                      f"|---|---|{ax_rule}---|---|---|---|---|---|---|---|---|---|{m_rule}"]
+                      f"kept-best median | kept-best worst | ≥ 2 regions | critic bias | agreement | "
+                      f"episodes to 5 % | diverged |{m_head}",
+                      f"|---|---|{ax_rule}---|---|---|---|---|---|---|---|---|---|---|{m_rule}"]
             for r in sel:
                 final = ("n/a" if r["final_J_mean"] is None
                          else f"{r['final_J_mean']:.4f} ± {r['final_J_std']:.4f}")
@@ -313,7 +327,7 @@ def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
                 lines.append(
                     f"| {r['actor'].upper()} | {r['setting']} |{ax_cells(r)} {r['seeds']} | {final} | "
                     f"{_pct(r['gap_median'])} | {_pct(r['gap_worst'])} | {_pct(r['best_gap_median'])} | "
-                    f"{r['multi_region']}/{r['n_ok']} | {bias} | {_pct(r['agreement'])} | "
+                    f"{_pct(r['best_gap_worst'])} | {r['multi_region']}/{r['n_ok']} | {bias} | {_pct(r['agreement'])} | "
                     f"{r['episodes_to_5pct'] or 'n/a'} | {r['diverged']} |{m_cells(r)}")
             lines.append("")
             if any(r["refined"] for r in sel):

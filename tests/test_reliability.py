@@ -458,6 +458,8 @@ def test_load_policy_says_what_is_missing(tmp_path):
                 {"params": {"w": np.zeros((1, 2, 3))}})  # 1 config x 2 seeds
     with pytest.raises(ValueError, match=r"index_in_group \[0, 5\] is outside .*1 configs x 2 seeds"):
         load_policy(tmp_path, {**run_record, "index_in_group": [0, 5]})
+    with pytest.raises(ValueError, match=r"abc.npz holds no kept-best actor .*kept_best=False"):
+        load_policy(tmp_path, run_record, kept_best=True)   # a file of a prl_jax that saved only the final one
 
 
 # ---- small things ---------------------------------------------------------------------------

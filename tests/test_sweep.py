@@ -103,7 +103,8 @@ def test_outputs_exist_and_agree(tiny_sweep):
         curve = np.mean([r["train_J"] for r in sel], axis=0)
         line = (f"| {algo.upper()} | (1, 8, 16) | 2 | {fj.mean():.4f} ± {fj.std():.4f} | "
                 f"{100 * np.median(gaps):.1f} % | {100 * np.max(gaps):.1f} % | "
-                f"{100 * np.median([r['best_gap'] for r in sel]):.1f} % |")
+                f"{100 * np.median([r['best_gap'] for r in sel]):.1f} % | "
+                f"{100 * np.max([r['best_gap'] for r in sel]):.1f} % |")
         section = summary.split(f"## fo, T = {T:g}")[1].split("##")[0]
         assert line in section, (line, section)
         assert f"| {episodes_to_within(curve)} | 0 |" in section.split(line)[1].splitlines()[0]
@@ -115,6 +116,9 @@ def test_saved_params_replay_the_reported_cost(tiny_sweep):
     for r in (runs[1], runs[4]):
         trainer, actor, _ = load_policy(out, r)
         assert evaluate(trainer, actor)["cost"] == pytest.approx(r["final_cost"], rel=1e-5)
+        _, best, _ = load_policy(out, r, kept_best=True)
+        assert evaluate(trainer, best)["cost"] == pytest.approx(r["best_cost"], rel=1e-5)
+    assert any(r["best_cost"] < r["final_cost"] for r in runs)  # so the two are not the same actor
 
 
 def test_resume_does_no_training_and_rewrites_identical_files(tiny_sweep, tmp_path, monkeypatch):

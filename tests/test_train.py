@@ -315,6 +315,14 @@ def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
         assert result.best_episode[s] == result.eval_episodes[1 + int(np.argmin(trained))]
         best = jax.tree.map(lambda a: a[s], result.best_actor_params)
         assert evaluate(result.trainer, best)["cost"] == pytest.approx(result.best_cost[s], rel=1e-5)
+    # evaluating more often draws no randomness and leaves training alone: the same
+    # training, the coarse evaluations among the fine ones, kept-best over more policies
+    fine = run(Config(actor="rl", **{**SMALL, "episodes": 30, "eval_every": 5}), seeds=2)
+    np.testing.assert_array_equal(fine.train_J, result.train_J)
+    np.testing.assert_array_equal(fine.final_cost, result.final_cost)
+    np.testing.assert_array_equal(fine.eval_C[:, ::2], result.eval_C)
+    assert np.all(fine.best_cost <= result.best_cost)
+    np.testing.assert_array_equal(fine.best_cost, fine.eval_C[:, 1:].min(axis=1))
 
 
 @SMALL_PRL

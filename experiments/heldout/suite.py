@@ -9,8 +9,10 @@ option was chosen on them: options are chosen on the tuning plants (fo, mr, spri
 ``experiments/learning_quality``) and only reported here, on seeds 100-104. Every gap is
 (C - C*)/C* of the final deterministic policy against ``prl_jax.optimal``'s optimum of the
 same discretisation, which ``second_opinion.py`` checks by a method that shares no code
-with the solver. Rows are appended to ``results.json`` as each (plant, actor, variant)
-finishes, so an interrupted suite resumes where it stopped.
+with the solver. Rows are appended to ``results.json`` as each (plant, actor, variant,
+seeds) finishes, so an interrupted suite resumes where it stopped. A row of an older suite
+that lacks the per-seed kept-best costs is trained again, checked against its recorded final
+costs (``reproduced``), and replaced.
 """
 
 from __future__ import annotations
@@ -37,6 +39,11 @@ VARIANTS = {
     "tuned": ("tuned", {}, EPISODES),
     "scaled": ("scaled", {}, EPISODES),
     "scaled+patience100": ("scaled", {"patience": 100.0}, 1000),  # stops when converged
+    "tuned+pbt50": ("tuned", {"population_every": 50}, EPISODES),  # the population study's choice
+    # kept-best from an evaluation after every episode (learning_quality round E1): the
+    # same training as without, kept-best over 10x as many policies
+    "tuned+eval1": ("tuned", {"eval_every": 1}, EPISODES),
+    "tuned+pbt50+eval1": ("tuned", {"population_every": 50, "eval_every": 1}, EPISODES),
 }
 #: the grid DP's box and resolution per plant (n_x <= 2): wide enough for every sensible path
 DP_GRIDS = {"tri": ([-1.0], [4.0], 2001, 241), "furnace": ([0.0], [100.0], 2001, 201),
@@ -90,32 +97,38 @@ def optima(names) -> dict:
     return rows
 
 
-def train(names, variants, actors) -> None:
+def _key(row) -> tuple:
+    return row["plant"], row["actor"], row["variant"], tuple(row["seeds"])
+
+
+def train(names, variants, actors, seeds=SEEDS) -> None:
     from prl_jax.config import Config
     from prl_jax.execution import run
     from prl_jax.metrics import selector_report
     cstars = optima(names)
     out_path = HERE / "results.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
-    done = {(r["plant"], r["actor"], r["variant"]) for r in rows}
     for name in names:
         cstar = cstars[name]["c_star"]
         for actor in actors:
             for variant in variants:
-                if (name, actor, variant) in done:
+                key = (name, actor, variant, tuple(seeds))
+                old = next((r for r in rows if _key(r) == key), None)
+                if old is not None and "best_costs" in old:
                     continue
                 option_set, overrides, episodes = VARIANTS[variant]
                 config = Config(plant=path(name), actor=actor, episodes=episodes).with_options(option_set, **overrides)
                 t0 = time.perf_counter()
-                result = run(config, seeds=SEEDS)
+                result = run(config, seeds=seeds)
                 gaps = (result.final_cost - cstar) / cstar
                 best = (result.best_cost - cstar) / cstar
                 reports = [selector_report(c, m, int(c.max()) + 1, int(m.max()) + 1)
                            for c, m in zip(result.final["choices"], result.final["modes"])]
                 row = {"plant": name, "actor": actor, "variant": variant, "options": config.option_set,
-                       "seeds": SEEDS, "c_star": cstar, "costs": result.final_cost.tolist(),
+                       "seeds": list(seeds), "c_star": cstar, "costs": result.final_cost.tolist(),
                        "gap_median": float(np.median(gaps)), "gap_worst": float(np.max(gaps)),
-                       "best_gap_median": float(np.median(best)),
+                       "best_costs": result.best_cost.tolist(), "best_gap_median": float(np.median(best)),
+                       "best_gap_worst": float(np.max(best)),
                        "below_zero": int(np.sum(result.final_cost < cstars[name]["zero_cost"])),
                        "multi_region": int(sum(len(r["regions_visited"]) >= 2 for r in reports)),
                        "diverged": int(result.diverged.sum()),
@@ -123,17 +136,25 @@ def train(names, variants, actors) -> None:
                        "stopped_at": result.stopped_at.tolist(),
                        "compile_s": result.compile_s, "run_s": result.run_s,
                        "wall_s": time.perf_counter() - t0}
-                rows.append(row)
+                if old is not None:  # an older row without kept-best costs: the rerun must reproduce it
+                    row["reproduced"] = bool(np.array_equal(old["costs"], row["costs"]))
+                    rows[rows.index(old)] = row
+                else:
+                    rows.append(row)
                 out_path.write_text(json.dumps(rows, indent=1))
-                print(f"{name} {actor} {variant}: median {100 * row['gap_median']:.2f} %, worst "
-                      f"{100 * row['gap_worst']:.2f} %, {row['episodes_run']} episodes, run {row['run_s']:.1f} s",
-                      flush=True)
+                print(f"{name} {actor} {variant} seeds {seeds[0]}-{seeds[-1]}: final median "
+                      f"{100 * row['gap_median']:.2f} %, worst {100 * row['gap_worst']:.2f} %; kept-best "
+                      f"{100 * row['best_gap_median']:.2f} % / {100 * row['best_gap_worst']:.2f} %; "
+                      f"{row['episodes_run']} episodes, run {row['run_s']:.1f} s"
+                      + ("" if old is None else f", reproduces the older row: {row['reproduced']}"), flush=True)
 
 
 def table() -> None:
     pct = lambda v: f"{100 * v:.1f} %"
-    lines = ["# Held-out plants: seeds 100-104, final deterministic policy", "",
-             "Generated by `python experiments/heldout/suite.py table`; no option was chosen on these plants.", "",
+    lines = ["# Held-out plants: the final and the kept-best deterministic policy", "",
+             "Generated by `python experiments/heldout/suite.py table`; no option was chosen on these plants.",
+             "*kept-best*: the actor of the lowest deterministic evaluation from x0 during training "
+             "(`best_cost`, model-free); its worst seed is recorded from the rows trained on 2026-12-18 on.", "",
              "## Optima and their second opinion", "",
              "| plant | n_x | C* (`prl_jax.optimal`) | switches | second method | agrees | C(u = 0) |",
              "|---|---|---|---|---|---|---|"]
@@ -152,17 +173,21 @@ def table() -> None:
                      f"{agrees} | {o['zero_cost']:.4g} |")
     res_path = HERE / "results.json"
     if res_path.is_file():
-        lines += ["", "## Training", "",
-                  "| plant | actor | variant | gap median | gap worst | kept-best gap | ≥ 2 regions | C < C(u = 0) "
-                  "| episodes run | run time |", "|---|---|---|---|---|---|---|---|---|---|"]
         rows = json.loads(res_path.read_text())
         order = {v: i for i, v in enumerate(VARIANTS)}
-        for r in sorted(rows, key=lambda r: (list(PLANTS).index(r["plant"]), r["actor"] != "prl",
-                                             order.get(r["variant"], 99))):
-            n = len(r["seeds"])
-            lines.append(f"| {r['plant']} | {r['actor'].upper()} | {r['variant']} | {pct(r['gap_median'])} | "
-                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {r['multi_region']}/{n} | "
-                         f"{r['below_zero']}/{n} | {r['episodes_run']} of {r['episodes_max']} | {r['run_s']:.0f} s |")
+        for seeds in sorted({tuple(r["seeds"]) for r in rows}):
+            lines += ["", f"## Training, seeds {seeds[0]}-{seeds[-1]}", "",
+                      "| plant | actor | variant | gap median | gap worst | kept-best median | kept-best worst "
+                      "| ≥ 2 regions | C < C(u = 0) | episodes run | run time |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|"]
+            for r in sorted((r for r in rows if tuple(r["seeds"]) == seeds),
+                            key=lambda r: (list(PLANTS).index(r["plant"]), r["actor"] != "prl",
+                                           order.get(r["variant"], 99))):
+                n = len(r["seeds"])
+                worst = pct(r["best_gap_worst"]) if "best_gap_worst" in r else "not recorded"
+                lines.append(f"| {r['plant']} | {r['actor'].upper()} | {r['variant']} | {pct(r['gap_median'])} | "
+                             f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {worst} | {r['multi_region']}/{n} | "
+                             f"{r['below_zero']}/{n} | {r['episodes_run']} of {r['episodes_max']} | {r['run_s']:.0f} s |")
     (HERE / "table.md").write_text("\n".join(lines) + "\n")
 
 
@@ -172,7 +197,16 @@ def main():
     p.add_argument("--plants", default=",".join(PLANTS), help="comma-separated subset of the suite")
     p.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of VARIANTS")
     p.add_argument("--actors", default="prl,rl")
+    p.add_argument("--seeds", default=f"{SEEDS[0]}-{SEEDS[-1]}",
+                   help="first-last (inclusive) or a comma-separated list; never seeds 0-4, the tuning seeds")
     args = p.parse_args()
+    if "-" in args.seeds:
+        first, last = (int(v) for v in args.seeds.split("-"))
+        seeds = list(range(first, last + 1))
+    else:
+        seeds = [int(v) for v in args.seeds.split(",") if v]
+    if not seeds or set(seeds) & set(range(5)):
+        p.error(f"--seeds {args.seeds}: give fresh seeds, none of 0-4 (the tuning plants' seeds)")
     from prl_jax.devices import use_host_devices
     use_host_devices()
     names = [n for n in args.plants.split(",") if n]
@@ -182,7 +216,7 @@ def main():
     if args.stage in ("all", "optima"):
         optima(names)
     if args.stage in ("all", "train"):
-        train(names, args.variants.split(","), args.actors.split(","))
+        train(names, args.variants.split(","), args.actors.split(","), seeds)
     table()
 
 

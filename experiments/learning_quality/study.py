@@ -75,6 +75,11 @@ ROUNDS = {
     # x0n .1 in the plant's state scale is fo's tuned perturbation in its own units (0.25 / 2.98)
     "S2": (ALL, dict(_N, scaled_obs=True, scaled_reward=True, scaled_x0_noise=True),
            [("all scaled, x0n.1 (the scaled set)", dict(_T, x0_noise=0.1))]),
+    # kept-best from an evaluation after every episode instead of every 10th (the same
+    # training, if evaluating consumes no randomness: S0's final costs again)
+    "E1": (ALL, dict(_N, eval_every=1), [("tuned, evaluated every episode", _T)]),
+    # and with the population study's choice (a step every 50 episodes over the 5 seeds)
+    "E2": (ALL, dict(_N, eval_every=1, population_every=50), [("tuned + pbt50, evaluated every episode", _T)]),
 }
 
 
@@ -264,12 +269,15 @@ def table() -> None:
     screen_path = HERE / "screen.jsonl"
     if screen_path.is_file():
         lines += ["## Screening: seeds 0-4 (round 0: 0-9), PRL, final deterministic policy", "",
-                  "| round | plant | variant | gap median | gap worst | kept-best gap | ≥ 2 regions | sub-policies used |",
-                  "|---|---|---|---|---|---|---|---|"]
+                  "| round | plant | variant | gap median | gap worst | kept-best median | kept-best worst "
+                  "| ≥ 2 regions | sub-policies used |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for line in screen_path.read_text().splitlines():
             r = json.loads(line)
+            cstar = max(r["costs"]) / (1 + r["gap_worst"])   # the rows keep the gaps, not C*
+            best_worst = pct(max(r["best_costs"]) / cstar - 1) if r.get("best_costs") else "n/a"
             lines.append(f"| {r['round']} | {r['plant']} | {r['variant']} | {pct(r['gap_median'])} | "
-                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | "
+                         f"{pct(r['gap_worst'])} | {pct(r['best_gap_median'])} | {best_worst} | "
                          f"{r['multi_region']}/{len(r['seeds'])} | {r['subpolicies_used'] or ''} |")
     (HERE / "table.md").write_text("\n".join(lines) + "\n")
 

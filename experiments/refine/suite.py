@@ -110,6 +110,8 @@ def main():
     p.add_argument("--plants", default=",".join([*TUNING, *HELDOUT]))
     p.add_argument("--episodes", type=int, default=150)
     args = p.parse_args()
+    from prl_jax.devices import use_host_devices
+    use_host_devices()   # one device per core, as the sweep's --refine has them
     path = HERE / "results.json"
     rows = json.loads(path.read_text()) if path.is_file() else []
     if args.what == "all":

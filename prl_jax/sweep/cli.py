@@ -547,7 +547,8 @@ def execute(p: Plan) -> Outcome | int:
             except Exception as e:  # the trained group is kept; only its refined rows are missing
                 err(f"refinement of {g.label()} failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}):"
                     f" the trained group is kept without refined rows")
-        results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params)
+        results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params,
+                            result.best_actor_params)
         results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
         (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
         unclaim(g)
