@@ -364,9 +364,9 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         from .train import check_policy
         check_policy(trainer, thetas, "refine", batched=True)
         n_pol = int(np.shape(jax.tree.leaves(thetas)[0])[0])
-        sharding, padded = execution.run_sharding(n_pol)    # padded with copies of the first policy
-        fill = lambda a: np.concatenate([a, np.repeat(a[:1], padded - n_pol, axis=0)])
-        thetas = jax.device_put(jax.tree.map(lambda a: fill(np.asarray(a)), thetas), sharding)
+        sharding, padded = execution.run_sharding(n_pol)
+        take = np.minimum(np.arange(padded), n_pol - 1)     # padding repeats the last policy, as run's does
+        thetas = jax.device_put(jax.tree.map(lambda a: np.asarray(a)[take], thetas), sharding)
         inspect, search, descend = compiled(thetas, sharding)
         cost, modes, controls, scale = (np.asarray(a) for a in inspect(thetas))
         c0 = cost.copy()
