@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import systems
+from . import program_cache, systems
 from .compilation_cache import compile_side_by_side, use_compilation_cache
 from .config import Config, HParams
 from .devices import use_host_devices
@@ -62,6 +62,8 @@ class RunResult:
     population: dict | None = None  # Config.population_every > 0: per run and evaluation block,
                                # "source" (the run it copied at that block's step, -1 if none) and
                                # each explored field's value after the block, (..., n_blocks)
+    programs_from: str = "compiled"  # where the programs came from: "compiled", "memory" (this
+                               # process built them before) or "disk" (prl_jax.program_cache)
 
     @property
     def train_J(self) -> np.ndarray:
@@ -121,48 +123,81 @@ def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=
     return entry[0]
 
 
+def disk_fingerprint(trainer: Trainer) -> str | None:
+    """The plant fingerprint under which ``trainer``'s programs may be kept on disk
+    (``prl_jax.program_cache``): that of a trainer ``cached_trainer`` built from the
+    config alone; None for one with an actor, critic or rule passed as an object (their
+    code is in no key) or built elsewhere."""
+    for key, (built, objects) in _TRAINERS.items():
+        if built is trainer:
+            return key[2] if all(obj is None for obj in objects) else None
+    return None
+
+
 #: threads that compile a run's three programs side by side (1: one after the other)
 COMPILE_THREADS = 3
 
 
 def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int, donate: bool = True):
     """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
-    this device layout, lowered and compiled before anything runs (so compile time is
-    measured apart from run time). The three are lowered one after the other (tracing
-    holds the GIL) and compiled side by side in threads (XLA compiles without it), so
-    the compile costs about the largest of the three instead of their sum.
+    this device layout, and where they came from: ``"memory"`` (this process built them
+    already), ``"disk"`` (``prl_jax.program_cache``: exported by an earlier process, so
+    nothing is traced) or ``"compiled"`` (traced and exported here, then kept on disk).
+    Either way they are compiled before anything runs (so compile time is measured apart
+    from run time), each as soon as it is traced or loaded, side by side in threads (XLA
+    compiles without the GIL), so the compile costs about the largest of the three
+    instead of their sum. Only a trainer built from its config alone goes to disk
+    (``disk_fingerprint``).
 
     ``chunk(states, hp, first_block, key) -> (states, hp, outputs)``: the traced values
     come back because a population (``Config.population_every``, over the ``n_members``
     real runs) changes them; ``key`` draws its steps. ``donate``: the chunk reuses its
     input carry's buffers (off for a checkpointed run, whose carry is read meanwhile)."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
-    key = (id(trainer), per_chunk, n_members, donate, tuple(d.id for d in sharding.mesh.devices.flat),
-           str(shape_of(keys)), str(shape_of(hp)))
+    devices = list(sharding.mesh.devices.flat)
+    # exported programs name a device count, not devices: a program loaded from disk is
+    # compiled for whichever devices this run has
+    layout = (per_chunk, n_members, donate, tuple((d.platform, d.device_kind) for d in devices),
+              str(sharding.spec), str(shape_of(keys)), str(shape_of(hp)))
+    key = (id(trainer), tuple(d.id for d in devices), *layout)
+    if key in _PROGRAMS:
+        return (*_remember(_PROGRAMS, key, None)[:3], "memory")
+    fingerprint = disk_fingerprint(trainer)
+    disk_key = None if fingerprint is None else program_cache.run_key(trainer.config, fingerprint, *layout)
+    # every array carries the run axis first: one sharding for all of them, in and out,
+    # so each chunk's carry is already where the next chunk wants it
+    replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
+    in_shardings = ((sharding, sharding), (sharding, sharding, replicated, replicated), (sharding, sharding))
+    donated = ((), (0,) if donate else (), ())
+    lower = lambda i, program: program_cache.lower_exported(program, in_shardings[i], sharding, donated[i])
+    exported = program_cache.load(disk_key)
+    source = "disk"
+    if exported is None:
+        source, exported = "compiled", []
 
-    def build():
-        if trainer.config.population_every:
-            from .population import population_blocks
-            pop_blocks = population_blocks(trainer, n_members)
-            chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
-        else:
-            per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
-            chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
-        # every array carries the run axis first: one sharding for all of them, in and
-        # out, so each chunk's carry is already where the next chunk wants it
-        replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
-        start_l = jax.jit(jax.vmap(trainer.start), in_shardings=sharding, out_shardings=sharding
-                          ).lower(keys, hp)
-        state_shapes = start_l.out_info[0]
-        chunk_l = jax.jit(chunk, donate_argnums=0 if donate else (),
-                          in_shardings=(sharding, sharding, replicated, replicated), out_shardings=sharding
-                          ).lower(state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0))
-        finish_l = jax.jit(jax.vmap(trainer.finish), in_shardings=sharding, out_shardings=sharding
-                           ).lower(state_shapes, hp)
-        start_c, chunk_c, finish_c = compile_side_by_side((start_l, chunk_l, finish_l), COMPILE_THREADS)
-        return start_c, chunk_c, finish_c, trainer
-
-    return _remember(_PROGRAMS, key, build)[:3]
+        def lowered():  # each program traced, exported and handed to its compile thread
+            if trainer.config.population_every:
+                from .population import population_blocks
+                pop_blocks = population_blocks(trainer, n_members)
+                chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
+            else:
+                per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
+                chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
+            exported.append(program_cache.export(jax.vmap(trainer.start), (keys, hp), in_shardings[0], sharding))
+            yield lower(0, exported[0])
+            state_shapes = program_cache.out_shapes(exported[0])[0]
+            exported.append(program_cache.export(chunk, (state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0)),
+                                                 in_shardings[1], sharding))
+            yield lower(1, exported[1])
+            exported.append(program_cache.export(jax.vmap(trainer.finish), (state_shapes, hp), in_shardings[2],
+                                                 sharding))
+            yield lower(2, exported[2])
+        compiled = compile_side_by_side(lowered(), COMPILE_THREADS)
+        program_cache.store(disk_key, exported)
+    else:
+        compiled = compile_side_by_side((lower(i, p) for i, p in enumerate(exported)), COMPILE_THREADS)
+    programs = tuple(program_cache.Program(c, p.in_tree, p.out_tree) for c, p in zip(compiled, exported))
+    return (*_remember(_PROGRAMS, key, lambda: (*programs, trainer))[:3], source)
 
 
 def run_sharding(n_runs: int, devices=None):
@@ -179,6 +214,22 @@ def _global_array(a, sharding) -> jax.Array:
     ``jax.distributed.initialize`` each process supplies only its addressable shards)."""
     a = np.asarray(a)
     return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+
+def _prng_keys(seeds: np.ndarray) -> np.ndarray:
+    """``jax.vmap(jax.random.PRNGKey)(seeds)`` for uint32 seeds, computed on the host
+    (threefry's key of a 32-bit seed is ``[0, seed]``); other key implementations go
+    through JAX."""
+    if jax.config.jax_default_prng_impl == "threefry2x32":
+        return np.stack([np.zeros_like(seeds), seeds], axis=-1).astype(np.uint32)
+    return np.asarray(jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds)))
+
+
+def _host_value(v) -> np.ndarray:
+    """A traced value as the numpy array ``jnp.asarray(v)`` would hold (float64 becomes
+    float32 unless x64 is on)."""
+    a = np.asarray(v)
+    return a.astype(jax.dtypes.canonicalize_dtype(a.dtype))
 
 
 def _to_host(a) -> np.ndarray:
@@ -265,6 +316,7 @@ class Launched:
     t_done: float | None = None
     checkpoint: Any = None     # a checkpoints.Writer, or None
     resumed_chunks: int = 0    # chunks restored from a checkpoint at launch
+    programs_from: str = "compiled"  # "memory", "disk" or "compiled" (see _programs)
 
     @property
     def finished(self) -> bool:
@@ -368,7 +420,8 @@ class Launched:
             critic_params=jax.tree.map(unflat, jax.vmap(self.trainer.rule.critic_params)(state.learner)),
             best_actor_params=jax.tree.map(unflat, state.best_actor),
             compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer,
-            stopped_at=unflat(state.stopped_at), episodes_run=episodes_run, population=population)
+            stopped_at=unflat(state.stopped_at), episodes_run=episodes_run, population=population,
+            programs_from=self.programs_from)
 
 
 def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
@@ -418,21 +471,24 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     # run r = (grid g, seed s) with r = g * n_seeds + s; padding repeats the last run
     take = np.minimum(np.arange(padded), n_runs - 1)
     seeds_flat = np.tile(np.asarray(seed_list, np.uint32), n_grid)[take]
-    keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds_flat))
-    hp_flat = jax.tree.map(lambda v: jnp.repeat(jnp.broadcast_to(jnp.asarray(v), (n_grid,)),
-                                                n_seeds)[take], hp)
+    # the keys, the values and the population's key are built on the host: as eager JAX
+    # operations each would compile a small program of its own in every fresh process
+    keys = _prng_keys(seeds_flat)
+    hp_flat = jax.tree.map(lambda v: np.repeat(np.broadcast_to(_host_value(v), (n_grid,)), n_seeds)[take], hp)
     keys, hp_flat = jax.tree.map(lambda a: _global_array(a, sharding), (keys, hp_flat))
 
-    # a population's steps draw from their own key, fixed by the seeds (same seeds, same run)
-    pop_key = jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs)
+    # a population's steps draw from their own key, fixed by the seeds (same seeds, same
+    # run); without a population the chunk program ignores it
+    pop_key = (jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs) if config.population_every
+               else _prng_keys(np.zeros(1, np.uint32))[0])
     saved_content = None
     if checkpoint is not None and Path(checkpoint).is_file():
         from . import checkpoints
         saved_content = checkpoints.read(checkpoint)  # a torn file is refused before compiling
     t0 = time.perf_counter()
     # a checkpointed run keeps each chunk's carry readable while the next runs (no donation)
-    start_c, chunk_c, finish_c = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
-                                           donate=checkpoint is None)
+    start_c, chunk_c, finish_c, programs_from = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
+                                                          donate=checkpoint is None)
     compile_s = time.perf_counter() - t0
     t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)
@@ -451,7 +507,7 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
         saved = checkpoints.Writer(checkpoint, key, checkpoint_every, chunks, on_disk=len(parts))
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
                         eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,
-                        checkpoint=saved, resumed_chunks=len(parts))
+                        checkpoint=saved, resumed_chunks=len(parts), programs_from=programs_from)
     if not converging:  # all of it at once
         for c in range(len(parts), chunks):
             launched.state, launched.hp, out = chunk_c(launched.state, launched.hp,

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import execution, systems
+from . import execution, program_cache, systems
 from .compilation_cache import compile_side_by_side
 from .optimal import lbfgs
 
@@ -188,6 +188,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     scheduled regions, whose margin is 1e-3 (1 + the largest |margin| on the policy's
     trajectory). A plant without margins has them derived from its guards
     (``systems.margins``), or is refused in one line that says why not."""
+    settings = dict(rounds=rounds, steps=steps, lr=lr, rho=rho, clip_norm=clip_norm, schedules=schedules,
+                    search_rounds=search_rounds, search_steps=search_steps, max_candidates=max_candidates,
+                    check_every=check_every, tol=tol, fit_steps=fit_steps, fit_lr=fit_lr,
+                    linesearch_steps=linesearch_steps)  # all of them are constants of the programs
     params = trainer.params
     system = systems.with_margins(trainer.system, params)     # the plant's own, or derived from its guards
     for name, v in (("rounds", rounds), ("steps", steps), ("schedules", schedules),
@@ -282,26 +286,43 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
 
     def compiled(thetas, sharding):
         """(inspect, search, descend) compiled for this batch of policies, side by side
-        (``compile_side_by_side``), before anything runs. Every input and output has the
+        (``compile_side_by_side``), before anything runs; exported to the disk
+        (``prl_jax.program_cache``) under a key of the trainer, these settings and the
+        shapes, so a later process traces none of them. Every input and output has the
         policy axis first, sharded over the devices (``execution.run_sharding``: one per
         core on a CPU), so the policies refine in parallel; each program puts its inputs
         where it wants them."""
-        key = (str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas)),
-               tuple(d.id for d in sharding.mesh.devices.flat))
+        shapes = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
+        key = (shapes, tuple(d.id for d in sharding.mesh.devices.flat))
         if key not in programs:
-            jit = lambda fn: jax.jit(fn, in_shardings=sharding, out_shardings=sharding)
-            _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
-            n_pol, shape = controls.shape[0], jax.ShapeDtypeStruct
+            fingerprint = execution.disk_fingerprint(trainer)
+            devices = tuple((d.platform, d.device_kind) for d in sharding.mesh.devices.flat)
+            disk_key = None if fingerprint is None else program_cache.run_key(
+                trainer.config, fingerprint, "refine", sorted(settings.items()), shapes, devices)
+            lower = lambda program: program_cache.lower_exported(program, sharding, sharding)
+            exported = program_cache.load(disk_key)
+            if exported is None:
+                exported = []
+                _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
+                n_pol, shape = controls.shape[0], jax.ShapeDtypeStruct
 
-            def lowered():   # the largest first: its compile runs while the others are traced
-                yield jit(descend_fn).lower(thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
-                                            shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
-                                            shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype))
-                yield jit(search_fn).lower(controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
-                                           shape((n_pol, width), dtype))
-                yield jit(inspect_fn).lower(thetas)
+                def lowered():   # the largest first: its compile runs while the others are traced
+                    for fn, args in (
+                            (descend_fn, (thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
+                                          shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
+                                          shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype))),
+                            (search_fn, (controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
+                                         shape((n_pol, width), dtype))),
+                            (inspect_fn, (thetas,))):
+                        exported.append(program_cache.export(fn, args, sharding, sharding))
+                        yield lower(exported[-1])
 
-            descend, search, inspect = compile_side_by_side(lowered(), execution.COMPILE_THREADS)
+                done = compile_side_by_side(lowered(), execution.COMPILE_THREADS)
+                program_cache.store(disk_key, exported)
+            else:
+                done = compile_side_by_side((lower(p) for p in exported), execution.COMPILE_THREADS)
+            descend, search, inspect = (program_cache.Program(c, p.in_tree, p.out_tree)
+                                        for c, p in zip(done, exported))
             placed = lambda program: (lambda *args: program(*jax.device_put(args, sharding)))
             programs[key] = tuple(placed(c) for c in (inspect, search, descend))
         return programs[key]

@@ -23,9 +23,9 @@ def lq_plant(a=1.0, b=1.0, q=1.0, r=1.0, s=0.0, x0=1.0, bound=10.0, t_f=1.0, dt=
 
 
 def records(out) -> dict:
-    """A sweep's group records in ``out``, by file name, without their timings (the one
-    thing that differs between two runs of the same work)."""
-    strip = lambda r: {k: v for k, v in r.items() if k not in ("compile_s", "run_s")}
+    """A sweep's group records in ``out``, by file name, without their timings and where
+    their programs came from (the things that differ between two runs of the same work)."""
+    strip = lambda r: {k: v for k, v in r.items() if k not in ("compile_s", "run_s", "programs_from")}
     return {p.name: {**strip(r), "runs": [strip(x) for x in r["runs"]]}
             for p in sorted((out / "groups").glob("*.json")) for r in [json.loads(p.read_text())]}
 

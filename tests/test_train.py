@@ -238,7 +238,7 @@ def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
             # a single run of seeds (0, 1, 0, 1) has the grid's shapes, so it is the same
             # compiled program, fed the config's own hyperparameters for every run
             single = run(cfg, seeds=[0, 1, 0, 1], plant=lq_plant())
-            assert single.compile_s < 0.5
+            assert single.programs_from == "memory"
             np.testing.assert_array_equal(grid.train_J[g], single.train_J[:2])
             np.testing.assert_array_equal(grid.train_J[g], single.train_J[2:])
             np.testing.assert_array_equal(grid.eval_C[g], single.eval_C[:2])
@@ -417,11 +417,12 @@ def test_a_second_identical_run_reuses_its_compiled_programs():
     first = run(config, seeds=[5, 6])
     again = run(config, seeds=[5, 6])
     other_hp = run(config.replace(sigma=0.3, temperature=1.0), seeds=[5, 6])  # traced: same programs
-    assert again.compile_s < 0.5 and other_hp.compile_s < 0.5
+    assert again.programs_from == other_hp.programs_from == "memory"
     np.testing.assert_array_equal(first.train_J, again.train_J)
     np.testing.assert_array_equal(first.eval_C, again.eval_C)
     assert not np.array_equal(first.train_J, other_hp.train_J)
-    assert run(config.replace(n_step=3), seeds=[5, 6]).compile_s > 0.5  # static: a new program
+    # static: a new program (traced here, or exported by another test of the session)
+    assert run(config.replace(n_step=3), seeds=[5, 6]).programs_from in ("compiled", "disk")
 
 
 @pytest.mark.slow
@@ -432,13 +433,14 @@ def test_programs_compiled_in_threads_equal_programs_compiled_one_by_one(monkeyp
     monkeypatch.setattr(T, "COMPILE_THREADS", 1)
     monkeypatch.setattr(T, "_PROGRAMS", type(T._PROGRAMS)())  # nothing compiled yet
     monkeypatch.setattr(T, "_TRAINERS", type(T._TRAINERS)())
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")  # nor from prl_jax's program cache
     saved = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)  # no programs from the disk either
     try:
         one_by_one = run(config, seeds=[5, 6])
     finally:
         jax.config.update("jax_enable_compilation_cache", saved)
-    assert one_by_one.compile_s > 0.5  # compiled again, not taken from a cache
+    assert one_by_one.programs_from == "compiled" and one_by_one.compile_s > 0.5  # not from a cache
     np.testing.assert_array_equal(threaded.train_J, one_by_one.train_J)
     np.testing.assert_array_equal(threaded.eval_C, one_by_one.eval_C)
     chex.assert_trees_all_equal(threaded.actor_params, one_by_one.actor_params)

@@ -17,13 +17,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import evaluation, presets, registry, results, systems, trackers
+from .. import evaluation, presets, results, systems, trackers
 from .. import options as option_sets
-from ..attributes import load_attribute, source_digest
+from ..attributes import load_attribute
 from ..config import Config
 from ..devices import fmt_bytes as _gb
 from ..devices import memory_available
 from ..networks import Critic, make_actor
+from ..program_cache import user_code
 from ..rules import RuleContext, make_rule
 from . import claims, launchers, runner
 
@@ -430,12 +431,8 @@ def plan(argv: list[str] | None = None) -> Plan:
         for w in warnings:
             log(f"plant {name!r}: warning: {w}")
     fingerprints = {name: systems.fingerprint(*plant) for name, plant in plants.items()}
-    for kind, name in {(k, getattr(s.config, k)) for s in specs for k in ("actor", "rule")} | {
-            ("metric", m) for s in specs for m in evaluation.names(s.config)}:
-        # an edited user actor or rule (by module:attr, or registered by name) is trained again
-        source = name if ":" in name else registry.user_module(kind, name)
-        if source is not None:
-            fingerprints[name] = source_digest(source)
+    for s in specs:  # an edited user actor, rule or metric (by module:attr, or registered) is trained again
+        fingerprints.update(user_code(s.config))
     groups = runner.group_runs(specs, fingerprints)
     if args.group is not None and not 0 <= args.group < len(groups):
         parser.error(f"--group {args.group}: this sweep has {len(groups)} group(s), numbered 0 to {len(groups) - 1}")
@@ -558,7 +555,9 @@ def execute(p: Plan) -> Outcome | int:
         costs = [r["final_cost"] for r in record["runs"] if r["final_cost"] is not None]
         refined = [r["refined"]["cost"] for r in record["runs"] if r.get("refined", {}).get("cost") is not None]
         line = (f"done {g.label()}: final C median {np.median(costs) if costs else float('nan'):.4f}"
-                f", compile {result.compile_s:.1f} s, run {result.run_s:.1f} s"
+                f", compile {result.compile_s:.1f} s"
+                + (" (programs from the disk cache)" if result.programs_from == "disk" else "")
+                + f", run {result.run_s:.1f} s"
                 + (f"; refined (model-based) C median {np.median(refined):.4f} in "
                    f"{record['runs'][0]['refined']['seconds']:.1f} s" if refined else "")
                 + (f", {n_div} of {len(record['runs'])} seed(s) DIVERGED" if n_div else ""))

@@ -190,7 +190,7 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
             runs.append(record)
     return {"id": group.id, "label": group.label(), "seeds": group.seeds,
             "configs": [c.to_dict() for c in group.configs], "runs": runs,
-            "compile_s": result.compile_s, "run_s": result.run_s}
+            "compile_s": result.compile_s, "run_s": result.run_s, "programs_from": result.programs_from}
 
 
 def _chunks(n_blocks: int, target: int = 10) -> int:

@@ -1,0 +1,210 @@
+"""Programs kept on disk under prl_jax's own key, so a later process skips tracing.
+
+JAX's persistent compilation cache (``prl_jax.compilation_cache``) skips XLA's compile,
+but its key is the lowered program: a hit still traces and lowers the trainer, which for
+a small run costs more than the compile it saves (``fo`` RL, 5 seeds: about 2.5 s of a
+warm sweep's 6.7 s outside its run, on this project's 2-core CPU). This cache keys a
+run's programs by what they are built from instead -- prl_jax's own source, the versions
+of jax, jaxlib, flax, optax, chex, numpy and Python, XLA's flags, JAX's settings, the
+config class and its static fields, the plant's fingerprint, the source of any
+user actor, rule or metric the config names, the shapes of the inputs and the device
+layout -- and stores each program as JAX exports it (``jax.export``: StableHLO over the
+flattened arguments, plus the argument and result trees). Every process, the first
+included, compiles the exported module (``lower_exported``), so a program loaded from
+disk is the program the first process ran, and XLA's compile of it is answered by JAX's
+persistent cache. (Serialised executables, the other way to skip tracing, were tried:
+with jax 0.10.2 on XLA:CPU an executable that JAX had itself loaded from its cache
+serialises without some of its kernels and fails when run, "Function ... not found".)
+
+A run with an input that is not in the key (an actor, critic or rule passed as an
+object, a config class of a user's, several processes) is traced as before. Files live
+in ``cache_dir()/programs`` (``PRL_JAX_CACHE=off`` turns this cache off with the rest);
+each is written atomically, and one that cannot be read is traced again and replaced.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import os
+import pickle
+import sys
+import tempfile
+from functools import cache
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+
+from .compilation_cache import cache_dir
+
+__all__ = ["run_key", "load", "store", "user_code", "export", "lower_exported", "out_shapes", "Exported", "Program"]
+
+#: the layout of a stored file: part of every key
+FORMAT = 1
+_PACKAGES = ("jax", "jaxlib", "flax", "optax", "chex", "numpy", "ml_dtypes")
+# JAX settings that change no traced program: where caches and logs go, how errors are
+# shown, the default device (the run's device layout is in the key)
+_UNRELATED = ("cache", "log", "traceback", "dump", "pprint", "explain", "default_device", "timeout")
+
+
+@cache
+def _environment() -> str:
+    """A digest of everything outside the run that shapes its compiled programs."""
+    h = hashlib.sha256(f"format {FORMAT}\0{sys.version}\0".encode())
+    root = Path(__file__).parent
+    for file in sorted(root.rglob("*.py")):
+        h.update(str(file.relative_to(root)).encode() + b"\0" + file.read_bytes() + b"\0")
+    for name in _PACKAGES:
+        try:
+            version = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            version = "absent"
+        h.update(f"{name}={version}\0".encode())
+    return h.hexdigest()
+
+
+def _settings() -> str:
+    """XLA's flags and JAX's settings, read at each call (a process may change them)."""
+    values = {k: repr(v) for k, v in jax.config.values.items() if not any(p in k for p in _UNRELATED)}
+    return repr((os.environ.get("XLA_FLAGS", ""), sorted(values.items())))
+
+
+def user_code(config) -> dict[str, str]:
+    """Name -> source digest of each user actor, rule or metric ``config`` names (by
+    ``module:attribute`` or registered from a user module): what a sweep's group ids and
+    this cache's keys include, so that an edited module is never answered by stale work.
+    Plants are left out: their fingerprint (``systems.fingerprint``) covers what they
+    compute."""
+    from . import evaluation, registry
+    from .attributes import source_digest
+    named = {("actor", config.actor), ("rule", config.rule)} | {("metric", m) for m in evaluation.names(config)}
+    out = {}
+    for kind, name in sorted(named):
+        source = name if ":" in name else registry.user_module(kind, name)
+        if source is not None:
+            out[name] = source_digest(source)
+    return out
+
+
+def run_key(config, fingerprint: str, *parts) -> str | None:
+    """The key of a run's programs: ``config`` (a prl_jax config class), its plant's
+    ``fingerprint`` and ``parts`` (shapes, device layout, chunk length: whatever else the
+    caller's programs depend on, as plain values with a stable ``repr``). None when this
+    cache is off or cannot vouch for the run (a config class defined outside prl_jax, a
+    cluster of processes)."""
+    cls = type(config)
+    if cache_dir() is None or jax.process_count() > 1 or not cls.__module__.startswith("prl_jax"):
+        return None
+    try:
+        user = sorted(user_code(config).items())
+    except Exception:  # user code whose source cannot be read (defined in an exec'd namespace)
+        return None
+    described = repr((f"{cls.__module__}.{cls.__qualname__}", config.static_key(), fingerprint, user, parts,
+                      _settings()))
+    return hashlib.sha256((_environment() + "\0" + described).encode()).hexdigest()[:32]
+
+
+def _path(key: str) -> Path | None:
+    root = cache_dir()
+    return None if root is None else Path(root) / "programs" / f"{key}.pkl"
+
+
+class Exported(NamedTuple):
+    """One program as ``jax.export`` traced it, over its flattened arguments."""
+
+    exported: Any   # jax.export.Exported
+    in_tree: Any    # the arguments' tree (a tuple of the positional arguments)
+    out_tree: Any   # the result's tree
+
+
+class Program(NamedTuple):
+    """A compiled exported program, called with the original pytrees."""
+
+    compiled: Any   # jax.stages.Compiled over flat arguments
+    in_tree: Any
+    out_tree: Any
+
+    def __call__(self, *args):
+        return jax.tree.unflatten(self.out_tree, self.compiled(*jax.tree.leaves(args)))
+
+
+def _flat_shardings(args, shardings) -> list:
+    """One sharding per leaf of ``args``, from one sharding per argument (or one for all)."""
+    if not isinstance(shardings, (tuple, list)):
+        shardings = (shardings,) * len(args)
+    return [sh for arg, sh in zip(args, shardings) for _ in jax.tree.leaves(arg)]
+
+
+def export(fn, args: tuple, in_shardings, out_sharding) -> Exported:
+    """``fn(*args)`` traced once and exported (``args``: arrays or ShapeDtypeStructs;
+    ``in_shardings``: one sharding per argument, or one for all; ``out_sharding``: every
+    result's)."""
+    leaves, in_tree = jax.tree.flatten(args)
+    out_tree = []
+
+    def flat(*xs):
+        result, tree = jax.tree.flatten(fn(*jax.tree.unflatten(in_tree, xs)))
+        out_tree.append(tree)
+        return result
+
+    shapes = [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in leaves]
+    exported = jax.export.export(jax.jit(flat, in_shardings=_flat_shardings(args, in_shardings),
+                                         out_shardings=out_sharding))(*shapes)
+    return Exported(exported, in_tree, out_tree[0])
+
+
+def out_shapes(program: Exported):
+    """The result of an exported program as a tree of ShapeDtypeStructs."""
+    return jax.tree.unflatten(program.out_tree, [jax.ShapeDtypeStruct(a.shape, a.dtype)
+                                                 for a in program.exported.out_avals])
+
+
+def lower_exported(program: Exported, in_shardings, out_sharding, donate: tuple[int, ...] = ()):
+    """The exported module lowered for these shardings (``donate``: the positions of the
+    arguments whose buffers the program may reuse): ``.compile()`` it and wrap the result
+    in ``Program``. Lowering a loaded module traces nothing of the original function."""
+    args = jax.tree.unflatten(program.in_tree, list(program.exported.in_avals))
+    flat_sh = _flat_shardings(args, in_shardings)
+    firsts = [0]
+    for arg in args:
+        firsts.append(firsts[-1] + len(jax.tree.leaves(arg)))
+    donated = tuple(i for a in donate for i in range(firsts[a], firsts[a + 1]))
+    shapes = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.exported.in_avals]
+    return jax.jit(program.exported.call, in_shardings=flat_sh, out_shardings=out_sharding,
+                   donate_argnums=donated).lower(*shapes)
+
+
+def load(key: str | None) -> tuple[Exported, ...] | None:
+    """The exported programs stored under ``key``, or None when there are none or the
+    file cannot be read (they are then traced again and the file replaced)."""
+    path = None if key is None else _path(key)
+    if path is None or not path.is_file():
+        return None
+    try:
+        stored = pickle.loads(path.read_bytes())
+        return tuple(Exported(jax.export.deserialize(blob), in_tree, out_tree)
+                     for blob, in_tree, out_tree in stored)
+    except Exception:  # a torn or foreign file: trace instead
+        return None
+
+
+def store(key: str | None, programs) -> bool:
+    """Keep the exported ``programs`` under ``key``; False when this cache is off or a
+    program cannot be serialised (then every process traces it, as without this cache)."""
+    path = None if key is None else _path(key)
+    if path is None:
+        return False
+    try:
+        blob = pickle.dumps([(bytes(p.exported.serialize()), p.in_tree, p.out_tree) for p in programs])
+    except Exception:
+        return False
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
+        with os.fdopen(fd, "wb") as f:
+            f.write(blob)
+        os.replace(tmp, path)
+    except OSError:
+        return False
+    return True

@@ -1,0 +1,118 @@
+"""prl_jax.program_cache: a run's programs exported to disk, loaded by a later process
+without tracing, and keyed by everything they are built from."""
+
+import sys
+
+import chex
+import numpy as np
+import pytest
+from helpers import SMALL
+
+from prl_jax import execution, program_cache
+from prl_jax.config import Config
+from prl_jax.execution import run
+
+# one worker: the tests share the SMALL RL program on two seeds
+pytestmark = pytest.mark.xdist_group("small_rl")
+
+
+def _fresh_process_memory(monkeypatch):
+    """What a new process has in memory: no trainer and no compiled program."""
+    monkeypatch.setattr(execution, "_PROGRAMS", type(execution._PROGRAMS)())
+    monkeypatch.setattr(execution, "_TRAINERS", type(execution._TRAINERS)())
+
+
+def _keys_asked(monkeypatch) -> list:
+    keys, real = [], program_cache.load
+    monkeypatch.setattr(program_cache, "load", lambda key: keys.append(key) or real(key))
+    return keys
+
+
+def test_a_run_loaded_from_disk_traces_nothing_and_equals_the_traced_run(monkeypatch):
+    config = Config(actor="rl", **SMALL)
+    first = run(config, seeds=2)  # traced here, or already by another test of the session
+    _fresh_process_memory(monkeypatch)
+    monkeypatch.setattr(program_cache, "export", lambda *a, **k: pytest.fail("traced a program kept on disk"))
+    again = run(config, seeds=2)
+    assert again.programs_from == "disk"
+    np.testing.assert_array_equal(first.train_J, again.train_J)
+    np.testing.assert_array_equal(first.eval_C, again.eval_C)
+    chex.assert_trees_all_equal(first.actor_params, again.actor_params)
+    assert run(config, seeds=2).programs_from == "memory"  # and kept in memory from then on
+
+
+def test_an_unreadable_file_is_traced_again_and_replaced(monkeypatch):
+    config = Config(actor="rl", **SMALL)
+    first = run(config, seeds=2)
+    keys = _keys_asked(monkeypatch)
+    _fresh_process_memory(monkeypatch)
+    assert run(config, seeds=2).programs_from == "disk"
+    path = program_cache._path(keys[-1])
+    path.write_bytes(b"torn")
+    _fresh_process_memory(monkeypatch)
+    again = run(config, seeds=2)
+    assert again.programs_from == "compiled"
+    np.testing.assert_array_equal(first.eval_C, again.eval_C)
+    assert program_cache.load(keys[-1]) is not None  # the file was written again, whole
+
+
+def test_the_key_follows_every_input_of_the_programs(monkeypatch, tmp_path):
+    config = Config(actor="rl", **SMALL)
+    key = lambda c=config, fp="plant-a", *parts: program_cache.run_key(c, fp, *(parts or ("layout",)))
+    assert key() == key() and len(key()) == 32
+    assert key(config.replace(sigma=0.3)) == key()             # traced: an argument of the same program
+    assert key(config.replace(n_step=3)) != key()              # static: another program
+    assert key(config, "plant-b") != key()                     # another plant fingerprint
+    assert key(config, "plant-a", "other layout") != key()     # other shapes or devices
+    before = key()
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_max_isa=SSE4_2")
+    assert key() != before                                     # XLA's flags
+    monkeypatch.delenv("XLA_FLAGS")
+    import jax
+    with jax.default_matmul_precision("highest"):
+        assert key() != before                                 # JAX's settings, as the tracing thread sees them
+
+    # a user's rule by module:attribute: editing its module changes the key
+    (tmp_path / "my_rule_mod.py").write_text("from prl_jax.rules import make_rule as rule\nA = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    user = config.replace(rule="my_rule_mod:rule")
+    k1 = key(user)
+    (tmp_path / "my_rule_mod.py").write_text("from prl_jax.rules import make_rule as rule\nA = 2\n")
+    assert key(user) != k1
+    sys.modules.pop("my_rule_mod", None)
+
+
+def test_no_key_where_the_cache_cannot_vouch_for_the_run(monkeypatch):
+    class MyConfig(Config):  # methods of a user's class are code no key covers
+        pass
+    assert program_cache.run_key(MyConfig(actor="rl", **SMALL), "fp", "layout") is None
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")
+    assert program_cache.run_key(Config(actor="rl", **SMALL), "fp", "layout") is None
+    assert not program_cache.store(None, ())
+
+
+@pytest.mark.slow
+def test_an_actor_passed_as_an_object_is_never_kept_on_disk(monkeypatch):
+    from prl_jax.networks import RLActor
+    keys = _keys_asked(monkeypatch)
+    result = run(Config(actor="rl", **SMALL), seeds=2, actor=RLActor(n_u=1, a_l=1, a_hid=8))
+    assert keys == [None] and result.programs_from == "compiled"
+
+
+@pytest.mark.slow
+def test_a_new_refiner_takes_its_programs_from_disk_and_refines_alike(monkeypatch):
+    import jax
+    import jax.numpy as jnp
+
+    from prl_jax.refine import make_refiner
+    trainer = execution.cached_trainer(Config(plant="fo", actor="rl", a_hid=16))
+    p = trainer.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, 2)))
+    batch = jax.tree.map(lambda a: jnp.stack([a, 0.5 * a]), p)  # two policies
+    small = dict(rounds=1, search_rounds=2, max_candidates=4, fit_steps=50, steps=40)
+    keys = _keys_asked(monkeypatch)
+    out = make_refiner(trainer, **small)(batch)
+    assert keys and keys[-1] is not None
+    monkeypatch.setattr(program_cache, "export", lambda *a, **k: pytest.fail("traced a program kept on disk"))
+    again = make_refiner(trainer, **small)(batch)  # a refiner of its own: nothing in its memory
+    np.testing.assert_array_equal(again.cost, out.cost)
+    chex.assert_trees_all_equal(again.params, out.params)
