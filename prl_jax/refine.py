@@ -36,7 +36,7 @@ stages, in the manner of guided policy search:
 
 For PRL the selector's argmax has no gradient: its partition is kept and the
 sub-policies are refined. The policies are sharded over the devices and refined side by
-side. Measured (experiments/refine): one group of 5 policies in 21-61 s on a 2-core CPU,
+side. Measured (experiments/refine): one group of 5 policies in 19-55 s on a 2-core CPU,
 compiling included.
 """
 
