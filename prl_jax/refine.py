@@ -52,7 +52,7 @@ import numpy as np
 import optax
 
 from . import execution, program_cache, systems
-from .compilation_cache import compile_side_by_side
+from .compilation_cache import compile_side_by_side, use_compilation_cache
 from .optimal import lbfgs
 
 SHIFTS = (1, 2, 4, 8)
@@ -295,6 +295,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         shapes = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
         key = (shapes, tuple(d.id for d in sharding.mesh.devices.flat))
         if key not in programs:
+            use_compilation_cache()   # as run does: a later process's compile is a cache hit
             fingerprint = execution.disk_fingerprint(trainer)
             devices = tuple((d.platform, d.device_kind) for d in sharding.mesh.devices.flat)
             disk_key = None if fingerprint is None else program_cache.run_key(

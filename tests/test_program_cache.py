@@ -104,7 +104,10 @@ def test_a_new_refiner_takes_its_programs_from_disk_and_refines_alike(monkeypatc
     import jax
     import jax.numpy as jnp
 
+    from prl_jax import refine
     from prl_jax.refine import make_refiner
+    turned_on, real_on = [], refine.use_compilation_cache
+    monkeypatch.setattr(refine, "use_compilation_cache", lambda: turned_on.append(1) or real_on())
     trainer = execution.cached_trainer(Config(plant="fo", actor="rl", a_hid=16))
     p = trainer.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, 2)))
     batch = jax.tree.map(lambda a: jnp.stack([a, 0.5 * a]), p)  # two policies
@@ -112,6 +115,7 @@ def test_a_new_refiner_takes_its_programs_from_disk_and_refines_alike(monkeypatc
     keys = _keys_asked(monkeypatch)
     out = make_refiner(trainer, **small)(batch)
     assert keys and keys[-1] is not None
+    assert turned_on  # JAX's persistent cache too, so a later process's compile is a hit
     monkeypatch.setattr(program_cache, "export", lambda *a, **k: pytest.fail("traced a program kept on disk"))
     again = make_refiner(trainer, **small)(batch)  # a refiner of its own: nothing in its memory
     np.testing.assert_array_equal(again.cost, out.cost)

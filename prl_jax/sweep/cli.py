@@ -479,6 +479,8 @@ def execute(p: Plan) -> Outcome | int:
     specs, groups, fingerprints, finished, todo = p.specs, p.groups, p.fingerprints, p.finished, p.todo
     launcher_opts, log, err = p.launcher_opts, p.log, p.err
 
+    from ..compilation_cache import use_compilation_cache
+    use_compilation_cache()  # before the reference solves, whose programs a later sweep reuses too
     try:
         references = ({p: None for p in presets.plants(sweep)} if args.no_reference
                       else runner.reference_optima(specs, out_dir, fingerprints, log))
