@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import program_cache, systems
-from .compilation_cache import compile_side_by_side, use_compilation_cache
+from .compilation_cache import use_compilation_cache
 from .config import Config, HParams
 from .devices import use_host_devices
 from .metrics import selector_report
@@ -123,14 +123,18 @@ def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=
     return entry[0]
 
 
-def disk_fingerprint(trainer: Trainer) -> str | None:
-    """The plant fingerprint under which ``trainer``'s programs may be kept on disk
-    (``prl_jax.program_cache``): that of a trainer ``cached_trainer`` built from the
-    config alone; None for one with an actor, critic or rule passed as an object (their
-    code is in no key) or built elsewhere."""
+def disk_key(trainer: Trainer, sharding, *parts) -> str | None:
+    """The key under which programs of ``trainer`` for ``sharding``'s devices and
+    ``parts`` (whatever else they depend on) are kept on disk (``prl_jax.program_cache``):
+    None unless ``cached_trainer`` built the trainer from its config alone (an actor,
+    critic or rule passed as an object is code no key covers). Exported programs name a
+    device count, not devices, so the key names the devices' kind, not their ids."""
     for key, (built, objects) in _TRAINERS.items():
         if built is trainer:
-            return key[2] if all(obj is None for obj in objects) else None
+            if any(obj is not None for obj in objects):
+                return None
+            devices = tuple((d.platform, d.device_kind) for d in sharding.mesh.devices.flat)
+            return program_cache.run_key(trainer.config, key[2], devices, str(sharding.spec), *parts)
     return None
 
 
@@ -146,57 +150,40 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
     Either way they are compiled before anything runs (so compile time is measured apart
     from run time), each as soon as it is traced or loaded, side by side in threads (XLA
     compiles without the GIL), so the compile costs about the largest of the three
-    instead of their sum. Only a trainer built from its config alone goes to disk
-    (``disk_fingerprint``).
+    instead of their sum (``program_cache.compile_cached``). Only a trainer built from
+    its config alone goes to disk (``disk_key``).
 
     ``chunk(states, hp, first_block, key) -> (states, hp, outputs)``: the traced values
     come back because a population (``Config.population_every``, over the ``n_members``
     real runs) changes them; ``key`` draws its steps. ``donate``: the chunk reuses its
     input carry's buffers (off for a checkpointed run, whose carry is read meanwhile)."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
-    devices = list(sharding.mesh.devices.flat)
-    # exported programs name a device count, not devices: a program loaded from disk is
-    # compiled for whichever devices this run has
-    layout = (per_chunk, n_members, donate, tuple((d.platform, d.device_kind) for d in devices),
-              str(sharding.spec), str(shape_of(keys)), str(shape_of(hp)))
-    key = (id(trainer), tuple(d.id for d in devices), *layout)
+    parts = (per_chunk, n_members, donate, str(shape_of(keys)), str(shape_of(hp)))
+    key = (id(trainer), tuple(d.id for d in sharding.mesh.devices.flat), *parts)
     if key in _PROGRAMS:
         return (*_remember(_PROGRAMS, key, None)[:3], "memory")
-    fingerprint = disk_fingerprint(trainer)
-    disk_key = None if fingerprint is None else program_cache.run_key(trainer.config, fingerprint, *layout)
     # every array carries the run axis first: one sharding for all of them, in and out,
     # so each chunk's carry is already where the next chunk wants it
     replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
-    in_shardings = ((sharding, sharding), (sharding, sharding, replicated, replicated), (sharding, sharding))
-    donated = ((), (0,) if donate else (), ())
-    lower = lambda i, program: program_cache.lower_exported(program, in_shardings[i], sharding, donated[i])
-    exported = program_cache.load(disk_key)
-    source = "disk"
-    if exported is None:
-        source, exported = "compiled", []
+    layouts = (((sharding, sharding), sharding, ()),
+               ((sharding, sharding, replicated, replicated), sharding, (0,) if donate else ()),
+               ((sharding, sharding), sharding, ()))
 
-        def lowered():  # each program traced, exported and handed to its compile thread
-            if trainer.config.population_every:
-                from .population import population_blocks
-                pop_blocks = population_blocks(trainer, n_members)
-                chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
-            else:
-                per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
-                chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
-            exported.append(program_cache.export(jax.vmap(trainer.start), (keys, hp), in_shardings[0], sharding))
-            yield lower(0, exported[0])
-            state_shapes = program_cache.out_shapes(exported[0])[0]
-            exported.append(program_cache.export(chunk, (state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0)),
-                                                 in_shardings[1], sharding))
-            yield lower(1, exported[1])
-            exported.append(program_cache.export(jax.vmap(trainer.finish), (state_shapes, hp), in_shardings[2],
-                                                 sharding))
-            yield lower(2, exported[2])
-        compiled = compile_side_by_side(lowered(), COMPILE_THREADS)
-        program_cache.store(disk_key, exported)
-    else:
-        compiled = compile_side_by_side((lower(i, p) for i, p in enumerate(exported)), COMPILE_THREADS)
-    programs = tuple(program_cache.Program(c, p.in_tree, p.out_tree) for c, p in zip(compiled, exported))
+    def trace(exported):  # each program traced when its turn comes, the chunk and finish on start's result
+        if trainer.config.population_every:
+            from .population import population_blocks
+            pop_blocks = population_blocks(trainer, n_members)
+            chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
+        else:
+            per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
+            chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
+        yield jax.vmap(trainer.start), (keys, hp)
+        state_shapes = program_cache.out_shapes(exported[0])[0]
+        yield chunk, (state_shapes, hp, jnp.int32(0), jax.random.PRNGKey(0))
+        yield jax.vmap(trainer.finish), (state_shapes, hp)
+
+    programs, source = program_cache.compile_cached(disk_key(trainer, sharding, *parts), layouts, trace,
+                                                    COMPILE_THREADS)
     return (*_remember(_PROGRAMS, key, lambda: (*programs, trainer))[:3], source)
 
 

@@ -36,9 +36,10 @@ from typing import Any, NamedTuple
 
 import jax
 
-from .compilation_cache import cache_dir
+from .compilation_cache import cache_dir, compile_side_by_side
 
-__all__ = ["run_key", "load", "store", "user_code", "export", "lower_exported", "out_shapes", "Exported", "Program"]
+__all__ = ["run_key", "load", "store", "user_code", "export", "lower_exported", "out_shapes", "compile_cached",
+           "Exported", "Program"]
 
 #: the layout of a stored file: part of every key
 FORMAT = 1
@@ -173,6 +174,33 @@ def lower_exported(program: Exported, in_shardings, out_sharding, donate: tuple[
     shapes = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.exported.in_avals]
     return jax.jit(program.exported.call, in_shardings=flat_sh, out_shardings=out_sharding,
                    donate_argnums=donated).lower(*shapes)
+
+
+def compile_cached(key: str | None, layouts, trace, threads: int) -> tuple[tuple[Program, ...], str]:
+    """A set of programs compiled, from disk when ``key`` has them (``"disk"``: nothing
+    traced), else traced, exported, stored under ``key`` and compiled (``"compiled"``).
+    Either way each is compiled from its exported module, as soon as it is ready, side by
+    side in ``threads`` threads (``compile_side_by_side``).
+
+    ``layouts[i]``: program i's (in_shardings, out_sharding, donate); ``trace(exported)``:
+    yields program i's ``(fn, args)`` and may read the programs exported before it
+    (``out_shapes(exported[0])``: the first one's result as the next one's input)."""
+    lower = lambda i, program: lower_exported(program, *layouts[i])
+    exported = load(key)
+    if exported is not None:
+        compiled = compile_side_by_side((lower(i, p) for i, p in enumerate(exported)), threads)
+        source = "disk"
+    else:
+        exported = []
+
+        def lowered():
+            for i, (fn, args) in enumerate(trace(exported)):
+                exported.append(export(fn, args, layouts[i][0], layouts[i][1]))
+                yield lower(i, exported[-1])
+        compiled = compile_side_by_side(lowered(), threads)
+        store(key, exported)
+        source = "compiled"
+    return tuple(Program(c, p.in_tree, p.out_tree) for c, p in zip(compiled, exported)), source
 
 
 def load(key: str | None) -> tuple[Exported, ...] | None:

@@ -52,7 +52,7 @@ import numpy as np
 import optax
 
 from . import execution, program_cache, systems
-from .compilation_cache import compile_side_by_side, use_compilation_cache
+from .compilation_cache import use_compilation_cache
 from .optimal import lbfgs
 
 SHIFTS = (1, 2, 4, 8)
@@ -286,9 +286,9 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
 
     def compiled(thetas, sharding):
         """(inspect, search, descend) compiled for this batch of policies, side by side
-        (``compile_side_by_side``), before anything runs; exported to the disk
-        (``prl_jax.program_cache``) under a key of the trainer, these settings and the
-        shapes, so a later process traces none of them. Every input and output has the
+        (``program_cache.compile_cached``), before anything runs; exported to the disk
+        under a key of the trainer, these settings and the shapes, so a later process
+        traces none of them. Every input and output has the
         policy axis first, sharded over the devices (``execution.run_sharding``: one per
         core on a CPU), so the policies refine in parallel; each program puts its inputs
         where it wants them."""
@@ -296,34 +296,20 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         key = (shapes, tuple(d.id for d in sharding.mesh.devices.flat))
         if key not in programs:
             use_compilation_cache()   # as run does: a later process's compile is a cache hit
-            fingerprint = execution.disk_fingerprint(trainer)
-            devices = tuple((d.platform, d.device_kind) for d in sharding.mesh.devices.flat)
-            disk_key = None if fingerprint is None else program_cache.run_key(
-                trainer.config, fingerprint, "refine", sorted(settings.items()), shapes, devices)
-            lower = lambda program: program_cache.lower_exported(program, sharding, sharding)
-            exported = program_cache.load(disk_key)
-            if exported is None:
-                exported = []
+            disk_key = execution.disk_key(trainer, sharding, "refine", sorted(settings.items()), shapes)
+
+            def trace(_):   # the largest first: its compile runs while the others are traced
                 _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
                 n_pol, shape = controls.shape[0], jax.ShapeDtypeStruct
+                yield descend_fn, (thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
+                                   shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
+                                   shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype))
+                yield search_fn, (controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
+                                  shape((n_pol, width), dtype))
+                yield inspect_fn, (thetas,)
 
-                def lowered():   # the largest first: its compile runs while the others are traced
-                    for fn, args in (
-                            (descend_fn, (thetas, shape((n_pol, schedules) + modes.shape[1:], jnp.int32),
-                                          shape((n_pol, schedules) + controls.shape[1:], controls.dtype),
-                                          shape((n_pol,), jnp.int32), shape((n_pol, schedules), dtype))),
-                            (search_fn, (controls, shape((n_pol, width) + modes.shape[1:], jnp.int32),
-                                         shape((n_pol, width), dtype))),
-                            (inspect_fn, (thetas,))):
-                        exported.append(program_cache.export(fn, args, sharding, sharding))
-                        yield lower(exported[-1])
-
-                done = compile_side_by_side(lowered(), execution.COMPILE_THREADS)
-                program_cache.store(disk_key, exported)
-            else:
-                done = compile_side_by_side((lower(p) for p in exported), execution.COMPILE_THREADS)
-            descend, search, inspect = (program_cache.Program(c, p.in_tree, p.out_tree)
-                                        for c, p in zip(done, exported))
+            (descend, search, inspect), _ = program_cache.compile_cached(
+                disk_key, [(sharding, sharding, ())] * 3, trace, execution.COMPILE_THREADS)
             placed = lambda program: (lambda *args: program(*jax.device_put(args, sharding)))
             programs[key] = tuple(placed(c) for c in (inspect, search, descend))
         return programs[key]
