@@ -35,8 +35,11 @@ def _chunks_on_disk(path: Path) -> int:
 @pytest.mark.parametrize("extra", [{}, {"population_every": 5}])  # a population: traced values change chunk by chunk
 def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
     config = Config(**{**SMALL, "actor": "prl", "eval_every": 5}, **extra)
-    reference = run(config, seeds=2, chunks=4)
     path, killed = tmp_path / "run.npz", tmp_path / "killed.npz"
+    # the uninterrupted run: as a user runs it (its program donates its carry); the
+    # population's, checkpointed but never stopped, so that it shares the stopped run's
+    # program (donation changes no arithmetic, which the first case checks)
+    reference = run(config, seeds=2, chunks=4, checkpoint=tmp_path / "whole.npz" if extra else None)
 
     job = launch(config, seeds=2, chunks=4, checkpoint=path)
     assert job.wait_chunk(1)  # two chunks done, and their checkpoint on disk:

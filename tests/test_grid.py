@@ -116,26 +116,28 @@ def test_summary_and_curves_group_by_the_declared_axes(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_grid_of_n_step_tau_and_rule_runs_in_one_command(tmp_path):
+def test_a_grid_of_a_static_and_a_traced_axis_runs_in_one_command(tmp_path):
+    # rule is static (a program each), tau traced (stacked in it): two groups of four runs
+    # (the grouping of n_step, tau and rule together is checked above without training)
     out = tmp_path / "out"
     small = ["--episodes", "10", "--eval-every", "5", "--setting", "1,8,16", "--c-hid", "16", "--c-l", "1",
              "--buffer-size", "2000", "--seeds", "2", "--no-reference", "--no-figures", "--quiet"]
-    assert sweep.main(GRID_ARGS + small + ["--out", str(out)]) == 0
-    assert len(list((out / "groups").glob("*.json"))) == 4
+    axes = ["--actor", "rl", "--tau", "0.005,0.01", "--rule", "ddpg,td3"]
+    assert sweep.main(axes + small + ["--out", str(out)]) == 0
+    assert len(list((out / "groups").glob("*.json"))) == 2
     runs = json.loads((out / "results.json").read_text())["runs"]
-    assert len(runs) == 16
-    points = [(r["axes"]["n_step"], r["axes"]["tau"], r["axes"]["rule"]) for r in runs]
-    assert sorted(set(points)) == [(n, t, r) for n in (1, 3) for t in (0.005, 0.01) for r in ("ddpg", "td3")]
-    assert all(r["config"]["n_step"] == r["axes"]["n_step"] and r["config"]["tau"] == r["axes"]["tau"]
-               and r["rule"] == r["axes"]["rule"] for r in runs)
+    assert len(runs) == 8
+    points = [(r["axes"]["tau"], r["axes"]["rule"]) for r in runs]
+    assert sorted(set(points)) == [(t, r) for t in (0.005, 0.01) for r in ("ddpg", "td3")]
+    assert all(r["config"]["tau"] == r["axes"]["tau"] and r["rule"] == r["axes"]["rule"] for r in runs)
     rows = list(csv.DictReader((out / "curves.csv").open()))
-    assert {"n_step", "tau", "rule"} <= set(rows[0])
+    assert {"tau", "rule"} <= set(rows[0])
     # the curves' axis cells are each run's own values
-    by_run = {int(r["run"]): (int(r["n_step"]), float(r["tau"]), r["rule"]) for r in rows}
-    assert [by_run[i] for i in range(16)] == points
+    by_run = {int(r["run"]): (float(r["tau"]), r["rule"]) for r in rows}
+    assert [by_run[i] for i in range(8)] == points
     summary = (out / "summary.md").read_text()
-    assert "| actor | (a_l, a_hid, bs) | n_step | tau | rule | seeds |" in summary
-    assert sum(line.startswith("| RL") for line in summary.splitlines()) == 8
+    assert "| actor | (a_l, a_hid, bs) | tau | rule | seeds |" in summary
+    assert sum(line.startswith("| RL") for line in summary.splitlines()) == 4
     assert np.all(np.isfinite([r["final_cost"] for r in runs]))
 
 

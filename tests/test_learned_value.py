@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import SMALL
 
 from prl_jax import hjb
 from prl_jax.config import Config
@@ -13,10 +14,9 @@ from prl_jax.execution import run
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("small_prl")  # the program of test_train's SMALL PRL tests, compiled once
 def test_value_from_trained_critic():
-    config = Config(plant="fo", actor="prl", episodes=20, eval_every=10, a_hid=16, c_hid=32,
-                    batch_size=16, buffer_size=2000)
-    result = run(config, seeds=1)
+    result = run(Config(actor="prl", **SMALL), seeds=1)
     trainer = result.trainer
     actor = jax.tree.map(lambda a: a[0], result.actor_params)
     critic = jax.tree.map(lambda a: a[0], result.critic_params)

@@ -172,7 +172,7 @@ def test_an_out_dir_holding_another_sweep_or_other_files_is_refused(tmp_path, ca
 
 @pytest.mark.slow
 def test_results_name_their_device_count_and_a_late_backend_start_is_announced():
-    result = run(Config(actor="rl", **{**SMALL, "episodes": 10}), seeds=2)
+    result = run(Config(actor="rl", **SMALL), seeds=2)
     assert result.n_devices == len(jax.devices()) == 2  # conftest: PRL_JAX_HOST_DEVICES=2
     code = textwrap.dedent("""
         import warnings
@@ -554,7 +554,7 @@ def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
     from prl_jax.config import stack_hparams
     from prl_jax.execution import evaluate
     from prl_jax.refine import make_refiner
-    config = Config(**{**SMALL, "actor": "rl", "episodes": 10})
+    config = Config(**{**SMALL, "actor": "rl"})
     r = run(config, seeds=2)
     one = jax.tree.map(lambda a: a[0], r.actor_params)
     with pytest.raises(ValueError, match=r"refine: got one policy's actor parameters; give a batch"):
@@ -636,39 +636,28 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     # an isolated copy of the package, edited file by file
     shutil.copytree(Path(prl_jax.__file__).parent, tmp_path / "prl_jax",
                     ignore=shutil.ignore_patterns("__pycache__"))
-    probe = ("from prl_jax.sweep.runner import code_digest\n"
-             "print(code_digest('ddpg'), code_digest('td3'), code_digest('sac'))")
-
-    def digests():
-        env = {**os.environ, "PYTHONPATH": str(tmp_path)}
-        proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=120,
-                              cwd=tmp_path)
-        assert proc.returncode == 0, proc.stderr[-2000:]
-        return proc.stdout.split()
-
-    first = digests()
+    # one process (the copy's import costs seconds): the digests, then again after each
+    # file's edit in turn (code_digest is cached per process: emptied before each asking)
+    edits = ["rules/td3.py", "rules/sac.py", "rules/ddpg.py", "train.py", "execution.py"]
+    probe = ("import sys\nfrom prl_jax.sweep.runner import code_digest\n"
+             "show = lambda: code_digest.cache_clear() or print(*map(code_digest, ('ddpg', 'td3', 'sac')), flush=True)\n"
+             "show()\n"
+             "for name in sys.argv[1:]:\n"
+             "    with open('prl_jax/' + name, 'a') as f:\n"
+             "        f.write('\\n# edited\\n')\n"
+             "    show()\n")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-c", probe, *edits], capture_output=True, text=True, env=env,
+                          timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first, second, third, fourth, fifth, sixth = (line.split() for line in proc.stdout.splitlines())
     assert len(set(first)) == 3
-    with open(tmp_path / "prl_jax" / "rules" / "td3.py", "a") as f:
-        f.write("\n# edited\n")
-    second = digests()
     # td3's groups only: not ddpg's, whose pieces td3 replaces, nor sac's
     assert second[0] == first[0] and second[1] != first[1] and second[2] == first[2]
-    with open(tmp_path / "prl_jax" / "rules" / "sac.py", "a") as f:
-        f.write("\n# edited\n")
-    third = digests()
     assert third[:2] == second[:2] and third[2] != second[2]                        # sac groups only
-    with open(tmp_path / "prl_jax" / "rules" / "ddpg.py", "a") as f:
-        f.write("\n# edited\n")
-    fourth = digests()
     assert all(a != b for a, b in zip(fourth, third))      # td3 and sac build on ddpg's pieces
-    third = fourth
-    with open(tmp_path / "prl_jax" / "train.py", "a") as f:
-        f.write("\n# edited\n")
-    fifth = digests()
-    assert all(a != b for a, b in zip(fifth, third))                               # the trainer: every group
-    with open(tmp_path / "prl_jax" / "execution.py", "a") as f:
-        f.write("\n# edited\n")
-    assert all(a != b for a, b in zip(digests(), fifth))                           # its execution: every group
+    assert all(a != b for a, b in zip(fifth, fourth))                              # the trainer: every group
+    assert all(a != b for a, b in zip(sixth, fifth))                               # its execution: every group
 
 
 @pytest.mark.slow

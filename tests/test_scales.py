@@ -55,7 +55,9 @@ def test_scale_free_training_is_the_same_in_any_units():
     """With the observation, rewards and x0 perturbation in the plant's own scales, the
     same plant in other units (state x10, cost x100) trains the same networks: every
     deterministic cost is 100x, up to rounding (float64, 10 episodes; see the vmapped test
-    for how rounding grows). Without the options the two runs differ."""
+    for how rounding grows). Without the options the same networks already act differently
+    before training (their first evaluations, from the start program alone: a run of its
+    own per plant would compile two programs more for each)."""
     with jax.enable_x64(True):
         base, other = lq_plant(a=-1.0, x0=1.0), lq_plant(a=-1.0, b=10.0, r=100.0, x0=10.0)
         config = Config(actor="rl", scaled_obs=True, scaled_reward=True, scaled_x0_noise=True, x0_noise=0.2,
@@ -64,5 +66,8 @@ def test_scale_free_training_is_the_same_in_any_units():
         np.testing.assert_allclose(b.eval_C, 100 * a.eval_C, rtol=1e-6)
         np.testing.assert_allclose(b.train_J, 100 * a.train_J, rtol=1e-6)
         plain = config.replace(scaled_obs=False, scaled_reward=False, scaled_x0_noise=False)
-        c, d = run(plain, seeds=2, plant=base), run(plain, seeds=2, plant=other)
-        assert not np.allclose(d.eval_C, 100 * c.eval_C, rtol=1e-2)
+        keys = jax.vmap(jax.random.PRNGKey)(np.arange(2, dtype=np.uint32))
+        first_C = lambda plant: jax.jit(jax.vmap(make_trainer(plain, plant=plant).start, (0, None)))(
+            keys, plain.hparams())[1]["C"]
+        np.testing.assert_allclose(100 * a.eval_C[:, 0], b.eval_C[:, 0], rtol=1e-9)  # as the runs' start
+        assert not np.allclose(first_C(other), 100 * first_C(base), rtol=1e-2)

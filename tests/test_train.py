@@ -308,7 +308,7 @@ def test_selector_report_gives_no_agreement_for_one_region():
 
 @pytest.mark.slow
 def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
-    result = run(Config(actor="rl", **{**SMALL, "episodes": 30}), seeds=2)
+    result = run(Config(actor="rl", **SMALL), seeds=2)
     for s in range(2):
         trained = result.eval_C[s, 1:]  # evaluations after training began
         assert result.best_cost[s] == pytest.approx(trained.min(), rel=1e-6)
@@ -317,7 +317,7 @@ def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
         assert evaluate(result.trainer, best)["cost"] == pytest.approx(result.best_cost[s], rel=1e-5)
     # evaluating more often draws no randomness and leaves training alone: the same
     # training, the coarse evaluations among the fine ones, kept-best over more policies
-    fine = run(Config(actor="rl", **{**SMALL, "episodes": 30, "eval_every": 5}), seeds=2)
+    fine = run(Config(actor="rl", **{**SMALL, "eval_every": 5}), seeds=2)
     np.testing.assert_array_equal(fine.train_J, result.train_J)
     np.testing.assert_array_equal(fine.final_cost, result.final_cost)
     np.testing.assert_array_equal(fine.eval_C[:, ::2], result.eval_C)
@@ -464,13 +464,16 @@ def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     from prl_jax.execution import launch
     d = jax.devices()
     short = Config(actor="rl", **SMALL)
-    run(short, seeds=2, devices=d[1:2])  # compiled once: the second launch only dispatches
-    # long enough (about 50x the quick run here) that a loaded machine cannot finish it first
-    long = launch(short.replace(episodes=1000), seeds=4, devices=d[:1], chunks=10)
+    for device in d[:2]:  # compiled once per device: the launches below only dispatch
+        run(short, seeds=2, devices=[device])
+    # device 0 kept busy by 50 runs queued one behind the other (the same program: a long
+    # run of its own would compile one more), long enough that a loaded machine cannot
+    # finish them first
+    busy = [launch(short, seeds=2, devices=d[:1]) for _ in range(50)]
     quick = launch(short, seeds=2, devices=d[1:2]).result()
-    assert long.chunks_done() < len(long.parts), "the run on device 1 waited for device 0"
+    assert busy[-1].chunks_done() < len(busy[-1].parts), "the run on device 1 waited for device 0"
     np.testing.assert_array_equal(quick.final_cost, run(short, seeds=2, devices=d[1:2]).final_cost)
-    long.result()
+    np.testing.assert_array_equal(busy[-1].result().final_cost, quick.final_cost)  # same program, same runs
 
 
 def _stops(eval_C, patience, tol, per_block):
@@ -494,7 +497,7 @@ def test_convergence_rule_stops_learning_and_the_run():
     after its last seed stopped."""
     base = Config(actor="rl", **{**SMALL, "episodes": 80})
     rule = base.replace(patience=20.0, patience_tol=0.5)
-    r, plain = run(rule, seeds=3), run(base, seeds=3)
+    r, plain = run(rule, seeds=3), run(base, seeds=3, chunks=8)  # chunks as the rule's: one program
     per = base.eval_every
     want = [_stops(r.eval_C[s, 1:], 20.0, 0.5, per) for s in range(3)]
     np.testing.assert_array_equal(r.stopped_at, want)
