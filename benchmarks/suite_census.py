@@ -67,7 +67,6 @@ def pytest_runtest_protocol(item, nextitem):
     _current["test"] = None
 
 
-
 def pytest_sessionfinish(session):
     DIR.mkdir(parents=True, exist_ok=True)
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")

@@ -69,5 +69,6 @@ def test_scale_free_training_is_the_same_in_any_units():
         keys = jax.vmap(jax.random.PRNGKey)(np.arange(2, dtype=np.uint32))
         first_C = lambda plant: jax.jit(jax.vmap(make_trainer(plain, plant=plant).start, (0, None)))(
             keys, plain.hparams())[1]["C"]
-        np.testing.assert_allclose(100 * a.eval_C[:, 0], b.eval_C[:, 0], rtol=1e-9)  # as the runs' start
+        # with the options the two start evaluations agree to 1e-9; without them, not to 1e-2
+        np.testing.assert_allclose(100 * a.eval_C[:, 0], b.eval_C[:, 0], rtol=1e-9)
         assert not np.allclose(first_C(other), 100 * first_C(base), rtol=1e-2)
