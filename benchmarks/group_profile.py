@@ -171,10 +171,12 @@ def main():
         where = f"not pinned (this OS has no sched_setaffinity), {os.cpu_count()} cores"
     os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
     from prl_jax.devices import use_host_devices
+    from prl_jax.threefry import lowering, use_unrolled_threefry
     use_host_devices()
+    use_unrolled_threefry()  # as a run gets it (PRL_JAX_THREEFRY=rolled: JAX's loop)
     import jax
     print(f"machine: {cpu_name()}, {where}, "
-          f"jax {jax.__version__}; tuned option set, blocks of {args.episodes} episodes", flush=True)
+          f"jax {jax.__version__}, threefry {lowering()}; tuned option set, blocks of {args.episodes} episodes", flush=True)
     rows = []
     for g in groups:
         r = profile(*g, per_block=args.episodes, reps=args.reps)

@@ -40,8 +40,10 @@ import time
 from pathlib import Path
 
 from prl_jax.devices import use_host_devices
+from prl_jax.threefry import use_unrolled_threefry
 
 use_host_devices()  # one host device per core, as execution.run and the sweep get them
+use_unrolled_threefry()  # and threefry's lowering, as they get it
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402

@@ -30,6 +30,7 @@ from .config import Config, HParams
 from .devices import use_host_devices
 from .metrics import selector_report
 from .networks import actor_info
+from .threefry import use_unrolled_threefry
 from .train import Trainer, check_policy, join_blocks, load_plant, make_trainer
 
 __all__ = ["run", "launch", "Launched", "RunResult", "cached_trainer", "evaluate", "check_seeds", "check_grid",
@@ -423,6 +424,7 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
     seed_list = check_seeds(seeds)
     n_devices = use_host_devices() if devices is None else len(devices)
     use_compilation_cache()
+    use_unrolled_threefry()
     # Every eager operation of the launch (the plant check, keys, hyperparameters) runs on
     # this run's own first device: on the default device it would queue behind whatever
     # another run (a sweep's other group) is executing there, and wait for it to finish.

@@ -66,9 +66,11 @@ def _environment() -> str:
 
 
 def _settings() -> str:
-    """XLA's flags and JAX's settings, read at each call (a process may change them)."""
+    """XLA's flags, JAX's settings and threefry's CPU lowering (``prl_jax.threefry``),
+    read at each call (a process may change them)."""
+    from .threefry import lowering
     values = {k: repr(v) for k, v in jax.config.values.items() if not any(p in k for p in _UNRELATED)}
-    return repr((os.environ.get("XLA_FLAGS", ""), sorted(values.items())))
+    return repr((os.environ.get("XLA_FLAGS", ""), sorted(values.items()), lowering()))
 
 
 def user_code(config) -> dict[str, str]:

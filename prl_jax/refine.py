@@ -54,6 +54,7 @@ import optax
 from . import execution, program_cache, systems
 from .compilation_cache import use_compilation_cache
 from .optimal import lbfgs
+from .threefry import use_unrolled_threefry
 
 SHIFTS = (1, 2, 4, 8)
 POLISH = (1.0, 0.3, 0.1, 0.03)  # margins (relative) the best open-loop schedule is polished with
@@ -296,6 +297,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         key = (shapes, tuple(d.id for d in sharding.mesh.devices.flat))
         if key not in programs:
             use_compilation_cache()   # as run does: a later process's compile is a cache hit
+            use_unrolled_threefry()
             disk_key = execution.disk_key(trainer, sharding, "refine", sorted(settings.items()), shapes)
 
             def trace(_):   # the largest first: its compile runs while the others are traced

@@ -45,6 +45,14 @@ if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:  # decided once, by the process t
     os.environ["XLA_FLAGS"] = " ".join([_base, *_kept]).strip()
     os.environ["PRL_JAX_TEST_XLA_FLAGS"] = " ".join(_kept)
 
+# JAX's own lowering of threefry on the CPU (its loop) rather than prl_jax's unrolled one
+# (prl_jax.threefry), unless PRL_JAX_THREEFRY names one: the same bits either way, but with
+# the elemental emitters at -O1 the unrolled hash makes the tests' many small programs
+# compile slower (the fast lane 210 against 150 s, benchmarks/threefry_lowering_2026-12-19.txt),
+# while at XLA's defaults it compiles the trainer's programs a quarter faster. CI's second
+# lane, at XLA's defaults, runs the unrolled lowering users get.
+os.environ.setdefault("PRL_JAX_THREEFRY", "rolled")
+
 from prl_jax.devices import use_host_devices  # noqa: E402
 
 use_host_devices()  # one host device per core, as execution.run and the CLI get them

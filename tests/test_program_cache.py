@@ -71,6 +71,10 @@ def test_the_key_follows_every_input_of_the_programs(monkeypatch, tmp_path):
     import jax
     with jax.default_matmul_precision("highest"):
         assert key() != before                                 # JAX's settings, as the tracing thread sees them
+    from prl_jax import threefry
+    with monkeypatch.context() as m:
+        m.setattr(threefry, "_state", {"done": True, "unrolled": not threefry._state["unrolled"]})
+        assert key() != before                                 # threefry's CPU lowering
 
     # a user's rule by module:attribute: editing its module changes the key
     (tmp_path / "my_rule_mod.py").write_text("from prl_jax.rules import make_rule as rule\nA = 1\n")

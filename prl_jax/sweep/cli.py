@@ -480,7 +480,9 @@ def execute(p: Plan) -> Outcome | int:
     launcher_opts, log, err = p.launcher_opts, p.log, p.err
 
     from ..compilation_cache import use_compilation_cache
+    from ..threefry import use_unrolled_threefry
     use_compilation_cache()  # before the reference solves, whose programs a later sweep reuses too
+    use_unrolled_threefry()
     try:
         references = ({p: None for p in presets.plants(sweep)} if args.no_reference
                       else runner.reference_optima(specs, out_dir, fingerprints, log))

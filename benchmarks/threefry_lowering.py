@@ -1,0 +1,142 @@
+"""Threefry's CPU lowering, JAX's loop against prl_jax's unrolled one (``prl_jax.threefry``):
+compile time, a training block's time per step, the kernels XLA runs per step, and whether
+the trained state is bit-identical.
+
+    python benchmarks/threefry_lowering.py                    # four tuned Fig. 3 groups, 2 repeats
+    python benchmarks/threefry_lowering.py --group mr,prl,1,64,64,10 --repeat 3
+
+Each measurement is a fresh process (the lowering is chosen once per process), pinned to
+one core with one host device as a sweep's group runs, at XLA's default flags unless
+``XLA_FLAGS`` says otherwise; the two lowerings alternate. A row: the compile of the start
+program and of one block of ``--episodes`` episodes (tracing, lowering and XLA), the
+block's best time of three calls per environment step, and a digest of the state after
+two blocks. With ``--kernels`` a profiler trace of one block counts the kernels (XLA's
+thunks) run per step, by kind, in each group's first repeat (the profiler keeps about a
+million events: with ``--episodes 1`` a Fig. 3 block stays below that).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+GROUPS = ["mr,prl,1,64,64,10", "fo,prl,2,64,64,10", "mr,rl,1,64,64,5", "fo,rl,2,64,64,5"]
+
+
+def measure(group: str, episodes: int, kernels: bool) -> dict:
+    """One group in this process, under the lowering PRL_JAX_THREEFRY names."""
+    import hashlib
+    import time
+
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    os.environ["PRL_JAX_HOST_DEVICES"] = "1"
+    from prl_jax.devices import use_host_devices
+    from prl_jax.threefry import lowering, use_unrolled_threefry
+    use_host_devices()
+    use_unrolled_threefry()
+    import jax
+    import numpy as np
+
+    from prl_jax.config import Config
+    from prl_jax.train import make_trainer
+
+    plant, actor, a_l, hid, batch, runs = group.split(",")
+    config = Config(plant=plant, actor=actor, a_l=int(a_l), a_hid=int(hid), batch_size=int(batch),
+                    episodes=2 * episodes, eval_every=episodes).with_options("tuned")
+    trainer, hp = make_trainer(config), config.hparams()
+    keys = jax.random.split(jax.random.PRNGKey(0), int(runs))
+    t0 = time.perf_counter()
+    start = jax.jit(jax.vmap(trainer.start, (0, None))).lower(keys, hp).compile()
+    t1 = time.perf_counter()
+    state, _ = start(keys, hp)
+    block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+    t2 = time.perf_counter()
+    state = jax.block_until_ready(block(state)[0])
+    steps = episodes * trainer.system.n_steps
+    best = float("inf")
+    for _ in range(3):
+        t = time.perf_counter()
+        out = jax.block_until_ready(block(state)[0])
+        best = min(best, time.perf_counter() - t)
+    digest = hashlib.sha256(b"".join(np.asarray(x).tobytes() for x in jax.tree.leaves(out))).hexdigest()[:16]
+    row = {"group": group, "lowering": lowering(), "compile_start_s": t1 - t0, "compile_block_s": t2 - t1,
+           "block_ms_per_step": best / steps * 1e3, "digest": digest}
+    if kernels:
+        row["kernels_per_step"] = kernel_counts(block, state, steps)
+    return row
+
+
+def kernel_counts(block, state, steps: int) -> dict:
+    """Kernels (XLA:CPU thunks) run per step in one block, by kind, from a profiler trace."""
+    import collections
+    import gzip
+    import tempfile
+
+    import jax
+    with tempfile.TemporaryDirectory() as d:
+        jax.profiler.start_trace(d, create_perfetto_trace=True)
+        jax.block_until_ready(block(state)[0])
+        jax.profiler.stop_trace()
+        (trace,) = Path(d).rglob("*.trace.json.gz")
+        events = json.load(gzip.open(trace))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    # the profiler keeps at most about a million events: a longer block's counts would be cut
+    truncated = len(events) >= 990_000
+    counts = collections.Counter()
+    for e in events:
+        name = e.get("name", "")
+        if e.get("ph") != "X" or name.startswith(("end:", "ThunkExecutor", "Threadpool", "$", "Pjit", "Common")):
+            continue
+        counts["while loop" if name.startswith("while") else name.split(".")[0]] += 1
+    per_step = {k: v / steps for k, v in counts.most_common()}
+    return {"truncated": truncated, "all": sum(per_step.values()), **dict(list(per_step.items())[:8])}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable)")
+    p.add_argument("--episodes", type=int, default=4, help="episodes in the timed block (default 4)")
+    p.add_argument("--repeat", type=int, default=2, help="processes per group and lowering (default 2)")
+    p.add_argument("--kernels", action="store_true", help="also count the kernels run per step")
+    p.add_argument("--json", help="also write the rows to this JSON file")
+    p.add_argument("--child", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.child:
+        print(json.dumps(measure(args.child, args.episodes, args.kernels)))
+        return
+    rows = []
+    print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; a fresh process per row, pinned to one core, "
+          f"blocks of {args.episodes} episodes, tuned option set", flush=True)
+    print(f"{'group':22s} {'threefry':9s} {'compile start':>13s} {'block':>7s} {'ms/step':>8s}  digest", flush=True)
+    for group in args.group or GROUPS:
+        for r in range(args.repeat):
+            for choice in ("rolled", "unrolled"):
+                cmd = [sys.executable, __file__, "--child", group, "--episodes", str(args.episodes)]
+                cmd += ["--kernels"] if args.kernels and r == 0 else []
+                done = subprocess.run(cmd, env={**os.environ, "PRL_JAX_THREEFRY": choice}, capture_output=True,
+                                      text=True)
+                if done.returncode:
+                    sys.exit(f"threefry_lowering: {group} ({choice}) failed:\n{done.stderr[-2000:]}")
+                row = json.loads(done.stdout.strip().splitlines()[-1])
+                rows.append(row)
+                print(f"{group:22s} {row['lowering']:9s} {row['compile_start_s']:12.2f}s {row['compile_block_s']:6.2f}s "
+                      f"{row['block_ms_per_step']:8.3f}  {row['digest']}", flush=True)
+                if "kernels_per_step" in row:
+                    k = dict(row["kernels_per_step"])
+                    cut = " (TRUNCATED: the profiler's event cap; use fewer --episodes)" if k.pop("truncated") else ""
+                    print(f"    kernels per step{cut}: " + ", ".join(f"{n} {v:.0f}" for n, v in k.items()), flush=True)
+    for group in args.group or GROUPS:
+        mine = [r for r in rows if r["group"] == group]
+        same = len({r["digest"] for r in mine}) == 1
+        print(f"{group}: trained state {'bit-identical' if same else 'DIFFERS'} across lowerings and processes")
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=1))
+
+
+if __name__ == "__main__":
+    main()
