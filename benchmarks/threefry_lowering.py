@@ -4,6 +4,7 @@ the trained state is bit-identical.
 
     python benchmarks/threefry_lowering.py                    # four tuned Fig. 3 groups, 2 repeats
     python benchmarks/threefry_lowering.py --group mr,prl,1,64,64,10 --repeat 3
+    python benchmarks/threefry_lowering.py --sweep          # whole Fig. 3 groups through the CLI, ~25 min
 
 Each measurement is a fresh process (the lowering is chosen once per process), pinned to
 one core with one host device as a sweep's group runs, at XLA's default flags unless
@@ -13,6 +14,12 @@ block's best time of three calls per environment step, and a digest of the state
 two blocks. With ``--kernels`` a profiler trace of one block counts the kernels (XLA's
 thunks) run per step, by kind, in each group's first repeat (the profiler keeps about a
 million events: with ``--episodes 1`` a Fig. 3 block stays below that).
+
+``--sweep`` measures what a user of the sweep sees instead: ``python -m prl_jax.sweep``
+with ``--sweep-args`` (by default the tuned Fig. 3 mr groups of the one-layer setting,
+RL x5 and PRL x10, side by side on the two cores as the fig3 preset runs them), a fresh
+process and no cache per row, the lowerings alternating; each group's compile and run time
+from its records, and whether every final cost is the same across rows.
 """
 
 from __future__ import annotations
@@ -25,6 +32,7 @@ import sys
 from pathlib import Path
 
 GROUPS = ["mr,prl,1,64,64,10", "fo,prl,2,64,64,10", "mr,rl,1,64,64,5", "fo,rl,2,64,64,5"]
+SWEEP = "--options tuned --plant mr --actor rl,prl --setting 1,64,64 --temperature 0.01,0.001 --seeds 5 --episodes 300"
 
 
 def measure(group: str, episodes: int, kernels: bool) -> dict:
@@ -97,6 +105,46 @@ def kernel_counts(block, state, steps: int) -> dict:
     return {"truncated": truncated, "all": sum(per_step.values()), **dict(list(per_step.items())[:8])}
 
 
+def sweep_rows(sweep_args: str, repeat: int) -> list[dict]:
+    """The sweep CLI in a fresh process per row (no cache), the lowerings alternating: wall
+    time, and per group its compile and run time and a digest of its runs' final costs."""
+    import hashlib
+    import shlex
+    import tempfile
+    import time
+
+    rows = []
+    print(f"python -m prl_jax.sweep {sweep_args}; a fresh process per row, PRL_JAX_CACHE=off", flush=True)
+    print(f"{'threefry':9s} {'wall':>7s}  groups (actor: compile / run)", flush=True)
+    for _ in range(repeat):
+        for choice in ("rolled", "unrolled"):
+            with tempfile.TemporaryDirectory() as d:
+                out = Path(d) / "out"
+                cmd = [sys.executable, "-m", "prl_jax.sweep", *shlex.split(sweep_args), "--no-figures",
+                       "--no-reference", "--quiet", "--out", str(out)]
+                env = {**os.environ, "PRL_JAX_THREEFRY": choice, "PRL_JAX_CACHE": "off"}
+                t = time.perf_counter()
+                done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+                wall = time.perf_counter() - t
+                if done.returncode:
+                    sys.exit(f"threefry_lowering: the sweep ({choice}) failed:\n{done.stderr[-2000:]}")
+                runs = json.loads((out / "results.json").read_text())["runs"]
+            groups: dict = {}
+            for run in sorted(runs, key=lambda r: (r["group"], r["seed"], str(r["temperature"]))):
+                g = groups.setdefault(run["group"], {"actor": run["actor"], "compile_s": run["compile_s"],
+                                                     "run_s": run["run_s"], "costs": []})
+                g["costs"].append(run["final_cost"])
+            digest = hashlib.sha256(repr(sorted((k, v["costs"]) for k, v in groups.items())).encode()).hexdigest()
+            row = {"lowering": choice, "wall_s": wall, "digest": digest[:16],
+                   "groups": [{k: v for k, v in g.items() if k != "costs"} for g in groups.values()]}
+            rows.append(row)
+            print(f"{choice:9s} {wall:6.1f}s  " + ", ".join(
+                f"{g['actor']}: {g['compile_s']:.1f} / {g['run_s']:.1f} s" for g in row["groups"]), flush=True)
+    same = len({r["digest"] for r in rows}) == 1
+    print(f"final costs {'bit-identical' if same else 'DIFFER'} across lowerings and processes")
+    return rows
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable)")
@@ -104,10 +152,17 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=2, help="processes per group and lowering (default 2)")
     p.add_argument("--kernels", action="store_true", help="also count the kernels run per step")
     p.add_argument("--json", help="also write the rows to this JSON file")
+    p.add_argument("--sweep", action="store_true", help="time whole groups through the sweep CLI instead")
+    p.add_argument("--sweep-args", default=SWEEP, help=f"the sweep's arguments with --sweep (default: {SWEEP})")
     p.add_argument("--child", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.child:
         print(json.dumps(measure(args.child, args.episodes, args.kernels)))
+        return
+    if args.sweep:
+        rows = sweep_rows(args.sweep_args, args.repeat)
+        if args.json:
+            Path(args.json).write_text(json.dumps(rows, indent=1))
         return
     rows = []
     print(f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}; a fresh process per row, pinned to one core, "

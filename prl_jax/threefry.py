@@ -7,7 +7,8 @@ replay batch, the start perturbation), and on the CPU each loop runs as its own 
 small kernels and carry copies: a one-layer mr PRL group's block ran 1124 kernels a step,
 565 of them copies; unrolled, 499 and 88. The unrolled lowering does the same uint32
 arithmetic, so every draw, and so every result, is bit-identical; at XLA's default flags
-it compiles the trainer's programs 25-33 % faster (benchmarks/README.md, 2026-12-19).
+it compiled the trainer's programs 25-33 % faster alone on one core (2026-12-19), a gain
+within the noise in a sweep of two groups side by side (2026-12-23; benchmarks/README.md).
 
 A process-level setting chosen at run time, like the compilation cache: ``execution.run``,
 the sweep and the refiner call ``use_unrolled_threefry()`` before they lower anything.
