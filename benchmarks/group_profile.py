@@ -18,7 +18,11 @@ pins itself to one core before JAX starts (where the OS allows it). In the same 
    the two update scans; and, alone, the update's Adam steps and Polyak averages of the
    actor and the critic (a DDPG-family rule's state);
 3. the update's FLOPs (XLA's cost analysis, as ``roofline.py``) over each time: the rate
-   reached, and its share of the forward rate and of the layer rate.
+   reached, and its share of the forward rate and of the layer rate;
+4. with ``--kernels``: a profiler trace of one block, its kernels' (XLA:CPU thunks') time
+   per step by kind (``ynn_fusion``: YNNPACK's matmuls; ``dot``: XLA's own; the rest
+   elementwise fusions, copies and gathers), and the slowest dots with their shapes and the
+   layer they belong to.
 """
 
 from __future__ import annotations
@@ -79,7 +83,45 @@ def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
     return out
 
 
-def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, reps: int) -> dict:
+def kernel_times(block, state, steps: int) -> dict:
+    """Microseconds per step of one block's kernels, by kind, from a profiler trace (the
+    profiler keeps about a million events: keep the block short), and the slowest dots."""
+    import collections
+    import gzip
+    import re
+    import tempfile
+
+    import jax
+    with tempfile.TemporaryDirectory() as d:
+        jax.profiler.start_trace(d, create_perfetto_trace=True)
+        jax.block_until_ready(block(state)[0])
+        jax.profiler.stop_trace()
+        (trace,) = Path(d).rglob("*.trace.json.gz")
+        events = json.load(gzip.open(trace))
+    events = events["traceEvents"] if isinstance(events, dict) else events
+    by_kind, count, dots = collections.Counter(), collections.Counter(), collections.Counter()
+    for e in events:
+        name = e.get("name", "")
+        if e.get("ph") != "X" or name.startswith(("end:", "ThunkExecutor", "Threadpool", "$", "Pjit", "Common",
+                                                   "while")):
+            continue
+        kind = name.split(".")[0]
+        by_kind[kind] += e.get("dur", 0) / steps
+        count[kind] += 1 / steps
+        if kind == "dot":
+            dots[name] += e.get("dur", 0) / steps
+    hlo = block.as_text()
+    slow = []
+    for name, us in dots.most_common(3):
+        m = re.search(rf"%{re.escape(name)} = (\S+) dot\(.*?op_name=\"([^\"]*)\"", hlo)
+        shape, where = (m.group(1), m.group(2).split("/")[-3:]) if m else ("?", ["?"])
+        slow.append({"dot": name, "us_per_step": us, "shape": shape, "op": "/".join(where)})
+    return {"truncated": len(events) >= 990_000, "us_per_step": dict(by_kind.most_common()),
+            "per_step": {k: count[k] for k in by_kind}, "slowest_dots": slow}
+
+
+def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, reps: int,
+            kernels: bool = False) -> dict:
     import jax
     import jax.numpy as jnp
     import optax
@@ -146,6 +188,8 @@ def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int,
         row[f"{name}_of_layer"] = flop / t / 1e9 / rates["layer"]
     row["sampling_share"] = (t_sampled - t_fixed) / t_block
     row["acting_share"] = (t_block - t_sampled - t_eval) / t_block
+    if kernels:
+        row["kernels"] = kernel_times(block, state, steps)
     return row
 
 
@@ -155,6 +199,7 @@ def main():
                                                      "four tuned Fig. 3 groups)")
     p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
     p.add_argument("--reps", type=int, default=2, help="timed calls of each program, best kept (default 2)")
+    p.add_argument("--kernels", action="store_true", help="also time one block's kernels by kind (a profiler trace)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     args = p.parse_args()
     groups = GROUPS
@@ -179,7 +224,7 @@ def main():
           f"jax {jax.__version__}, threefry {lowering()}; tuned option set, blocks of {args.episodes} episodes", flush=True)
     rows = []
     for g in groups:
-        r = profile(*g, per_block=args.episodes, reps=args.reps)
+        r = profile(*g, per_block=args.episodes, reps=args.reps, kernels=args.kernels)
         rows.append(r)
         rt = r["rates_gflops"]
         print(f"\n{r['group']}: {r['mflop_per_update']:.2f} MFLOP per update, {r['steps']} steps", flush=True)
@@ -193,6 +238,15 @@ def main():
         print(f"  of the block: sampling {r['sampling_share']:.0%}, acting and buffer writes {r['acting_share']:.0%}, "
               f"one evaluation {r['evaluation_ms']:.1f} ms; of the updates on one batch: Adam and the Polyak "
               f"averages {r['optimisers_share_of_fixed_batch']:.0%}", flush=True)
+        if "kernels" in r:
+            k = r["kernels"]
+            total = sum(k["us_per_step"].values())
+            cut = " (TRUNCATED: the profiler's event cap; use fewer --episodes)" if k["truncated"] else ""
+            print(f"  kernels of one block{cut}: {sum(k['per_step'].values()):.0f} a step, {total / 1e3:.2f} ms a step; "
+                  "by kind (ms a step, kernels a step): " + ", ".join(
+                      f"{n} {v / 1e3:.2f} ({k['per_step'][n]:.0f})" for n, v in list(k["us_per_step"].items())[:8]))
+            for d in k["slowest_dots"]:
+                print(f"    {d['dot']}: {d['us_per_step']:.0f} us a step, {d['shape']}, {d['op']}")
     if args.json:
         Path(args.json).write_text(json.dumps({"machine": cpu_name(), "groups": rows}, indent=1))
 
