@@ -83,12 +83,9 @@ def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
     return out
 
 
-def kernel_times(block, state, steps: int) -> dict:
-    """Microseconds per step of one block's kernels, by kind, from a profiler trace (the
-    profiler keeps about a million events: keep the block short), and the slowest dots."""
-    import collections
+def trace_events(block, state) -> list[dict]:
+    """The profiler's events of one call of ``block`` (it keeps about a million)."""
     import gzip
-    import re
     import tempfile
 
     import jax
@@ -98,7 +95,16 @@ def kernel_times(block, state, steps: int) -> dict:
         jax.profiler.stop_trace()
         (trace,) = Path(d).rglob("*.trace.json.gz")
         events = json.load(gzip.open(trace))
-    events = events["traceEvents"] if isinstance(events, dict) else events
+    return events["traceEvents"] if isinstance(events, dict) else events
+
+
+def kernel_times(block, state, steps: int) -> dict:
+    """Microseconds per step of one block's kernels, by kind, from a profiler trace (keep
+    the block short: the profiler's event cap), and the slowest dots."""
+    import collections
+    import re
+
+    events = trace_events(block, state)
     by_kind, count, dots = collections.Counter(), collections.Counter(), collections.Counter()
     for e in events:
         name = e.get("name", "")

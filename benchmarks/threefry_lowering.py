@@ -82,17 +82,9 @@ def measure(group: str, episodes: int, kernels: bool) -> dict:
 def kernel_counts(block, state, steps: int) -> dict:
     """Kernels (XLA:CPU thunks) run per step in one block, by kind, from a profiler trace."""
     import collections
-    import gzip
-    import tempfile
 
-    import jax
-    with tempfile.TemporaryDirectory() as d:
-        jax.profiler.start_trace(d, create_perfetto_trace=True)
-        jax.block_until_ready(block(state)[0])
-        jax.profiler.stop_trace()
-        (trace,) = Path(d).rglob("*.trace.json.gz")
-        events = json.load(gzip.open(trace))
-    events = events["traceEvents"] if isinstance(events, dict) else events
+    from group_profile import trace_events
+    events = trace_events(block, state)
     # the profiler keeps at most about a million events: a longer block's counts would be cut
     truncated = len(events) >= 990_000
     counts = collections.Counter()
