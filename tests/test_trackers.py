@@ -40,7 +40,11 @@ def test_wandb_offline_scalars_read_back_with_each_runs_own_step(tmp_path, monke
     wb(20, {"episodes": 20, "C": grid_by_seed - 1, "critic_loss": grid_by_seed / 20}, run="fo PRL T=0.01")
     wb.close()
     back = trackers.read_wandb(tmp_path)
-    assert len(back) == 14  # 2 metrics x 6 runs, and 2 seeds of the other group
+    # 2 metrics x 6 runs, and 2 seeds of the other group (on a failure: what W&B wrote, and
+    # the end of its own log; once, in a loaded CI run, nothing was read back)
+    assert len(back) == 14, (sorted((str(f.relative_to(tmp_path)), f.stat().st_size) for f in tmp_path.rglob("*")
+                                    if f.is_file()),
+                             [f.read_text()[-3000:] for f in tmp_path.rglob("debug-internal.log")])
     assert back["fo PRL T=0.01/C/grid1_seed2"] == [(10, 6.0), (20, 5.0)]
     assert back["fo PRL T=0.01/critic_loss/grid0_seed0"] == [(10, pytest.approx(0.15)), (20, pytest.approx(0.075))]
     assert back["mr RL/C/seed1"] == [(5, 8.0)]
