@@ -93,7 +93,15 @@ class WandB:
         self.run.log({step: int(episodes_done), **dict(scalars(metrics, run))})
 
     def close(self) -> None:
+        """Finish the run, with its file complete on disk when this returns: ``finish()``
+        alone returns before W&B's service has written the offline run file (a loaded
+        2-core machine, wandb 0.30.0: 4 of 75 files held only their 7-byte header right
+        after it, all complete later), so the service is waited for too, unless another
+        W&B run of this process still uses it."""
+        import wandb
         self.run.finish()
+        if wandb.run is None:
+            wandb.teardown()
 
 
 def make(name: str, logdir):
