@@ -15,6 +15,7 @@ import ast
 import collections
 import json
 import os
+import threading
 import time
 from pathlib import Path
 
@@ -27,8 +28,8 @@ _programs: list = []
 
 
 def _record(event, duration, **_):
-    if _current["test"] is not None:
-        _events.append((_current["test"], event, duration))
+    if _current["test"] is not None:  # the thread, to pair a cache miss with its own compile
+        _events.append((_current["test"], event, duration, threading.get_ident()))
 
 
 def pytest_configure(config):
@@ -38,6 +39,7 @@ def pytest_configure(config):
 
 
 def pytest_sessionstart(session):
+    _current["start"] = time.perf_counter()
     import jax
 
     import prl_jax.execution as execution
@@ -63,25 +65,92 @@ def pytest_runtest_protocol(item, nextitem):
     _current["test"] = item.nodeid
     t = time.perf_counter()
     yield
-    _events.append((item.nodeid, "wall", time.perf_counter() - t))
+    _events.append((item.nodeid, "wall", time.perf_counter() - t, 0))
     _current["test"] = None
 
 
 def pytest_sessionfinish(session):
     DIR.mkdir(parents=True, exist_ok=True)
     worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+    if worker == "main":  # the session's own wall time, from the process that started it
+        _events.append(("(session)", "session_wall", time.perf_counter() - _current["start"], 0))
     (DIR / f"events_{worker}.jsonl").write_text("".join(json.dumps(e) + "\n" for e in _events))
     (DIR / f"programs_{worker}.jsonl").write_text("".join(json.dumps(p) + "\n" for p in _programs))
 
 
-def report(top: int) -> None:
-    """Totals, the tests that compile most, and the distinct program sets with their users."""
-    rows = [json.loads(line) for f in sorted(DIR.glob("events_*.jsonl")) for line in f.read_text().splitlines()]
+def compile_classes(lines) -> collections.Counter:
+    """XLA seconds of one process's compiles by what the persistent cache did: ``miss`` (a
+    program no process of the session had compiled: each program once, or twice if two
+    workers compiled it at the same time), ``hit``
+    (loaded), ``small`` (below the cache's threshold, compiled by every process that asks).
+    A compile is paired with the cache event logged before it on its own thread."""
+    pending, out = {}, collections.Counter()
+    for _, event, d, *thread in lines:
+        t = thread[0] if thread else 0
+        name = event.rsplit("/", 1)[-1]
+        if name in ("compile_requests_use_cache", "cache_hits", "cache_misses"):
+            pending[t] = {"cache_hits": "hit", "cache_misses": "miss"}.get(name, "small")
+        elif name == "backend_compile_duration":
+            kind = pending.pop(t, "small")
+            out[kind] += d
+            out[kind + "#"] += 1
+    return out
+
+
+def floor(rows_by_process: dict) -> dict:
+    """Where the suite's time goes, in seconds of the session's workers (CPU seconds over the
+    worker count), and the session's wall time. The XLA compile of the programs new to the
+    session is a floor for the suite as it stands (its tests, their programs, this machine)."""
+    workers = [k for k in rows_by_process if k != "main"] or ["main"]
+    n = len(workers)
+    classes = sum((compile_classes(rows_by_process[k]) for k in rows_by_process), collections.Counter())
+    total = collections.Counter()
+    for lines in rows_by_process.values():
+        for _, event, d, *_ in lines:
+            total[event.rsplit("/", 1)[-1]] += d
+    traced = total["jaxpr_trace_duration"] + total["jaxpr_to_mlir_module_duration"]
+    parts = {"XLA, programs new to the session": classes["miss"], "XLA, the rest": classes["hit"] + classes["small"],
+             "tracing and lowering": traced}
+    parts["everything else"] = max(total["wall"] - sum(parts.values()), 0.0)
+    return {"workers": n, "session_wall": total["session_wall"] or None, "programs": classes["miss#"],
+            "per_worker": {k: v / n for k, v in parts.items()}}
+
+
+def figure(fl: dict, target: float, path: str, title: str) -> None:
+    """One bar: the suite's time on its workers by part, beside its wall time and the target."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    left = 0.0
+    colors = ["#b2182b", "#ef8a62", "#fddbc7", "#d1e5f0"]
+    for (label, v), c in zip(fl["per_worker"].items(), colors):
+        ax.barh(1, v, left=left, color=c, edgecolor="k", label=f"{label}: {v:.0f} s")
+        left += v
+    if fl["session_wall"]:
+        ax.barh(0, fl["session_wall"], color="0.6", edgecolor="k", label=f"wall time: {fl['session_wall']:.0f} s")
+    lo = fl["per_worker"]["XLA, programs new to the session"]
+    ax.axvline(lo, color="#b2182b", ls=":", lw=1.5, label=f"floor: the new programs' XLA, {lo:.0f} s")
+    ax.axvline(target, color="k", ls="--", lw=1.5, label=f"target: {target:.0f} s")
+    ax.set_yticks([0, 1], ["session", f"test time / {fl['workers']} workers"])
+    ax.set_xlabel("seconds")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3, frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def report(top: int, target: float = 360.0, figure_path: str | None = None, title: str = "",
+           wall: float | None = None) -> None:
+    """Totals, the floor, the tests that compile most, and the distinct program sets with their users."""
+    by_process = {f.stem.split("_", 1)[1]: [json.loads(line) for line in f.read_text().splitlines()]
+                  for f in sorted(DIR.glob("events_*.jsonl"))}
+    rows = [r for lines in by_process.values() for r in lines if r[1] != "session_wall"]
     progs = [json.loads(line) for f in sorted(DIR.glob("programs_*.jsonl")) for line in f.read_text().splitlines()]
     if not rows:
         raise SystemExit(f"suite_census: nothing recorded under {DIR}; run pytest -p suite_census first")
     per = collections.defaultdict(collections.Counter)
-    for test, event, d in rows:
+    for test, event, d, *_ in rows:
         name = event.rsplit("/", 1)[-1]
         per[test][name] += d
         per[test][name + "#"] += 1
@@ -92,6 +161,17 @@ def report(top: int) -> None:
           f"lowering {total['jaxpr_to_mlir_module_duration']:.0f} s, XLA {total['backend_compile_duration']:.0f} s "
           f"({total['backend_compile_duration#']} compiles, {total['heavy#']} of them >= 0.2 s; persistent cache "
           f"{total['cache_hits#']} hits, {total['cache_misses#']} misses)")
+    fl = floor(by_process)
+    fl["session_wall"] = fl["session_wall"] or wall
+    wall_text = f"{fl['session_wall']:.0f} s" if fl["session_wall"] else "not recorded"
+    print(f"\nper worker ({fl['workers']}): " + ", ".join(f"{k} {v:.0f} s" for k, v in fl["per_worker"].items())
+          + f"; the session's wall time {wall_text}, the target {target:.0f} s")
+    print(f"floor of the suite as it stands: the XLA compile of its {fl['programs']} programs new to the session's "
+          f"persistent cache (each compiled once) alone, {fl['per_worker']['XLA, programs new to the session']:.0f} s "
+          f"on {fl['workers']} workers")
+    if figure_path:
+        figure(fl, target, figure_path, title or "the test suite's time on its workers")
+        print(f"figure: {figure_path}")
     print(f"\n{'wall':>6} {'trace':>6} {'lower':>6} {'XLA':>6} {'>=0.2s':>6}  test")
     for test, c in sorted(per.items(), key=lambda kv: -kv[1]["wall"])[:top]:
         print(f"{c['wall']:6.1f} {c['jaxpr_trace_duration']:6.1f} {c['jaxpr_to_mlir_module_duration']:6.1f} "
@@ -112,9 +192,14 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--top", type=int, default=40, help="tests listed by time")
     parser.add_argument("--clear", action="store_true", help="empty the recording directory instead")
+    parser.add_argument("--target", type=float, default=360.0, help="the suite's target in seconds (issue 19: 6 min)")
+    parser.add_argument("--figure", help="write the floor's figure to this PNG")
+    parser.add_argument("--title", default="", help="the figure's title (name the machine and the date)")
+    parser.add_argument("--wall", type=float, help="the session's wall time in seconds as pytest printed it, "
+                        "for a recording made before the plugin kept it")
     args = parser.parse_args()
     if args.clear:
         for f in DIR.glob("*.jsonl"):
             f.unlink()
     else:
-        report(args.top)
+        report(args.top, args.target, args.figure, args.title, args.wall)

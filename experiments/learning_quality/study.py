@@ -5,6 +5,7 @@ optimum, chosen on seeds 0-4 and confirmed on fresh seeds 100-109.
     python experiments/learning_quality/study.py screen --round F   # one screening round
     python experiments/learning_quality/study.py converge           # the convergence rule, mr and fo
     python experiments/learning_quality/study.py budget --seeds 0-4  # spring with 4000 episodes
+    python experiments/learning_quality/study.py budget --episodes 2000 --eval-every 1 --population-every 50
     python experiments/learning_quality/study.py table              # rebuild table.md
 
 ``screen`` trains the variants of a round (a static base and traced changes, all in one
@@ -190,24 +191,27 @@ def converge(plants=("mr", "fo"), patience=100.0, max_episodes=1000) -> None:
               flush=True)
 
 
-def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500, 1000, 2000, 3000, 4000)) -> None:
+def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500, 1000, 2000, 3000, 4000),
+           eval_every=10, population_every=0) -> None:
     """Tuned PRL with a long budget: one run's deterministic gap at each of ``marks``
     (episodes) and the kept-best gap up to it, then the final and kept-best policies. A run
     of 4000 episodes is not a 500-episode run continued: the schedules that depend on the
-    budget (x0 noise decay, learning-rate decay) stretch with it."""
+    budget (x0 noise decay, learning-rate decay) stretch with it. ``eval_every=1`` and
+    ``population_every=50`` make it the README's recommended set (round E2's settings)."""
     from prl_jax.config import Config
     from prl_jax.execution import run
     out_path = HERE / "budget.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
     cstar, zero = c_star(plant), zero_cost(plant)
-    config = Config(plant=plant, actor="prl", episodes=episodes).with_options("tuned")
+    config = Config(plant=plant, actor="prl", episodes=episodes, eval_every=eval_every,
+                    population_every=population_every).with_options("tuned")
     t0 = time.perf_counter()
     result = run(config, seeds=list(seeds))
     gap = lambda c: ((np.asarray(c, float) - cstar) / cstar).tolist()
     eval_C = np.asarray(result.eval_C)          # (seeds, 1 + episodes / eval_every): the first is before training
     every = config.eval_every
     row = {"plant": plant, "actor": "prl", "options": config.option_set, "seeds": list(seeds), "episodes": episodes,
-           "c_star": cstar, "zero_cost": zero, "eval_every": every,
+           "c_star": cstar, "zero_cost": zero, "eval_every": every, "population_every": population_every,
            "final_gap": gap(result.final_cost), "best_gap": gap(result.best_cost),
            "best_episode": np.asarray(result.best_episode).tolist(), "diverged": int(result.diverged.sum()),
            "marks": {str(m): {"gap": gap(eval_C[:, m // every]), "kept_best_gap": gap(eval_C[:, 1:m // every + 1].min(1))}
@@ -216,7 +220,8 @@ def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500,
     rows.append(row)
     out_path.write_text(json.dumps(rows, indent=1))
     med = lambda v: 100 * float(np.median(v))
-    print(f"budget {plant} seeds {seeds[0]}-{seeds[-1]}: final {med(row['final_gap']):.1f} % / "
+    print(f"budget {plant} {episodes} episodes, eval_every {every}, population_every {population_every}, "
+          f"seeds {seeds[0]}-{seeds[-1]}: final {med(row['final_gap']):.1f} % / "
           f"{100 * max(row['final_gap']):.1f} %, kept-best {med(row['best_gap']):.1f} % / "
           f"{100 * max(row['best_gap']):.1f} %, run {row['run_s']:.0f} s", flush=True)
 
@@ -256,13 +261,16 @@ def table() -> None:
     if budget_path.is_file():
         lines += ["## A longer budget: tuned PRL (the deterministic gap of one run at each mark; "
                   "kept-best: the policy of the run's lowest evaluation)", "",
-                  "| plant | seeds | episodes | at 500 | at 1000 | at 2000 | at 3000 | final | kept-best "
-                  "| every seed below u = 0 | run time |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+                  "| plant | variant | seeds | episodes | at 500 | at 1000 | at 2000 | at 3000 | final | kept-best "
+                  "| every seed below u = 0 | run time |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
         both = lambda v: f"{pct(float(np.median(v)))} / {pct(max(v))}"
         for r in json.loads(budget_path.read_text()):
             marks = [both(r["marks"][m]["gap"]) if m in r["marks"] else "" for m in ("500", "1000", "2000", "3000")]
             below = all(r["c_star"] * (1 + g) < r["zero_cost"] for g in r["final_gap"])
-            lines.append(f"| {r['plant']} | {r['seeds'][0]}-{r['seeds'][-1]} | {r['episodes']} | {' | '.join(marks)} "
+            variant = "tuned" + (f", evaluated every {r['eval_every']}" if r["eval_every"] != 10 else "") + (
+                f" + pbt{r['population_every']}" if r.get("population_every") else "")
+            lines.append(f"| {r['plant']} | {variant} | {r['seeds'][0]}-{r['seeds'][-1]} | {r['episodes']} "
+                         f"| {' | '.join(marks)} "
                          f"| {both(r['final_gap'])} "
                          f"| {both(r['best_gap'])} | {'yes' if below else 'no'} | {r['run_s']:.0f} s |")
         lines += ["", "(cells: median / worst seed)", ""]
@@ -289,6 +297,9 @@ def main():
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
     p.add_argument("--no-refine", action="store_true")
+    p.add_argument("--episodes", type=int, default=4000, help="budget: the run's episodes")
+    p.add_argument("--eval-every", type=int, default=10, help="budget: 1 for the recommended set")
+    p.add_argument("--population-every", type=int, default=0, help="budget: 50 for the recommended set")
     args = p.parse_args()
     from prl_jax.devices import use_host_devices
     use_host_devices()
@@ -301,7 +312,8 @@ def main():
         converge(plants or ("mr", "fo"))
     elif args.stage == "budget":
         first, last = (int(x) for x in args.seeds.split("-"))
-        budget((plants or ("spring",))[0], seeds=tuple(range(first, last + 1)))
+        budget((plants or ("spring",))[0], episodes=args.episodes, seeds=tuple(range(first, last + 1)),
+               eval_every=args.eval_every, population_every=args.population_every)
     table()
 
 
