@@ -95,8 +95,8 @@ class WandB:
     def close(self) -> None:
         """Finish the run, with its file complete on disk when this returns: ``finish()``
         alone returns before W&B's service has written the offline run file (a loaded
-        2-core machine, wandb 0.30.0: 4 of 75 files held only their 7-byte header right
-        after it, all complete later), so the service is waited for too, unless another
+        2-core machine, wandb 0.30.0: 7 of 135 files held only their 7-byte header right
+        after it, all complete later; 0 of 170 with the wait), so the service is waited for too, unless another
         W&B run of this process still uses it."""
         import wandb
         self.run.finish()

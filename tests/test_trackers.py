@@ -43,7 +43,7 @@ def _wandb_write_and_read(logdir):
 @pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="the trackers extra (wandb) is not installed")
 def test_wandb_offline_scalars_read_back_with_each_runs_own_step(tmp_path, monkeypatch):
     monkeypatch.delenv("WANDB_MODE", raising=False)  # offline is the tracker's own choice
-    back = _wandb_write_and_read(tmp_path / "first")  # read at once: close() leaves the file complete
+    back = _wandb_write_and_read(tmp_path / "run")  # read at once: close() leaves the file complete
     assert len(back) == 14  # 2 metrics x 6 runs, and 2 seeds of the other group
     assert back["fo PRL T=0.01/C/grid1_seed2"] == [(10, 6.0), (20, 5.0)]
     assert back["fo PRL T=0.01/critic_loss/grid0_seed0"] == [(10, pytest.approx(0.15)), (20, pytest.approx(0.075))]
