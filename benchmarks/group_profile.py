@@ -98,6 +98,19 @@ def trace_events(block, state) -> list[dict]:
     return events["traceEvents"] if isinstance(events, dict) else events
 
 
+#: the profiler keeps at most about a million events: a trace this long was cut
+PROFILER_CAP = 990_000
+
+
+def kernel_events(events):
+    """``(name, microseconds)`` of each kernel (XLA:CPU thunk) run in a trace, leaving out
+    the executor's and the profiler's own bookkeeping events."""
+    for e in events:
+        name = e.get("name", "")
+        if e.get("ph") == "X" and not name.startswith(("end:", "ThunkExecutor", "Threadpool", "$", "Pjit", "Common")):
+            yield name, e.get("dur", 0)
+
+
 def kernel_times(block, state, steps: int) -> dict:
     """Microseconds per step of one block's kernels, by kind, from a profiler trace (keep
     the block short: the profiler's event cap), and the slowest dots."""
@@ -106,23 +119,21 @@ def kernel_times(block, state, steps: int) -> dict:
 
     events = trace_events(block, state)
     by_kind, count, dots = collections.Counter(), collections.Counter(), collections.Counter()
-    for e in events:
-        name = e.get("name", "")
-        if e.get("ph") != "X" or name.startswith(("end:", "ThunkExecutor", "Threadpool", "$", "Pjit", "Common",
-                                                   "while")):
+    for name, dur in kernel_events(events):
+        if name.startswith("while"):  # a loop's own event spans the kernels it ran
             continue
         kind = name.split(".")[0]
-        by_kind[kind] += e.get("dur", 0) / steps
+        by_kind[kind] += dur / steps
         count[kind] += 1 / steps
         if kind == "dot":
-            dots[name] += e.get("dur", 0) / steps
+            dots[name] += dur / steps
     hlo = block.as_text()
     slow = []
     for name, us in dots.most_common(3):
         m = re.search(rf"%{re.escape(name)} = (\S+) dot\(.*?op_name=\"([^\"]*)\"", hlo)
         shape, where = (m.group(1), m.group(2).split("/")[-3:]) if m else ("?", ["?"])
         slow.append({"dot": name, "us_per_step": us, "shape": shape, "op": "/".join(where)})
-    return {"truncated": len(events) >= 990_000, "us_per_step": dict(by_kind.most_common()),
+    return {"truncated": len(events) >= PROFILER_CAP, "us_per_step": dict(by_kind.most_common()),
             "per_step": {k: count[k] for k in by_kind}, "slowest_dots": slow}
 
 

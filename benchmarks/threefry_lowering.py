@@ -83,15 +83,11 @@ def kernel_counts(block, state, steps: int) -> dict:
     """Kernels (XLA:CPU thunks) run per step in one block, by kind, from a profiler trace."""
     import collections
 
-    from group_profile import trace_events
+    from group_profile import PROFILER_CAP, kernel_events, trace_events
     events = trace_events(block, state)
-    # the profiler keeps at most about a million events: a longer block's counts would be cut
-    truncated = len(events) >= 990_000
+    truncated = len(events) >= PROFILER_CAP  # a longer block's counts would be cut
     counts = collections.Counter()
-    for e in events:
-        name = e.get("name", "")
-        if e.get("ph") != "X" or name.startswith(("end:", "ThunkExecutor", "Threadpool", "$", "Pjit", "Common")):
-            continue
+    for name, _ in kernel_events(events):
         counts["while loop" if name.startswith("while") else name.split(".")[0]] += 1
     per_step = {k: v / steps for k, v in counts.most_common()}
     return {"truncated": truncated, "all": sum(per_step.values()), **dict(list(per_step.items())[:8])}
