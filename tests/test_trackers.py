@@ -30,25 +30,21 @@ def test_tensorboard_scalars_read_back_per_run_and_step(tmp_path):
     assert trackers.read_tensorboard(tmp_path / "one") == {"C/seed0": [(5, 2.0)]}
 
 
-def _wandb_write_and_read(logdir):
-    wb = trackers.make("wandb", logdir)
+@pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="the trackers extra (wandb) is not installed")
+def test_wandb_offline_scalars_read_back_with_each_runs_own_step(tmp_path, monkeypatch):
+    monkeypatch.delenv("WANDB_MODE", raising=False)  # offline is the tracker's own choice
+    wb = trackers.make("wandb", tmp_path)
     grid_by_seed = np.array([[1.5, 2.5, 3.5], [4.0, 5.0, 6.0]])
     wb(10, {"episodes": 20, "C": grid_by_seed, "critic_loss": grid_by_seed / 10}, run="fo PRL T=0.01")
     wb(5, {"episodes": 20, "C": np.array([7.0, 8.0])}, run="mr RL")  # another group, earlier in its run
     wb(20, {"episodes": 20, "C": grid_by_seed - 1, "critic_loss": grid_by_seed / 20}, run="fo PRL T=0.01")
     wb.close()
-    return trackers.read_wandb(logdir)
-
-
-@pytest.mark.skipif(importlib.util.find_spec("wandb") is None, reason="the trackers extra (wandb) is not installed")
-def test_wandb_offline_scalars_read_back_with_each_runs_own_step(tmp_path, monkeypatch):
-    monkeypatch.delenv("WANDB_MODE", raising=False)  # offline is the tracker's own choice
-    back = _wandb_write_and_read(tmp_path / "run")  # read at once: close() leaves the file complete
+    back = trackers.read_wandb(tmp_path)  # read at once: close() leaves the file complete
     assert len(back) == 14  # 2 metrics x 6 runs, and 2 seeds of the other group
     assert back["fo PRL T=0.01/C/grid1_seed2"] == [(10, 6.0), (20, 5.0)]
     assert back["fo PRL T=0.01/critic_loss/grid0_seed0"] == [(10, pytest.approx(0.15)), (20, pytest.approx(0.075))]
     assert back["mr RL/C/seed1"] == [(5, 8.0)]
-    assert list(tmp_path.glob("*/wandb/offline-run-*"))  # an offline run, for `wandb sync`
+    assert list(tmp_path.glob("wandb/offline-run-*"))  # an offline run, for `wandb sync`
 
 
 def test_a_tracker_that_cannot_run_is_refused_in_one_line(monkeypatch, capsys):
