@@ -97,22 +97,19 @@ def compile_classes(lines) -> collections.Counter:
     return out
 
 
-def floor(rows_by_process: dict) -> dict:
+def floor(rows_by_process: dict, total: collections.Counter, wall: float | None = None) -> dict:
     """Where the suite's time goes, in seconds of the session's workers (CPU seconds over the
-    worker count), and the session's wall time. The XLA compile of the programs new to the
-    session is a floor for the suite as it stands (its tests, their programs, this machine)."""
-    workers = [k for k in rows_by_process if k != "main"] or ["main"]
-    n = len(workers)
-    classes = sum((compile_classes(rows_by_process[k]) for k in rows_by_process), collections.Counter())
-    total = collections.Counter()
-    for lines in rows_by_process.values():
-        for _, event, d, *_ in lines:
-            total[event.rsplit("/", 1)[-1]] += d
+    worker count; ``total``: the event sums over every test), and the session's wall time
+    (recorded, else ``wall``). The XLA compile of the programs new to the session is a
+    floor for the suite as it stands (its tests, their programs, this machine)."""
+    n = len([k for k in rows_by_process if k != "main"]) or 1
+    classes = sum((compile_classes(lines) for lines in rows_by_process.values()), collections.Counter())
+    recorded = [d for lines in rows_by_process.values() for _, event, d, *_ in lines if event == "session_wall"]
     traced = total["jaxpr_trace_duration"] + total["jaxpr_to_mlir_module_duration"]
     parts = {"XLA, programs new to the session": classes["miss"], "XLA, the rest": classes["hit"] + classes["small"],
              "tracing and lowering": traced}
     parts["everything else"] = max(total["wall"] - sum(parts.values()), 0.0)
-    return {"workers": n, "session_wall": total["session_wall"] or None, "programs": classes["miss#"],
+    return {"workers": n, "session_wall": recorded[0] if recorded else wall, "programs": classes["miss#"],
             "per_worker": {k: v / n for k, v in parts.items()}}
 
 
@@ -161,8 +158,7 @@ def report(top: int, target: float = 360.0, figure_path: str | None = None, titl
           f"lowering {total['jaxpr_to_mlir_module_duration']:.0f} s, XLA {total['backend_compile_duration']:.0f} s "
           f"({total['backend_compile_duration#']} compiles, {total['heavy#']} of them >= 0.2 s; persistent cache "
           f"{total['cache_hits#']} hits, {total['cache_misses#']} misses)")
-    fl = floor(by_process)
-    fl["session_wall"] = fl["session_wall"] or wall
+    fl = floor(by_process, total, wall)
     wall_text = f"{fl['session_wall']:.0f} s" if fl["session_wall"] else "not recorded"
     print(f"\nper worker ({fl['workers']}): " + ", ".join(f"{k} {v:.0f} s" for k, v in fl["per_worker"].items())
           + f"; the session's wall time {wall_text}, the target {target:.0f} s")
