@@ -267,8 +267,8 @@ def table() -> None:
         for r in json.loads(budget_path.read_text()):
             marks = [both(r["marks"][m]["gap"]) if m in r["marks"] else "" for m in ("500", "1000", "2000", "3000")]
             below = all(r["c_star"] * (1 + g) < r["zero_cost"] for g in r["final_gap"])
-            variant = "tuned" + (f", evaluated every {r['eval_every']}" if r["eval_every"] != 10 else "") + (
-                f" + pbt{r['population_every']}" if r.get("population_every") else "")
+            every = {10: "", 1: ", evaluated every episode"}.get(r["eval_every"], f", evaluated every {r['eval_every']}")
+            variant = "tuned" + every + (f" + pbt{r['population_every']}" if r.get("population_every") else "")
             lines.append(f"| {r['plant']} | {variant} | {r['seeds'][0]}-{r['seeds'][-1]} | {r['episodes']} "
                          f"| {' | '.join(marks)} "
                          f"| {both(r['final_gap'])} "
