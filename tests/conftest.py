@@ -1,10 +1,13 @@
 import atexit
+import hashlib
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import pytest
 
 # Fixed choices, whatever the machine: two host devices (the count the tests' expectations
 # of sharding assume), and a persistent compilation cache of this test session's own, so
@@ -37,13 +40,26 @@ def _xla_accepts(flags: str) -> bool:
     return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True).returncode == 0
 
 
-if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:  # decided once, by the process that starts the session
-    _wanted = [f"--{f}={v}" for f, v in _FLAGS.items() if f not in os.environ.get("XLA_FLAGS", "")]
-    _base = os.environ.get("XLA_FLAGS", "")
-    _kept = _wanted if _wanted and _xla_accepts(" ".join([_base, *_wanted])) else [
-        w for w in _wanted if _xla_accepts(f"{_base} {w}")]
-    os.environ["XLA_FLAGS"] = " ".join([_base, *_kept]).strip()
-    os.environ["PRL_JAX_TEST_XLA_FLAGS"] = " ".join(_kept)
+def _decide_flags(cache) -> None:
+    """Keep the wanted flags this XLA accepts, in XLA_FLAGS; done once, by the process that
+    starts the session (xdist's workers inherit the environment). The probe's answer is kept
+    in pytest's cache under the installed jaxlib's version, so a rerun skips the child
+    process (seconds: it imports JAX)."""
+    from importlib.metadata import version
+
+    wanted = [f"--{f}={v}" for f, v in _FLAGS.items() if f not in os.environ.get("XLA_FLAGS", "")]
+    base = os.environ.get("XLA_FLAGS", "")
+    asked = hashlib.sha256(" ".join([base, *wanted]).encode()).hexdigest()[:16]
+    key = f"prl_jax/xla_flags/jaxlib-{version('jaxlib')}-{asked}"
+    kept = cache.get(key, None) if cache is not None else None
+    if kept is None:
+        kept = wanted if wanted and _xla_accepts(" ".join([base, *wanted])) else [
+            w for w in wanted if _xla_accepts(f"{base} {w}")]
+        if cache is not None:
+            cache.set(key, kept)
+    os.environ["XLA_FLAGS"] = " ".join([base, *kept]).strip()
+    os.environ["PRL_JAX_TEST_XLA_FLAGS"] = " ".join(kept)
+
 
 # JAX's own lowering of threefry on the CPU (its loop) rather than prl_jax's unrolled one
 # (prl_jax.threefry), unless PRL_JAX_THREEFRY names one: the same bits either way, but with
@@ -53,8 +69,16 @@ if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:  # decided once, by the process t
 # lane, at XLA's defaults, runs the unrolled lowering users get.
 os.environ.setdefault("PRL_JAX_THREEFRY", "rolled")
 
-from prl_jax.devices import use_host_devices  # noqa: E402
-
-use_host_devices()  # one host device per core, as execution.run and the CLI get them
-
 sys.path.insert(0, str(Path(__file__).parent))
+
+
+@pytest.hookimpl(trylast=True)  # after xdist's own configure, which registers its controller
+def pytest_configure(config):
+    if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:
+        _decide_flags(getattr(config, "cache", None))
+    # one host device per core, as execution.run and the CLI get them, in the processes
+    # that run tests: xdist's controller only hands tests out, and starting JAX there
+    # (import and backend, seconds) would delay its workers
+    if not config.pluginmanager.has_plugin("dsession"):
+        from prl_jax.devices import use_host_devices
+        use_host_devices()

@@ -1,20 +1,32 @@
 """The gymnax adapter, against gymnax's own interface (skipped without the extra): on
 gymnax 0.0.9 and >= 1.0 alike, and under rejax when it is installed."""
 
+import importlib.util
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-gymnax = pytest.importorskip("gymnax")
-from gymnax.environments import environment  # noqa: E402
-from gymnax.wrappers.purerl import LogWrapper  # noqa: E402
+from prl_jax import systems
 
-from prl_jax import systems  # noqa: E402
-from prl_jax.gymnax_env import GymnaxPlant, native_step_api  # noqa: E402
+# gymnax is imported by the tests that run, not at collection: its import (every bundled
+# environment, with seaborn, scipy.stats and matplotlib) takes seconds, which every xdist
+# worker would pay; the group keeps the tests that pay it on one worker
+pytestmark = [pytest.mark.skipif(importlib.util.find_spec("gymnax") is None, reason="gymnax is not installed"),
+              pytest.mark.xdist_group("gymnax")]
+
+
+def _gymnax():
+    from gymnax.environments import environment
+    from gymnax.wrappers.purerl import LogWrapper
+
+    from prl_jax.gymnax_env import GymnaxPlant, native_step_api
+    return environment, LogWrapper, GymnaxPlant, native_step_api
 
 
 def test_a_plant_is_a_gymnax_environment_with_spaces_and_auto_reset():
+    environment, _, GymnaxPlant, _ = _gymnax()
     system, params = systems.make("mr")
     env = GymnaxPlant(system, params, step_api=6)  # the same on either gymnax
     assert isinstance(env, environment.Environment) and env.num_actions == 1
@@ -45,6 +57,7 @@ def test_a_plant_is_a_gymnax_environment_with_spaces_and_auto_reset():
 
 @pytest.mark.slow
 def test_vmapped_under_gymnax_wrappers():
+    _, LogWrapper, GymnaxPlant, native_step_api = _gymnax()
     env = LogWrapper(GymnaxPlant(*systems.make("fo")))
     p = env.default_params
     obs, state = jax.vmap(env.reset, (0, None))(jax.random.split(jax.random.PRNGKey(0), 8), p)
@@ -59,6 +72,7 @@ def test_vmapped_under_gymnax_wrappers():
 
 
 def test_the_five_value_step_is_the_six_value_step_with_done_merged():
+    GymnaxPlant = _gymnax()[2]
     system, params = systems.make("fo")
     five, six = GymnaxPlant(system, params, step_api=5), GymnaxPlant(system, params, step_api=6)
     p = five.default_params
@@ -81,6 +95,7 @@ def test_rejax_trains_on_a_plant_through_the_adapter():
     every evaluation episode runs the plant's N steps to t_f, from fo's fixed x0, so the
     deterministic policy's returns are one number per evaluation."""
     rejax = pytest.importorskip("rejax")
+    GymnaxPlant = _gymnax()[2]
     env = GymnaxPlant(*systems.make("fo"), step_api=5)
     algo = rejax.TD3.create(env=env, env_params=env.default_params, total_timesteps=1000, eval_freq=500,
                             gamma=1.0)
