@@ -263,16 +263,18 @@ def field_problem(field: dataclasses.Field, value) -> str | None:
 
 def field_bounds(config_cls, name: str) -> tuple[float, float]:
     """[lo, hi] a population (``prl_jax.population``) clips an explored value of the traced
-    field ``name`` to: 0 and +inf, or the 1 that the field's declared check enforces
-    (``unit`` fields, tau), just below it if 1 itself is refused."""
+    field ``name`` to: 0, or -inf where the field's declared check takes a negative value
+    (e.g. SAC's ``entropy_target``, which has none), and +inf, or the 1 that the check
+    enforces (``unit`` fields, tau), just below it if 1 itself is refused."""
     field = next((f for f in config_cls.fields_of("traced") if f.name == name), None)
     if field is None:
         raise ValueError(f"population: {name!r} is not a traced field of {config_cls.__name__}; "
                          f"choose from {', '.join(config_cls.traced_names())}")
     check = field.metadata["check"] or (lambda v: None)
+    lo = -math.inf if check(-1.0) is None else 0.0
     if check(2.0) is None:
-        return 0.0, math.inf
-    return 0.0, 1.0 if check(1.0) is None else 1.0 - 1e-6
+        return lo, math.inf
+    return lo, 1.0 if check(1.0) is None else 1.0 - 1e-6
 
 
 def stack_hparams(configs: list[Config]) -> HParams:

@@ -18,6 +18,8 @@ population axis first; ``population_blocks`` puts them between the trainer's blo
 
 from __future__ import annotations
 
+import math
+
 from typing import Any, NamedTuple
 
 import jax
@@ -38,7 +40,7 @@ def select(key: jax.Array, costs: jax.Array, n_members: int, fraction: float) ->
     (the rest are padding, kept as they are). The ``floor(fraction * n)`` (at least 1)
     highest costs copy a member drawn from as many lowest; a non-finite cost ranks worst."""
     n_pad = costs.shape[0]
-    k = max(1, int(fraction * n_members))
+    k = max(1, math.floor(fraction * n_members + 1e-9))  # 0.29 * 100 is 28.999999999999996
     c = jnp.where(jnp.isfinite(costs[:n_members]), costs[:n_members], jnp.inf)
     order = jnp.argsort(c, stable=True)               # best first; ties by member index
     best, worst = order[:k], order[n_members - k:]

@@ -141,11 +141,13 @@ def ordered_runs(groups: dict[str, dict], order: list[tuple]) -> list[RunRecord]
 
 def with_gaps(runs: list[RunRecord], optima: dict[str, float | None]) -> list[RunRecord]:
     """Each run with ``optimal_cost`` C*, ``gap`` (final policy) and ``best_gap``
-    (the best-evaluated policy), (C - C*)/C*; None without C* or for a diverged run."""
+    (the best-evaluated policy), (C - C*)/|C*| (above 0 when C is worse, whatever C*'s
+    sign); None without C*, where C* = 0 (no relative gap) or for a diverged run."""
     out = []
     for r in runs:
         c_star = optima.get(r["plant"])
-        gap = lambda c: None if c_star is None or c is None or r["diverged"] else num((c - c_star) / c_star)
+        gap = lambda c: (None if c_star is None or c_star == 0 or c is None or r["diverged"]
+                         else num((c - c_star) / abs(c_star)))
         extra = {}
         if "refined" in r:
             extra["refined"] = {**r["refined"], "gap": gap(r["refined"]["cost"])}
@@ -289,7 +291,7 @@ def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
     options = sorted({r["options"] for r in runs})
     lines = [f"# Sweep `{title}` (option set: {', '.join(options) or 'n/a'})", "",
              "J = -C (higher is better). *final J*: the deterministic (noise-free) policy after the "
-             "last episode, mean ± std over seeds. *gap*: (C - C*)/C* of the final policy against "
+             "last episode, mean ± std over seeds. *gap*: (C - C*)/|C*| of the final policy against "
              "the discrete optimum (`prl_jax.optimal`), median and worst seed; *kept-best*: the gap of "
              "each seed's policy with the best deterministic evaluation during training (model-free: "
              "a rollout from x0, as the final one), median and worst seed. *≥ 2 regions*: "

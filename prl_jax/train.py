@@ -251,8 +251,10 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
                              f"metrics of rule {config.rule!r}; rename them")
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
         # the convergence rule: episodes since the best cost last fell by a fraction
-        # patience_tol; past `patience` of them the run stops learning
-        gained = better & (ev["C"] < state.best_cost - hp["patience_tol"] * jnp.abs(state.best_cost))
+        # patience_tol (the first finite evaluation falls from +inf); past `patience` of
+        # them the run stops learning
+        gained = better & (~jnp.isfinite(state.best_cost)
+                           | (ev["C"] < state.best_cost - hp["patience_tol"] * jnp.abs(state.best_cost)))
         since_best = jnp.where(gained, 0.0, state.since_best + per_block)
         stop = (state.stopped_at < 0) & (hp["patience"] > 0) & (since_best >= hp["patience"])
         stopped_at = jnp.where(stop, (b + 1) * per_block, state.stopped_at).astype(jnp.int32)

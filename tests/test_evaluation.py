@@ -89,3 +89,12 @@ def test_summary_shows_a_metrics_summary_keys_as_medians_of_the_final_evaluation
     results.write_summary(tmp_path, [{**r, "summary_metrics": []} for r in runs], "plain")
     assert "hjb_rms" not in (tmp_path / "summary.md").read_text()
     np.testing.assert_equal(results.summary_rows(runs)[0]["metrics"], {"hjb_rms": 3.0})
+
+
+def test_gaps_are_relative_to_the_optimums_size_and_positive_when_worse_whatever_its_sign():
+    def run(seed, cost):
+        return dict(plant="p", seed=seed, final_cost=cost, best_cost=cost, diverged=False)
+    neg = results.with_gaps([run(0, -0.5), run(1, -0.9)], {"p": -1.0})  # C* < 0: -0.5 is the worse
+    assert [r["gap"] for r in neg] == [pytest.approx(0.5), pytest.approx(0.1)]
+    assert [r["gap"] for r in results.with_gaps([run(0, 0.3)], {"p": 0.0})] == [None]  # no relative gap
+    assert results.with_gaps([run(0, 3.0)], {"p": 2.0})[0]["best_gap"] == pytest.approx(0.5)

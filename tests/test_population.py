@@ -27,6 +27,12 @@ def test_field_bounds_follow_the_declared_checks():
     assert population.field_bounds(Config, "tau") == (0.0, 1.0)           # (0, 1]
     lo, hi = population.field_bounds(Config, "noise_correlation")         # [0, 1): below 1
     assert lo == 0.0 and hi < 1.0
+    # no check: a negative value stays as negative as exploring makes it, not clipped to 0
+    assert population.field_bounds(Config, "entropy_target") == (-math.inf, math.inf)
+    ex = population.exploit_explore(jax.random.PRNGKey(0), jnp.array([1.0, 2.0, 3.0, 4.0]),
+                                    {"entropy_target": jnp.full(4, -1.0)}, 4, 0.25, ("entropy_target",), 1.25,
+                                    {"entropy_target": population.field_bounds(Config, "entropy_target")})
+    assert one_of(ex.hp["entropy_target"][3], [-1.25, -0.8]) and (ex.hp["entropy_target"][:3] == -1.0).all()
     with pytest.raises(ValueError, match="'n_step' is not a traced field"):
         population.field_bounds(Config, "n_step")
 
@@ -42,6 +48,9 @@ def test_select_copies_the_worst_from_the_best_and_keeps_padding():
     # over the seeds both donors are drawn
     drawn = {int(population.select(jax.random.PRNGKey(s), costs, 6, 1 / 3)[3]) for s in range(20)}
     assert drawn == {1, 5}
+    # floor(0.29 x 100) = 29 copy, though 0.29 * 100 is 28.999999999999996 in floats
+    src = np.asarray(population.select(jax.random.PRNGKey(0), jnp.arange(100.0), 100, 0.29))
+    assert (src != np.arange(100)).sum() == 29 and (src[71:] < 29).all()
     # at least one member copies, even when the fraction rounds to zero
     src = np.asarray(population.select(jax.random.PRNGKey(0), jnp.array([2.0, 1.0, 3.0]), 3, 0.25))
     np.testing.assert_array_equal(src, [0, 1, 1])

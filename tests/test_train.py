@@ -480,7 +480,7 @@ def _stops(eval_C, patience, tol, per_block):
     """The convergence rule by hand: the episode at which a run stops learning, -1 if never."""
     best, since = np.inf, 0.0
     for b, c in enumerate(eval_C):
-        gained = np.isfinite(c) and c < best and c < best - tol * abs(best)
+        gained = np.isfinite(c) and c < best and (not np.isfinite(best) or c < best - tol * abs(best))
         best = min(best, c) if np.isfinite(c) else best
         since = 0.0 if gained else since + per_block
         if patience > 0 and since >= patience:
@@ -512,6 +512,11 @@ def test_convergence_rule_stops_learning_and_the_run():
         np.testing.assert_allclose(r.eval_C[s, k + 1:], best, rtol=1e-6)  # its best policy, frozen
         np.testing.assert_allclose(r.final_cost[s], best, rtol=1e-6)
     assert (plain.stopped_at == -1).all() and plain.episodes_run == 80
+    # the first evaluation is a new best (the best before it is +inf): no run stops at it,
+    # even with a patience of one block and no tolerance (the same program: both traced)
+    eager = run(base.replace(patience=float(per), patience_tol=0.0), seeds=3)
+    np.testing.assert_array_equal(eager.stopped_at, [_stops(eager.eval_C[s, 1:], per, 0.0, per) for s in range(3)])
+    assert (eager.stopped_at != per).all() and eager.programs_from == "memory"
 
 
 @pytest.mark.slow
