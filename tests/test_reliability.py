@@ -628,17 +628,19 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
 
     import prl_jax
     from prl_jax.attributes import package_sources
+    from prl_jax.systems import PLANT_MODULES
     core = {str(p).split("prl_jax/")[-1] for p in package_sources(
-        "prl_jax.execution", exclude=("prl_jax.systems", "prl_jax.rules.ddpg", "prl_jax.rules.td3", "prl_jax.rules.sac"))}
+        "prl_jax.execution", exclude=PLANT_MODULES + ("prl_jax.rules.ddpg", "prl_jax.rules.td3", "prl_jax.rules.sac"))}
     assert {"execution.py", "train.py", "evaluation.py", "networks.py", "buffer.py", "population.py",
-            "rules/exploration.py"} <= core
-    assert not any(f.startswith("systems/") for f in core)  # plants: their own fingerprints
+            "rules/exploration.py", "systems/core.py", "systems/env.py", "systems/rollout.py"} <= core
+    assert not {"systems/fo.py", "systems/mr.py", "systems/ex1.py", "systems/spring.py"} & core  # own fingerprints
     # an isolated copy of the package, edited file by file
     shutil.copytree(Path(prl_jax.__file__).parent, tmp_path / "prl_jax",
                     ignore=shutil.ignore_patterns("__pycache__"))
     # one process (the copy's import costs seconds): the digests, then again after each
     # file's edit in turn (code_digest is cached per process: emptied before each asking)
-    edits = ["rules/td3.py", "rules/sac.py", "rules/ddpg.py", "train.py", "execution.py"]
+    edits = ["rules/td3.py", "rules/sac.py", "rules/ddpg.py", "train.py", "execution.py", "systems/env.py",
+             "systems/fo.py"]
     probe = ("import sys\nfrom prl_jax.sweep.runner import code_digest\n"
              "show = lambda: code_digest.cache_clear() or print(*map(code_digest, ('ddpg', 'td3', 'sac')), flush=True)\n"
              "show()\n"
@@ -650,7 +652,7 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     proc = subprocess.run([sys.executable, "-c", probe, *edits], capture_output=True, text=True, env=env,
                           timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    first, second, third, fourth, fifth, sixth = (line.split() for line in proc.stdout.splitlines())
+    first, second, third, fourth, fifth, sixth, seventh, eighth = (line.split() for line in proc.stdout.splitlines())
     assert len(set(first)) == 3
     # td3's groups only: not ddpg's, whose pieces td3 replaces, nor sac's
     assert second[0] == first[0] and second[1] != first[1] and second[2] == first[2]
@@ -658,6 +660,8 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     assert all(a != b for a, b in zip(fourth, third))      # td3 and sac build on ddpg's pieces
     assert all(a != b for a, b in zip(fifth, fourth))                              # the trainer: every group
     assert all(a != b for a, b in zip(sixth, fifth))                               # its execution: every group
+    assert all(a != b for a, b in zip(seventh, sixth))      # the plants' steps and rewards: every group
+    assert eighth == seventh                                # a built-in plant: its fingerprint, not the code's
 
 
 @pytest.mark.slow

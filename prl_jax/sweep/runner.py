@@ -44,21 +44,23 @@ def code_digest(rule: str) -> str:
     everything they import (networks, buffer, config, options, population, scales, rules' seam), plus the
     built-in rule's own module and what it imports. Part of every group id, so that editing
     the trainer retrains every group and editing a rule retrains that rule's groups only.
-    Plants are left out (each group's plant fingerprint covers what its plant computes),
-    and so are user rules (their source digest is in the fingerprint)."""
+    The built-in plants' modules are left out (each group's plant fingerprint covers what
+    its plant computes), not the plant machinery (Euler steps, rewards, rollouts: what
+    every plant runs), and so are user rules (their source digest is in the fingerprint)."""
     import importlib
 
     from ..attributes import digest_files, imported_modules, package_sources
     from ..rules import RULES
+    from ..systems import PLANT_MODULES
     rules = tuple(f"prl_jax.rules.{r}" for r in RULES)
-    files = package_sources("prl_jax.execution", exclude=("prl_jax.systems",) + rules)
+    files = package_sources("prl_jax.execution", exclude=PLANT_MODULES + rules)
     if rule in RULES:
         # the rule's module and the rule modules it imports itself (td3 uses ddpg's
         # pieces); not the others that the rules package names for lookup
         own = f"prl_jax.rules.{rule}"
         uses = set(imported_modules(importlib.import_module(own)))
         others = tuple(r for r in rules if r != own and r not in uses and not any(u.startswith(r + ".") for u in uses))
-        files += package_sources(own, exclude=("prl_jax.systems",) + others)
+        files += package_sources(own, exclude=PLANT_MODULES + others)
     return digest_files(sorted(set(files)))
 
 

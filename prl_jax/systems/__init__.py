@@ -19,3 +19,8 @@ __all__ = [
     "rollout_policy", "switch_steps", "switch_times", "make", "names", "register", "check", "require_ok",
     "fingerprint", "derive_margin", "with_margins",
 ]
+
+#: the modules that define the built-in plants (each plant's fingerprint covers what it
+#: computes); the rest of the package -- Euler steps, rewards, rollouts -- is code every
+#: group runs (``prl_jax.sweep.runner.code_digest``)
+PLANT_MODULES = tuple(f"{__name__}.{m.__name__.rsplit('.', 1)[-1]}" for m in (ex1, fo, mr, spring))
