@@ -105,14 +105,21 @@ def restore(path, content: tuple[dict, dict], *, key: str, state, hp, part_tree)
     return state, hp, parts, n
 
 
+def _ready(tree) -> bool:
+    return all(leaf.is_ready() for leaf in jax.tree.leaves(tree))
+
+
 class Writer:
     """Writes a run's checkpoints in a thread of its own while later chunks run.
 
     ``kept(n)``: whether the carry after ``n`` chunks is one to keep (every ``every``
     chunks, never after the last: the result follows); ``due(n)``: kept and not yet on
-    disk (a resumed run has its first chunks there). ``put`` hands over a chunk's (state, hp,
-    parts); one waiting behind a write under way is replaced by a newer one (the newest
-    checkpoint is what a resume wants), so at most two carries are held for writing.
+    disk (a resumed run has its first chunks there). ``put`` queues a chunk's (state, hp,
+    parts) as it is dispatched -- usually long before it has run, since a run dispatches
+    its chunks ahead -- and the thread writes the queued carries in order as their chunks
+    finish; behind, it writes the newest finished one and drops the older (the newest
+    checkpoint is what a resume wants). So a kill loses at most the chunks since the
+    newest finished kept carry, and the one being written.
     ``wait(n)`` blocks until the checkpoint of ``n`` chunks, or a later one, is on disk;
     ``close()`` drops what waits, finishes a write under way and raises what writing
     raised (a full disk)."""
@@ -120,7 +127,7 @@ class Writer:
     def __init__(self, path, key: str, every: int, n_chunks: int, on_disk: int = 0):
         self.path, self.key, self.every, self.n_chunks = Path(path), key, every, n_chunks
         self.on_disk, self.error, self.closed = on_disk, None, False
-        self.pending = None
+        self.pending = []  # (n, state, hp, parts), oldest first
         self.cond = threading.Condition()
         self.thread = threading.Thread(target=self._loop, daemon=True)
         self.thread.start()
@@ -133,16 +140,22 @@ class Writer:
 
     def put(self, n: int, state, hp, parts: list) -> None:
         with self.cond:
-            self.pending = (n, state, hp, list(parts))
+            self.pending.append((n, state, hp, list(parts)))
             self.cond.notify_all()
 
     def _loop(self) -> None:
         while True:
             with self.cond:
-                self.cond.wait_for(lambda: self.pending is not None or self.closed)
+                self.cond.wait_for(lambda: self.pending or self.closed)
                 if self.closed:
                     return
-                (n, state, hp, parts), self.pending = self.pending, None
+                oldest = self.pending[0]
+            jax.block_until_ready(oldest[1:3])  # its chunk has run (outside the lock: put goes on)
+            with self.cond:
+                if self.closed:
+                    return
+                newest = max(i for i, (_, state, hp, _) in enumerate(self.pending) if i == 0 or _ready((state, hp)))
+                (n, state, hp, parts), self.pending = self.pending[newest], self.pending[newest + 1:]
             try:
                 write(self.path, snapshot(key=self.key, chunks_done=n, state=state, hp=hp, parts=parts))
             except BaseException as e:  # raised in the caller's thread by wait / close
@@ -162,7 +175,7 @@ class Writer:
 
     def close(self) -> None:
         with self.cond:
-            self.closed, self.pending = True, None
+            self.closed, self.pending = True, []
             self.cond.notify_all()
         self.thread.join()
         if self.error is not None:

@@ -188,6 +188,19 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
     return (*_remember(_PROGRAMS, key, lambda: (*programs, trainer))[:3], source)
 
 
+def checkpoint_key(trainer: Trainer, seeds: list, hp, chunks: int, n_devices: int, state, custom=()) -> str:
+    """What a checkpoint of a run names (``prl_jax.checkpoints``; one of another run is
+    refused): its configuration, seeds, traced values, chunking, device count and carry
+    shapes, the type of each object passed in its place (actor, critic, plant, rule), the
+    plant's fingerprint (an edited plant, or other parameters, is another run) and the
+    code and packages its programs are built from (``program_cache``)."""
+    from . import checkpoints
+    types = [None if x is None else f"{type(x).__module__}.{type(x).__qualname__}" for x in custom]
+    return checkpoints.fingerprint(trainer.config.to_dict(), list(seeds), hp, chunks, n_devices, types,
+                                   [(str(a.dtype), a.shape) for a in jax.tree.leaves(state)],
+                                   systems.fingerprint(trainer.system, trainer.params), program_cache.environment())
+
+
 def run_sharding(n_runs: int, devices=None):
     """A 1-D mesh over ``devices`` (default: all of ``jax.devices()``) for the run axis,
     and the padded run count (a multiple of the device count)."""
@@ -485,10 +498,7 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     parts, saved = [], None
     if checkpoint is not None:
         from . import checkpoints
-        custom = [None if x is None else f"{type(x).__module__}.{type(x).__qualname__}"
-                  for x in (actor, critic, plant, rule)]
-        key = checkpoints.fingerprint(config.to_dict(), seed_list, hp_flat, chunks, n_devices, custom,
-                                      [(str(a.dtype), a.shape) for a in jax.tree.leaves(state)])
+        key = checkpoint_key(trainer, seed_list, hp_flat, chunks, n_devices, state, (actor, critic, plant, rule))
         if saved_content is not None:
             part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
             state, hp_flat, parts = checkpoints.restore(checkpoint, saved_content, key=key, state=state,

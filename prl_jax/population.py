@@ -19,7 +19,6 @@ population axis first; ``population_blocks`` puts them between the trainer's blo
 from __future__ import annotations
 
 import math
-
 from typing import Any, NamedTuple
 
 import jax

@@ -50,8 +50,9 @@ _UNRELATED = ("cache", "log", "traceback", "dump", "pprint", "explain", "default
 
 
 @cache
-def _environment() -> str:
-    """A digest of everything outside the run that shapes its compiled programs."""
+def environment() -> str:
+    """A digest of everything outside the run that shapes its compiled programs: prl_jax's
+    sources, Python's and the packages' versions."""
     h = hashlib.sha256(f"format {FORMAT}\0{sys.version}\0".encode())
     root = Path(__file__).parent
     for file in sorted(root.rglob("*.py")):
@@ -105,7 +106,7 @@ def run_key(config, fingerprint: str, *parts) -> str | None:
         return None
     described = repr((f"{cls.__module__}.{cls.__qualname__}", config.static_key(), fingerprint, user, parts,
                       _settings()))
-    return hashlib.sha256((_environment() + "\0" + described).encode()).hexdigest()[:32]
+    return hashlib.sha256((environment() + "\0" + described).encode()).hexdigest()[:32]
 
 
 def _path(key: str) -> Path | None:

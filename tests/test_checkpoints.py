@@ -6,6 +6,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -105,3 +106,70 @@ def test_a_sweep_killed_mid_group_resumes_from_its_checkpoint(tmp_path, capsys):
     assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(whole)], env=env).returncode == 0
     (a,), (b,) = (records(d).values() for d in (killed, whole))
     assert a == b
+
+
+class _Chunk:
+    """A stand-in for a dispatched chunk's output array: ready once ``finish`` is called."""
+
+    def __init__(self):
+        self.done = threading.Event()
+
+    def is_ready(self):
+        return self.done.is_set()
+
+    def block_until_ready(self):
+        self.done.wait(30)
+        return self
+
+    def finish(self):
+        self.done.set()
+
+
+def test_the_writer_keeps_every_carry_as_its_chunk_finishes_and_skips_to_the_newest_when_behind(tmp_path,
+                                                                                                 monkeypatch):
+    """A run dispatches its chunks long before they run: the writer writes each queued carry
+    once its chunk has finished, in order, and when several have finished meanwhile only the
+    newest (the checkpoint a resume wants)."""
+    from prl_jax import checkpoints
+    written = []
+    monkeypatch.setattr(checkpoints, "snapshot", lambda **kw: kw["chunks_done"])
+    monkeypatch.setattr(checkpoints, "write", lambda path, n: written.append(n))
+    writer = checkpoints.Writer(tmp_path / "c.npz", "key", every=1, n_chunks=9)
+    chunks = {n: _Chunk() for n in range(1, 9)}
+    for n, c in chunks.items():  # all dispatched at once, none run yet
+        writer.put(n, {"x": c}, {}, [])
+    chunks[1].finish()
+    writer.wait(1)
+    chunks[2].finish()
+    writer.wait(2)
+    assert written == [1, 2]
+    for n in (4, 5, 3):  # three finish while the writer waits on chunk 3
+        chunks[n].finish()
+    writer.wait(5)
+    chunks[6].finish()
+    writer.wait(6)
+    # closed while chunk 7 still runs: the writer stops when it has run, writing nothing more
+    closer = threading.Thread(target=writer.close)
+    closer.start()
+    with writer.cond:
+        writer.cond.wait_for(lambda: writer.closed, timeout=10)
+    chunks[7].finish()
+    closer.join(10)
+    assert not closer.is_alive() and written == [1, 2, 5, 6]
+
+
+def test_a_checkpoint_names_its_plant_and_code():
+    """The key a checkpoint carries (another run's is refused) changes with the plant's
+    parameters, not only with the configuration: run(..., plant=(system, other params))
+    on the same file is refused instead of resuming another plant's carry."""
+    from prl_jax import systems
+    from prl_jax.execution import checkpoint_key
+    from prl_jax.train import make_trainer
+    config = Config(actor="rl", **SMALL)
+    system, params = systems.make("fo")
+    trainers = [make_trainer(config, plant=(system, p)) for p in (params, params.replace(x0=params.x0 * 3))]
+    hp = config.hparams()
+    state = jax.eval_shape(trainers[0].start, jax.random.PRNGKey(0), hp)[0]
+    key = lambda t, seeds=(0, 1): checkpoint_key(t, list(seeds), hp, 2, 2, state)
+    assert key(trainers[0]) == key(make_trainer(config, plant=(system, params)))  # the same run
+    assert len({key(trainers[0]), key(trainers[1]), key(trainers[0], (0, 2))}) == 3
