@@ -237,6 +237,9 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         metrics = {name: jnp.sum(v) / n_ready for name, v in m.items()}  # mean over the updates
         finite = _tree_finite((metrics, learner))
         diverged_at = jnp.where((carry.diverged_at < 0) & ~finite, ep, carry.diverged_at).astype(jnp.int32)
+        if "train_J" in metrics:  # found while compiling
+            raise ValueError(f"rule {config.rule!r}: its metric 'train_J' is the trainer's own (the training "
+                             f"return of each episode); rename it")
         metrics = {"train_J": jnp.mean(jnp.sum(rewards, axis=0)), **metrics}
         return carry._replace(learner=learner, average=average, buffer=buf, key=key,
                               diverged_at=diverged_at), metrics
@@ -247,6 +250,12 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         ev = eval_metrics(state, hp)
         clash = sorted(set(ev) & set(metrics))
         if clash:  # one name per key in the records' evaluations (found while compiling)
+            own = sorted(set(clash) & {"C", "V_pred", "train_J"})
+            if own:
+                whose = f"rule {config.rule!r}" if set(own) & {"C", "V_pred"} else \
+                    f"metrics {', '.join(n for n, _ in user_metrics)}"
+                raise ValueError(f"{whose}: key(s) {own} are the trainer's own (C and V_pred at every "
+                                 f"evaluation, train_J every episode); rename them")
             raise ValueError(f"metrics {', '.join(n for n, _ in user_metrics)}: key(s) {clash} are also "
                              f"metrics of rule {config.rule!r}; rename them")
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)

@@ -53,9 +53,9 @@ def test_metrics_are_named_in_the_config_and_resolved_through_the_registry():
         evaluation.resolve(Config(eval_metrics="nope"))
 
 
-def _traced_evaluations(config):
+def _traced_evaluations(config, rule=None):
     """The evaluations' keys and shapes, traced (nothing is compiled)."""
-    trainer = make_trainer(config)
+    trainer = make_trainer(config, rule=rule)
     key, hp = jax.random.PRNGKey(0), config.hparams()
     state, ev0 = jax.eval_shape(trainer.start, key, hp)
     _, (_, ev) = jax.eval_shape(lambda s: trainer.blocks(s, hp, 0, 1), state)
@@ -98,3 +98,26 @@ def test_gaps_are_relative_to_the_optimums_size_and_positive_when_worse_whatever
     assert [r["gap"] for r in neg] == [pytest.approx(0.5), pytest.approx(0.1)]
     assert [r["gap"] for r in results.with_gaps([run(0, 0.3)], {"p": 0.0})] == [None]  # no relative gap
     assert results.with_gaps([run(0, 3.0)], {"p": 2.0})[0]["best_gap"] == pytest.approx(0.5)
+
+
+def _ddpg_reporting(name):
+    """DDPG whose update also reports a metric called ``name``."""
+    from prl_jax.rules.ddpg import make as ddpg
+
+    def rule(ctx):
+        base = ddpg(ctx)
+
+        def update(state, batch, key, hp):
+            state, m = base.update(state, batch, key, hp)
+            return state, {**m, name: jnp.float32(0.0)}
+        return base._replace(update=update)
+    return rule
+
+
+@pytest.mark.parametrize("name,message", [
+    ("train_J", r"rule 'ddpg': its metric 'train_J' is the trainer's own"),
+    ("C", r"rule 'ddpg': key\(s\) \['C'\] are the trainer's own"),
+])
+def test_a_rule_metric_named_like_the_trainers_own_is_refused_naming_the_rule(name, message):
+    with pytest.raises(ValueError, match=message):
+        _traced_evaluations(Config(actor="rl", **SMALL), rule=_ddpg_reporting(name))
