@@ -105,10 +105,12 @@ class RunSpec:
         return out
 
 
-def load_sweep_file(path: str | Path) -> dict[str, Any]:
+def load_sweep_file(path: str | Path, preset: str | None = None) -> dict[str, Any]:
     """Read a sweep description from TOML or JSON; raise ValueError saying what is wrong.
-    Its keys replace the preset's; its ``grid`` table adds axes to the preset's grid (or
-    replaces the preset's values of an axis it names)."""
+    It is based on the preset its ``preset`` key names, or else on ``preset`` (the CLI's
+    ``--preset``), else ``quick``; both naming different ones is refused. Its keys replace
+    the preset's; its ``grid`` table adds axes to the preset's grid (or replaces the
+    preset's values of an axis it names)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"config file {str(path)!r} does not exist")
@@ -127,10 +129,14 @@ def load_sweep_file(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise ValueError(f"config file {str(path)!r}: expected a table of sweep keys at the top, "
                          f"got a {type(data).__name__}")
-    preset = data.pop("preset", "quick")
-    if not isinstance(preset, str) or preset not in PRESETS:
-        raise ValueError(f"config file {str(path)!r}: unknown preset {preset!r}; "
+    named = data.pop("preset", None)
+    if named is not None and (not isinstance(named, str) or named not in PRESETS):
+        raise ValueError(f"config file {str(path)!r}: unknown preset {named!r}; "
                          f"choose from {', '.join(PRESETS)}")
+    if named is not None and preset is not None and named != preset:
+        raise ValueError(f"config file {str(path)!r} is based on preset {named!r} and --preset names "
+                         f"{preset!r}; give one of them")
+    preset = named or preset or "quick"
     base = json.loads(json.dumps(PRESETS[preset]))
     for old, new in ALIASES.items():
         if old in data:

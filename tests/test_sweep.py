@@ -205,6 +205,18 @@ def test_fig3_preset_matches_experiments_file():
     assert presets.expand(presets.load_sweep_file(path)) == presets.expand(presets.PRESETS["fig3"])
 
 
+def test_a_config_file_is_based_on_its_own_preset_or_the_one_preset_names(tmp_path, capsys):
+    path = tmp_path / "two.toml"
+    path.write_text("seeds = 2\n")
+    fig3 = presets.load_sweep_file(path, "fig3")
+    assert fig3 == {**presets.PRESETS["fig3"], "seeds": 2}
+    assert presets.load_sweep_file(path) == {**presets.PRESETS["quick"], "seeds": 2}
+    path.write_text('preset = "quick"\nseeds = 2\n')
+    with pytest.raises(SystemExit) as e:
+        sweep.main(["--config", str(path), "--preset", "fig3"])
+    assert e.value.code == 2 and "based on preset 'quick' and --preset names 'fig3'" in capsys.readouterr().err
+
+
 def test_diverged_runs_give_valid_json_and_are_left_out_of_statistics(tmp_path):
     from prl_jax import results
 

@@ -189,7 +189,7 @@ def sweep_from_args(args, parser) -> tuple[dict, str]:
     if args.preset is not None and args.preset not in presets.PRESETS:
         parser.error(f"unknown preset {args.preset!r}; choose from {', '.join(presets.PRESETS)}")
     if args.config:
-        sweep = presets.load_sweep_file(args.config)
+        sweep = presets.load_sweep_file(args.config, args.preset)
     else:
         sweep = json.loads(json.dumps(presets.PRESETS[args.preset or "quick"]))
     for flag, key in (("plant", "plants"), ("actor", "actors"), ("seeds", "seeds"),
