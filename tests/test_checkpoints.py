@@ -173,3 +173,10 @@ def test_a_checkpoint_names_its_plant_and_code():
     key = lambda t, seeds=(0, 1): checkpoint_key(t, list(seeds), hp, 2, 2, state)
     assert key(trainers[0]) == key(make_trainer(config, plant=(system, params)))  # the same run
     assert len({key(trainers[0]), key(trainers[1]), key(trainers[0], (0, 2))}) == 3
+
+
+def test_a_group_of_a_prime_number_of_blocks_still_runs_in_chunks():
+    """A sweep group checkpoints and reports progress between chunks: 11 evaluation blocks
+    (episodes 110, eval_every 10) run as 11 chunks, not as one."""
+    from prl_jax.sweep.runner import _chunks
+    assert [_chunks(n) for n in (20, 40, 14, 11, 13, 22, 29, 31, 1, 3)] == [10, 10, 7, 11, 13, 11, 29, 1, 1, 3]

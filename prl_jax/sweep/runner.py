@@ -196,7 +196,14 @@ def group_record(group: Group, result: RunResult) -> dict[str, Any]:
 
 
 def _chunks(n_blocks: int, target: int = 10) -> int:
-    return max(d for d in range(1, min(n_blocks, target) + 1) if n_blocks % d == 0)
+    """How many chunks (calls of one compiled program, each followed by a progress line and
+    a checkpoint) a group of ``n_blocks`` evaluation blocks runs in: the most up to
+    ``target`` that divide it; where that is below ``target / 2`` (a prime count: one chunk,
+    no progress or checkpoint until the end), the fewest above ``target``, up to
+    ``3 x target``, that divide it."""
+    below = max(d for d in range(1, min(n_blocks, target) + 1) if n_blocks % d == 0)
+    above = [d for d in range(target + 1, min(n_blocks, 3 * target) + 1) if n_blocks % d == 0]
+    return above[0] if 2 * below < target and above else below
 
 
 def fmt_time(seconds: float) -> str:
