@@ -97,3 +97,44 @@ def test_two_sweeps_started_together_on_one_out_train_each_group_once(tmp_path):
     runs = json.loads((out / "results.json").read_text())["runs"]
     assert len(runs) == 2 and len({r["group"] for r in runs}) == 2
     assert not list((out / "claims").glob("*.json"))
+
+
+def _one_group_whose_launch_waits(monkeypatch, until):
+    """run_groups over one fake group whose launch blocks (as a long compile does) until
+    ``until()`` holds or 10 s pass, then fails (naming which)."""
+    from types import SimpleNamespace
+
+    from prl_jax.sweep import runner
+
+    def launch(group, devices, checkpoint=None, checkpoint_every=1):
+        deadline = time.monotonic() + 10
+        while not until() and time.monotonic() < deadline:
+            time.sleep(0.005)
+        raise RuntimeError("compiled" if until() else "no heartbeat during the launch")
+
+    monkeypatch.setattr(runner, "launch_group", launch)
+    return SimpleNamespace(work=1, id="g", label=lambda: "g"), [], runner
+
+
+def test_claims_are_refreshed_while_a_group_compiles(monkeypatch):
+    beats = []
+    group, failures, runner = _one_group_whose_launch_waits(monkeypatch, lambda: len(beats) >= 3)
+    runner.run_groups([group], [["dev"]], runner.Progress([], enabled=False), done=None,
+                      failed=lambda g, e: failures.append((g.id, str(e))), heartbeat=lambda: beats.append(1),
+                      beat_s=0.01)
+    assert failures == [("g", "compiled")]       # the heartbeat went on while launch blocked
+
+
+def test_a_heartbeat_that_fails_stops_the_sweep_with_its_error(monkeypatch):
+    calls = []
+
+    def heartbeat():
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError("claims directory gone")
+
+    group, failures, runner = _one_group_whose_launch_waits(monkeypatch, lambda: len(calls) >= 2)
+    with pytest.raises(OSError, match="claims directory gone"):
+        runner.run_groups([group], [["dev"]], runner.Progress([], enabled=False), done=None,
+                          failed=lambda g, e: failures.append(g.id), heartbeat=heartbeat, beat_s=0.01)
+    assert len(calls) == 2                         # the thread stopped at its error

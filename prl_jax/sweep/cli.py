@@ -10,6 +10,7 @@ import hashlib
 import json
 import os
 import sys
+import threading
 import time
 from collections.abc import Callable
 from datetime import datetime
@@ -504,8 +505,15 @@ def execute(p: Plan) -> Outcome | int:
     trained: list = []
     told: set[str] = set()
     last_beat = [time.monotonic()]
+    # the heartbeat runs in a thread of its own (runner.run_groups): without the lock a
+    # refresh that read a claim as ours could rewrite its file just after unclaim removed it
+    held = threading.Lock()
 
     def claim(g) -> str:
+        with held:
+            return _claim(g)
+
+    def _claim(g) -> str:
         if g.id in mine and claims.holds(mine[g.id]):
             return "mine"
         if results.read_group(out_dir, g.id) is not None:
@@ -530,13 +538,15 @@ def execute(p: Plan) -> Outcome | int:
     def heartbeat() -> None:
         if time.monotonic() - last_beat[0] >= claims.TTL_S / 4:
             last_beat[0] = time.monotonic()
-            for c in mine.values():
-                claims.refresh(c)
+            with held:
+                for c in list(mine.values()):
+                    claims.refresh(c)
 
     def unclaim(g) -> None:
-        c = mine.pop(g.id, None)
-        if c is not None:
-            claims.release(c)
+        with held:
+            c = mine.pop(g.id, None)
+            if c is not None:
+                claims.release(c)
 
     def done(g, result):
         record = runner.group_record(g, result)
@@ -625,8 +635,9 @@ def execute(p: Plan) -> Outcome | int:
                     if tracker is not None:
                         tracker.close()
         finally:  # interrupted, a full disk, anything: the groups this process held are free
-            for c in list(mine.values()):
-                claims.release(c)
+            with held:
+                for c in list(mine.values()):
+                    claims.release(c)
     except KeyboardInterrupt:
         err(f"interrupted: finished groups are kept in {out_dir}; rerun with --out {out_dir} to resume")
         try:

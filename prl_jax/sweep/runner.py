@@ -13,6 +13,7 @@ import functools
 import hashlib
 import json
 import sys
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -305,7 +306,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                done: Callable, failed: Callable, poll_s: float = 0.05,
                claim: Callable[[Group], str] | None = None, heartbeat: Callable[[], None] | None = None,
                recheck_s: float = 1.0, checkpoint: Callable[[Group], Path | None] | None = None,
-               checkpoint_every: int = 1, track: Callable | None = None) -> None:
+               checkpoint_every: int = 1, track: Callable | None = None, beat_s: float = 1.0) -> None:
     """Train ``groups`` on the device ``slots``, one group per slot at a time, largest
     first: a free slot gets the next group, compiled and dispatched at once (JAX runs it
     asynchronously) while the other slots keep training. ``done(group, result)`` for
@@ -314,18 +315,48 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     ``claim(group)`` (a shared ``--out``, ``claims``): ``"mine"`` to train it, ``"held"``
     while another process trains it (asked again every ``recheck_s`` until it is
     ``"done"`` -- that process wrote it -- or ``"mine"`` -- that process died), ``"done"``
-    to skip it. ``heartbeat()`` is called on every pass (it refreshes the claims held).
+    to skip it. ``heartbeat()`` (it refreshes the claims held) is called every ``beat_s`` in
+    a thread of its own, so that claims stay fresh while a group compiles or is written
+    (minutes, for a large group on a loaded machine); what it raises is raised here.
     ``track`` (``prl_jax.trackers``) hears of every chunk of a group as it finishes:
     ``track(episodes_done, metrics, run=<the group's label>)``.
     ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None)."""
     queue = sorted(groups, key=lambda g: -g.work)
     waiting: list[Group] = []
-    last_check = time.perf_counter()
     active: dict[int, tuple[Group, Launched]] = {}
     reported: dict[str, int] = {}  # chunks of each group the tracker has heard of
+    stop, beat_error = threading.Event(), []
+
+    def beating():
+        while not stop.wait(beat_s):
+            try:
+                heartbeat()
+            except BaseException as e:  # raised in the loop below
+                beat_error.append(e)
+                return
+
+    beat = threading.Thread(target=beating, daemon=True) if heartbeat is not None else None
+    if beat is not None:
+        heartbeat()
+        beat.start()
+    try:
+        _loop(queue, waiting, active, reported, slots, progress, done, failed, poll_s, claim, recheck_s,
+              checkpoint, checkpoint_every, track, beat_error)
+    finally:
+        stop.set()
+        if beat is not None:
+            beat.join()
+    if beat_error:
+        raise beat_error[0]
+
+
+def _loop(queue, waiting, active, reported, slots, progress, done, failed, poll_s, claim, recheck_s,
+          checkpoint, checkpoint_every, track, beat_error) -> None:
+    """``run_groups``' loop: claim, launch, poll and finish groups until none is left."""
+    last_check = time.perf_counter()
     while queue or active or waiting:
-        if heartbeat is not None:
-            heartbeat()
+        if beat_error:
+            raise beat_error[0]
         if waiting and time.perf_counter() - last_check >= recheck_s:
             last_check = time.perf_counter()
             for g in list(waiting):
