@@ -27,9 +27,9 @@ _events: list = []
 _programs: list = []
 
 
-def _record(event, duration, **_):
+def _record(event, duration, fun_name="", **_):
     if _current["test"] is not None:  # the thread, to pair a cache miss with its own compile
-        _events.append((_current["test"], event, duration, threading.get_ident()))
+        _events.append((_current["test"], event, duration, threading.get_ident(), fun_name))
 
 
 def pytest_configure(config):
@@ -78,23 +78,59 @@ def pytest_sessionfinish(session):
     (DIR / f"programs_{worker}.jsonl").write_text("".join(json.dumps(p) + "\n" for p in _programs))
 
 
-def compile_classes(lines) -> collections.Counter:
-    """XLA seconds of one process's compiles by what the persistent cache did: ``miss`` (a
-    program no process of the session had compiled: each program once, or twice if two
-    workers compiled it at the same time), ``hit``
-    (loaded), ``small`` (below the cache's threshold, compiled by every process that asks).
-    A compile is paired with the cache event logged before it on its own thread."""
-    pending, out = {}, collections.Counter()
-    for _, event, d, *thread in lines:
-        t = thread[0] if thread else 0
+def compiles(lines):
+    """(kind, function name, XLA seconds) of each of one process's compiles, by what the
+    persistent cache did: ``miss`` (a program no process of the session had compiled: each
+    program once, or twice if two workers compiled it at the same time), ``hit`` (loaded),
+    ``small`` (below the cache's threshold, compiled by every process that asks). A
+    compile is paired with the cache event logged before it on its own thread."""
+    pending = {}
+    for _, event, d, *rest in lines:
+        t, fun = (rest + [0, ""])[:2]
         name = event.rsplit("/", 1)[-1]
         if name in ("compile_requests_use_cache", "cache_hits", "cache_misses"):
             pending[t] = {"cache_hits": "hit", "cache_misses": "miss"}.get(name, "small")
         elif name == "backend_compile_duration":
-            kind = pending.pop(t, "small")
-            out[kind] += d
-            out[kind + "#"] += 1
+            yield pending.pop(t, "small"), fun, d
+
+
+def compile_classes(lines) -> collections.Counter:
+    """XLA seconds (and, under ``kind#``, counts) of one process's compiles by kind (``compiles``)."""
+    out = collections.Counter()
+    for kind, _, d in compiles(lines):
+        out[kind] += d
+        out[kind + "#"] += 1
     return out
+
+
+def by_function(rows_by_process: dict) -> dict:
+    """Seconds (and, under ``name#``, counts) by JAX's function name, for XLA of the
+    programs new to the session, all XLA, tracing and lowering. ``jit(call)`` is an
+    exported program of ``prl_jax.program_cache`` (a run's start, chunk and finish),
+    traced as ``flat`` and lowered as ``jit(flat)`` and ``jit(call)``."""
+    out = {part: collections.Counter() for part in ("new programs' XLA", "XLA", "tracing", "lowering")}
+
+    def add(part, fun, d):
+        out[part][fun] += d
+        out[part][fun + "#"] += 1
+
+    for lines in rows_by_process.values():
+        for kind, fun, d in compiles(lines):
+            add("XLA", fun, d)
+            if kind == "miss":
+                add("new programs' XLA", fun, d)
+        for _, event, d, *rest in lines:
+            fun = (rest + [0, ""])[1]
+            if event.endswith("jaxpr_trace_duration"):
+                add("tracing", fun, d)
+            elif event.endswith("jaxpr_to_mlir_module_duration"):
+                add("lowering", fun, d)
+    return out
+
+
+def runs_programs(fn: dict) -> float:
+    """Test seconds spent making the runs' exported programs: their tracing, lowering and XLA."""
+    return fn["XLA"]["jit(call)"] + fn["tracing"]["flat"] + fn["lowering"]["jit(flat)"] + fn["lowering"]["jit(call)"]
 
 
 def floor(rows_by_process: dict, total: collections.Counter, wall: float | None = None) -> dict:
@@ -168,6 +204,13 @@ def report(top: int, target: float = 360.0, figure_path: str | None = None, titl
     if figure_path:
         figure(fl, target, figure_path, title or "the test suite's time on its workers")
         print(f"figure: {figure_path}")
+    fn = by_function(by_process)
+    for part in ("new programs' XLA", "tracing"):
+        c = fn[part]
+        names = sorted((k for k in c if not k.endswith("#")), key=lambda k: -c[k])
+        if names and names != [""]:
+            print(f"{part} by function (seconds, count): " + ", ".join(
+                f"{k or '?'} {c[k]:.0f} s ({c[k + '#']})" for k in names[:6]))
     print(f"\n{'wall':>6} {'trace':>6} {'lower':>6} {'XLA':>6} {'>=0.2s':>6}  test")
     for test, c in sorted(per.items(), key=lambda kv: -kv[1]["wall"])[:top]:
         print(f"{c['wall']:6.1f} {c['jaxpr_trace_duration']:6.1f} {c['jaxpr_to_mlir_module_duration']:6.1f} "
@@ -178,6 +221,10 @@ def report(top: int, target: float = 360.0, figure_path: str | None = None, titl
     no_episodes = {(tuple(kv for kv in ast.literal_eval(k[0]) if kv[0] != "episodes"), *k[1:2], *k[3:]) for k in sets}
     print(f"\n{len(progs)} program requests of run, {len(sets)} distinct "
           f"({len(no_episodes)} if episodes and the chunk length made no program of their own)")
+    made = runs_programs(fn)
+    if sets and made:
+        print(f"making the runs' programs (tracing, lowering, XLA): {made:.0f} s, {made / total['wall']:.0%} of the "
+              f"test time; {made / len(sets):.0f} s per distinct set")
     for key, users in sorted(sets.items()):
         print(f"  {key[0]}  keys {key[1]}, {key[2]} block(s) a chunk, {key[3]} device(s), donate {key[4]}, {key[5]}")
         for p in users:
