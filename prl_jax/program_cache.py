@@ -76,7 +76,8 @@ def _settings() -> str:
 
 def user_code(config) -> dict[str, str]:
     """Name -> source digest of each user actor, rule or metric ``config`` names (by
-    ``module:attribute`` or registered from a user module): what a sweep's group ids and
+    ``module:attribute`` or registered from a user module), and of its class if that is a
+    user's Config subclass: what a sweep's group ids and
     this cache's keys include, so that an edited module is never answered by stale work.
     Plants are left out: their fingerprint (``systems.fingerprint``) covers what they
     compute."""
@@ -88,7 +89,15 @@ def user_code(config) -> dict[str, str]:
         source = name if ":" in name else registry.user_module(kind, name)
         if source is not None:
             out[name] = source_digest(source)
+    cls = type(config)
+    if not cls.__module__.startswith("prl_jax"):  # a Config subclass's methods are code too
+        out[config_class_key(cls)] = source_digest(cls.__module__)
     return out
+
+
+def config_class_key(cls: type) -> str:
+    """The name under which ``user_code`` gives a user Config subclass's source digest."""
+    return f"config_class {cls.__module__}:{cls.__qualname__}"
 
 
 def run_key(config, fingerprint: str, *parts) -> str | None:
@@ -230,12 +239,15 @@ def store(key: str | None, programs) -> bool:
         blob = pickle.dumps([(bytes(p.exported.serialize()), p.in_tree, p.out_tree) for p in programs])
     except Exception:
         return False
+    tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as f:
             f.write(blob)
         os.replace(tmp, path)
-    except OSError:
+    except OSError:  # a full disk: no half-written temporary file is left behind
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
         return False
     return True

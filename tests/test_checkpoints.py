@@ -98,10 +98,15 @@ def test_a_sweep_killed_mid_group_resumes_from_its_checkpoint(tmp_path, capsys):
     assert proc.returncode == -signal.SIGKILL, stderr.decode()[-2000:]
     (ckpt,) = (killed / "checkpoints").glob("*.npz")
     assert 1 <= _chunks_on_disk(ckpt) < 10 and not list((killed / "groups").glob("*.json"))
+    left = ckpt.read_bytes()
 
     assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args[:-1], "--out", str(killed)], env=env,
                           capture_output=True, text=True, check=True).stderr.count("resumes from its checkpoint") == 1
     assert not list((killed / "checkpoints").glob("*.npz"))  # deleted with the record written
+    # a kill between writing the record and removing the checkpoint: the next sweep removes it
+    ckpt.write_bytes(left)
+    subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(killed)], env=env, check=True)
+    assert not ckpt.exists()
     whole = tmp_path / "whole"
     assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(whole)], env=env).returncode == 0
     (a,), (b,) = (records(d).values() for d in (killed, whole))

@@ -99,6 +99,24 @@ def test_two_sweeps_started_together_on_one_out_train_each_group_once(tmp_path):
     assert not list((out / "claims").glob("*.json"))
 
 
+def test_a_claim_written_on_a_full_disk_leaves_no_temporary_file(tmp_path, monkeypatch):
+    import errno
+    from pathlib import Path
+    held = claims.try_claim(tmp_path, "g")
+    real = Path.write_text
+
+    def full(self, data, *a, **k):  # part of the file, then the disk is full
+        real(self, data[:5], *a, **k)
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(Path, "write_text", full)
+    with pytest.raises(OSError, match="No space"):
+        claims.refresh(held)
+    with pytest.raises(OSError, match="No space"):
+        claims.try_claim(tmp_path, "h")
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.iterdir()] == ["g.json"] and claims.holds(held)
+
+
 def _one_group_whose_launch_waits(monkeypatch, until):
     """run_groups over one fake group whose launch blocks (as a long compile does) until
     ``until()`` holds or 10 s pass, then fails (naming which)."""

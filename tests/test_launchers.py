@@ -29,6 +29,8 @@ def _fails(args, capsys, message):
     (["--group", "0", "--assemble"], "--group and --assemble"),
     (["--group", "2"], "--group 2: this sweep has 2 group(s), numbered 0 to 1"),
     (["--checkpoint-every", "-1"], "--checkpoint-every -1"),
+    (["--launcher-opt", "timeout_min=5"], "--launcher-opt timeout_min=5: an option of a cluster launcher, and "
+                                          "--launcher is local"),
 ])
 def test_launcher_flags_are_checked_before_work(tmp_path, capsys, extra, message):
     _fails([*ARGS, "--out", str(tmp_path / "out"), *extra], capsys, message)

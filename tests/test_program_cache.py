@@ -95,6 +95,20 @@ def test_no_key_where_the_cache_cannot_vouch_for_the_run(monkeypatch):
     assert not program_cache.store(None, ())
 
 
+def test_a_program_kept_on_a_full_disk_leaves_no_temporary_file(tmp_path, monkeypatch):
+    import errno
+    monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path))
+
+    def full(*a):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(program_cache.os, "replace", full)
+    assert not program_cache.store("k", ())
+    monkeypatch.undo()
+    assert list((tmp_path / "programs").iterdir()) == []
+    monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path))
+    assert program_cache.store("k", ()) and program_cache.load("k") == ()
+
+
 @pytest.mark.slow
 def test_an_actor_passed_as_an_object_is_never_kept_on_disk(monkeypatch):
     from prl_jax.networks import RLActor

@@ -141,6 +141,28 @@ def test_an_edited_helper_module_of_a_user_actor_changes_its_digest(tmp_path, mo
     assert digest() not in (first, second)                # a helper in its package (relative import)
 
 
+def test_an_edited_config_subclass_changes_the_group_id(tmp_path, monkeypatch):
+    """A --config-class's methods and defaults are code a group runs: editing its module
+    trains the group again on resume."""
+    from helpers import write_user_config
+
+    from prl_jax import presets
+    from prl_jax.program_cache import user_code
+    monkeypatch.syspath_prepend(str(tmp_path))
+    mod = write_user_config(tmp_path)
+
+    def group_id():
+        sys.modules.pop(mod, None)
+        config = presets.config_class(f"{mod}:MyConfig")(plant="fo")
+        return runner.group_runs([RunSpec(config, 0)], user_code(config))[0].id
+    first = group_id()
+    assert group_id() == first
+    with open(tmp_path / f"{mod}.py", "a") as f:
+        f.write("\n# a method edited\n")
+    assert group_id() != first
+    sys.modules.pop(mod, None)
+
+
 @pytest.mark.slow
 def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path):
     system, params = systems.make("fo")
@@ -153,6 +175,37 @@ def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp
     assert refs["fo"]["cost"] == pytest.approx(6.600004, abs=1e-4) and refs["fo"]["fingerprint"] == fp["fo"]
     again = runner.reference_optima(specs, tmp_path, fp, log=lambda m: None)  # now a cache hit
     assert again["fo"] == json.loads((tmp_path / "reference" / "fo_dt0.01.json").read_text())
+
+
+def test_a_reference_cached_for_another_dt_or_solver_is_solved_again(tmp_path, monkeypatch):
+    """The cache's file name rounds dt to 6 digits, and editing prl_jax.optimal changes the
+    optimum it gives: a cached optimum for another exact dt or solver code is not used."""
+    from types import SimpleNamespace
+
+    import prl_jax.optimal as optimal
+    solved = []
+
+    def solve(system, params):
+        solved.append(system.dt)
+        return SimpleNamespace(cost=2.0, method="fake", to_dict=lambda: {"cost": 2.0, "dt": float(system.dt)})
+    monkeypatch.setattr(optimal, "solve", solve)
+    system, params = systems.make("fo")
+    fp = {"fo": systems.fingerprint(system, params)}
+    path = tmp_path / "reference" / "fo_dt0.01.json"
+    path.parent.mkdir()
+    good = {"cost": 1.0, "dt": 0.01, "fingerprint": fp["fo"], "solver": runner.solver_digest()}
+    lines = []
+    for planted, dt, says in [(good, 0.01, None),
+                              ({**good, "solver": "old"}, 0.01, "another version of prl_jax.optimal"),
+                              (good, 0.0100000001, "the cached one is for dt = 0.01;"),
+                              ({**good, "dt": None}, 0.01, "dt = None")]:
+        path.write_text(json.dumps(planted))
+        lines.clear()
+        got = runner.reference_optima([RunSpec(Config(plant="fo", dt=dt), 0)], tmp_path, fp, log=lines.append)
+        assert got["fo"]["cost"] == (1.0 if says is None else 2.0), (planted, dt)
+        assert says is None or any(says in line for line in lines), lines
+    assert solved == [0.01, 0.0100000001, 0.01]
+    assert json.loads(path.read_text())["solver"] == runner.solver_digest()
 
 
 @pytest.mark.slow
@@ -498,6 +551,33 @@ def test_a_refinement_that_fails_after_training_keeps_the_trained_group(tmp_path
     records = [json.loads(p.read_text()) for p in (out / "groups").glob("*.json")]
     assert len(records) == 1 and all("refined" not in r for r in records[0]["runs"])
     assert json.loads((out / "results.json").read_text())["runs"][0]["final_cost"] is not None
+    # rerun with --refine: the finished group is refined now, and its params file is gone
+    for f in (out / "params").glob("*.npz"):
+        f.unlink()
+    code, err = _main(["--plant", "fo", "--refine", "--no-reference", "--out", str(out)] + TINY, capsys)
+    assert code == 0, err
+    assert "refinement of fo RL (1,8,16) x1 seeds failed (FileNotFoundError" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_a_failure_after_a_group_is_written_does_not_report_it_failed(tmp_path, capsys, monkeypatch):
+    """The intermediate results.json after a group (runner.assemble) fails once: the group
+    is written, so the sweep says what failed after it, writes results.json at its end and
+    exits 0 (it reported the group failed and exited 1)."""
+    real, calls = runner.assemble, []
+
+    def assemble_once_broken(*a, **k):
+        calls.append(1)
+        if len(calls) == 1:
+            raise ValueError("figure backend missing")
+        return real(*a, **k)
+    monkeypatch.setattr(runner, "assemble", assemble_once_broken)
+    out = tmp_path / "o"
+    code, err = _main(["--plant", "fo", "--no-reference", "--out", str(out)] + TINY, capsys)
+    assert code == 0, err
+    assert "after it: ValueError: figure backend missing" in err and "failed" not in err
+    assert len(calls) == 2 and not list((out / "claims").glob("*.json"))
+    assert json.loads((out / "results.json").read_text())["runs"][0]["final_cost"] is not None
 
 
 @pytest.mark.slow
@@ -641,8 +721,12 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     # file's edit in turn (code_digest is cached per process: emptied before each asking)
     edits = ["rules/td3.py", "rules/sac.py", "rules/ddpg.py", "train.py", "execution.py", "systems/env.py",
              "systems/fo.py"]
+    # a user rule built on ddpg's pieces, through a helper module of its own
+    (tmp_path / "user_rule.py").write_text("from user_rule_helper import rule\n")
+    (tmp_path / "user_rule_helper.py").write_text("from prl_jax.rules import ddpg\nrule = ddpg.make\n")
     probe = ("import sys\nfrom prl_jax.sweep.runner import code_digest\n"
-             "show = lambda: code_digest.cache_clear() or print(*map(code_digest, ('ddpg', 'td3', 'sac')), flush=True)\n"
+             "rules = ('ddpg', 'td3', 'sac', 'user_rule:rule')\n"
+             "show = lambda: code_digest.cache_clear() or print(*map(code_digest, rules), flush=True)\n"
              "show()\n"
              "for name in sys.argv[1:]:\n"
              "    with open('prl_jax/' + name, 'a') as f:\n"
@@ -653,11 +737,11 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
                           timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     first, second, third, fourth, fifth, sixth, seventh, eighth = (line.split() for line in proc.stdout.splitlines())
-    assert len(set(first)) == 3
-    # td3's groups only: not ddpg's, whose pieces td3 replaces, nor sac's
-    assert second[0] == first[0] and second[1] != first[1] and second[2] == first[2]
-    assert third[:2] == second[:2] and third[2] != second[2]                        # sac groups only
-    assert all(a != b for a, b in zip(fourth, third))      # td3 and sac build on ddpg's pieces
+    assert len(set(first[:3])) == 3 and first[3] == first[0]  # the user's rule runs ddpg's code (and its own)
+    # td3's groups only: not ddpg's, whose pieces td3 replaces, nor sac's, nor the user's
+    assert [a == b for a, b in zip(first, second)] == [True, False, True, True]
+    assert [a == b for a, b in zip(second, third)] == [True, True, False, True]      # sac groups only
+    assert all(a != b for a, b in zip(fourth, third))  # td3, sac and the user's rule build on ddpg's pieces
     assert all(a != b for a, b in zip(fifth, fourth))                              # the trainer: every group
     assert all(a != b for a, b in zip(sixth, fifth))                               # its execution: every group
     assert all(a != b for a, b in zip(seventh, sixth))      # the plants' steps and rewards: every group

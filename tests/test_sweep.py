@@ -48,7 +48,7 @@ def tiny_sweep(tmp_path_factory):
     # a planted optimum for this very plant (its fingerprint), as the sweep caches one
     (out / "reference" / "fo_dt0.01.json").write_text(json.dumps({
         "cost": C_STAR, "states": [[2.0]] * 101, "controls": [[0.0]] * 100, "modes": [0] * 100,
-        "fingerprint": systems.fingerprint(*systems.make("fo"))}))
+        "fingerprint": systems.fingerprint(*systems.make("fo")), "dt": 0.01, "solver": runner.solver_digest()}))
     assert _run(["--config", str(cfg), "--out", str(out)]) == 0
     return cfg, out
 

@@ -68,8 +68,8 @@ def _create(path: Path, ttl: float) -> Claim | None:
     ever sees a half-written claim)."""
     token = uuid.uuid4().hex
     tmp = path.with_name(f"{path.name}.{token}.tmp")
-    tmp.write_text(json.dumps({"owner": owner(), "token": token, "expires": time.time() + ttl}))
     try:
+        tmp.write_text(json.dumps({"owner": owner(), "token": token, "expires": time.time() + ttl}))
         os.link(tmp, path)
     except FileExistsError:
         return None
@@ -118,8 +118,12 @@ def refresh(claim: Claim, ttl: float = TTL_S) -> bool:
     if not holds(claim):
         return False
     tmp = claim.path.with_name(f"{claim.path.name}.{uuid.uuid4().hex}.tmp")
-    tmp.write_text(json.dumps({"owner": owner(), "token": claim.token, "expires": time.time() + ttl}))
-    os.replace(tmp, claim.path)
+    try:
+        tmp.write_text(json.dumps({"owner": owner(), "token": claim.token, "expires": time.time() + ttl}))
+        os.replace(tmp, claim.path)
+    except BaseException:  # a full disk: the claim stands as it was, no temporary file left
+        tmp.unlink(missing_ok=True)
+        raise
     return True
 
 

@@ -353,6 +353,9 @@ def plan(argv: list[str] | None = None) -> Plan:
         launchers.require(args.launcher)
         if args.track is not None:
             trackers.require(args.track)
+        if args.launcher == "local" and args.launcher_opt and args.group is None:  # (a job keeps its sweep's)
+            parser.error(f"--launcher-opt {args.launcher_opt[0]}: an option of a cluster launcher, and --launcher is "
+                         f"local; give --launcher submitit or ray, or drop it")
         if args.launcher != "local" and args.out is None:
             parser.error(f"--launcher {args.launcher}: give --out, the directory every job writes to")
         if args.group is not None and args.assemble:
@@ -496,6 +499,8 @@ def execute(p: Plan) -> Outcome | int:
     for g in groups:
         if g.id in finished:
             progress.skip(g)
+            # a process killed between writing a group's record and removing its checkpoint
+            (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
     failed = []
 
     # one claim per group (claims.py): a second process on this --out trains other groups,
@@ -548,6 +553,12 @@ def execute(p: Plan) -> Outcome | int:
             if c is not None:
                 claims.release(c)
 
+    def refine_failed(g, e):
+        if results.disk_full(e):
+            raise e
+        err(f"refinement of {g.label()} failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}):"
+            f" the trained group is kept without refined rows")
+
     def done(g, result):
         record = runner.group_record(g, result)
         if args.refine:
@@ -556,14 +567,24 @@ def execute(p: Plan) -> Outcome | int:
             except KeyboardInterrupt:
                 raise
             except Exception as e:  # the trained group is kept; only its refined rows are missing
-                err(f"refinement of {g.label()} failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}):"
-                    f" the trained group is kept without refined rows")
+                refine_failed(g, e)
         results.save_params(out_dir / "params" / f"{g.id}.npz", result.actor_params, result.critic_params,
                             result.best_actor_params)
         results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
+        trained.append(g)
+        try:  # the group is written: what follows is no reason to report it failed
+            after_written(g, record, result)
+        except KeyboardInterrupt:
+            raise
+        except Exception as e:
+            if results.disk_full(e):
+                raise
+            err(f"group {g.label()} is written (groups/{g.id}.json); after it: {type(e).__name__}: "
+                f"{str(e).splitlines()[0] if str(e) else ''}")
+
+    def after_written(g, record, result):
         (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
         unclaim(g)
-        trained.append(g)
         progress.finish_group(g)
         n_div = sum(r["diverged"] for r in record["runs"])
         costs = [r["final_cost"] for r in record["runs"] if r["final_cost"] is not None]
@@ -617,9 +638,15 @@ def execute(p: Plan) -> Outcome | int:
         for g in groups:
             if g.id in finished and args.refine and any("refined" not in r for r in finished[g.id]["runs"]):
                 log(f"refining the finished group {g.label()} (model-based)")
-                actor, _ = results.load_params(out_dir / "params" / f"{g.id}.npz")
-                from ..execution import cached_trainer
-                record = runner.refine_record(finished[g.id], cached_trainer(g.configs[0]), actor)
+                try:
+                    actor, _ = results.load_params(out_dir / "params" / f"{g.id}.npz")
+                    from ..execution import cached_trainer
+                    record = runner.refine_record(finished[g.id], cached_trainer(g.configs[0]), actor)
+                except KeyboardInterrupt:
+                    raise
+                except Exception as e:  # e.g. its params/ file removed to save space
+                    refine_failed(g, e)
+                    continue
                 results.atomic_write(out_dir / "groups" / f"{g.id}.json", json.dumps(record, sort_keys=True))
         import jax
         try:

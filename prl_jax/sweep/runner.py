@@ -29,6 +29,7 @@ from ..execution import Launched, RunResult, launch
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
 from ..presets import RunSpec, class_name
+from ..program_cache import config_class_key
 from ..records import RunRecord
 from ..results import num
 from ..train import env_steps
@@ -47,7 +48,8 @@ def code_digest(rule: str) -> str:
     the trainer retrains every group and editing a rule retrains that rule's groups only.
     The built-in plants' modules are left out (each group's plant fingerprint covers what
     its plant computes), not the plant machinery (Euler steps, rewards, rollouts: what
-    every plant runs), and so are user rules (their source digest is in the fingerprint)."""
+    every plant runs). A user rule's own source digest is in the fingerprint; the built-in
+    rules its modules import are covered here."""
     import importlib
 
     from ..attributes import digest_files, imported_modules, package_sources
@@ -55,14 +57,32 @@ def code_digest(rule: str) -> str:
     from ..systems import PLANT_MODULES
     rules = tuple(f"prl_jax.rules.{r}" for r in RULES)
     files = package_sources("prl_jax.execution", exclude=PLANT_MODULES + rules)
-    if rule in RULES:
-        # the rule's module and the rule modules it imports itself (td3 uses ddpg's
-        # pieces); not the others that the rules package names for lookup
-        own = f"prl_jax.rules.{rule}"
+    # the built-in rule's module, or those a user rule's modules import (a rule built on
+    # ddpg's pieces), and the rule modules each imports itself (td3 uses ddpg's pieces);
+    # not the others that the rules package names for lookup
+    for own in [f"prl_jax.rules.{rule}"] if rule in RULES else _rules_imported_by(rule, rules):
         uses = set(imported_modules(importlib.import_module(own)))
         others = tuple(r for r in rules if r != own and r not in uses and not any(u.startswith(r + ".") for u in uses))
         files += package_sources(own, exclude=PLANT_MODULES + others)
     return digest_files(sorted(set(files)))
+
+
+def _rules_imported_by(rule: str, rules: tuple[str, ...]) -> list[str]:
+    """The built-in rule modules that the user rule ``module:attr``'s own modules import."""
+    import importlib
+
+    from ..attributes import imported_modules, user_sources
+    try:
+        module = importlib.import_module(rule.partition(":")[0]) if ":" in rule else None
+    except Exception:  # the rule's own check reports it
+        return []
+    if module is None:
+        return []
+    files = set(user_sources(module))
+    mods = [m for m in list(sys.modules.values()) if isinstance(getattr(m, "__file__", None), str)
+            and Path(m.__file__) in files]
+    names = {n for m in mods for n in imported_modules(m)}
+    return [r for r in rules if any(n == r or n.startswith(r + ".") for n in names)]
 
 
 @dataclasses.dataclass
@@ -118,8 +138,8 @@ def run_key(spec: RunSpec) -> tuple:
 
 def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None) -> list[Group]:
     """One group per distinct (shape key, seed list), configs in first-seen order;
-    ``fingerprints`` (plant, or a user's actor or rule, by ``module:attribute`` or by a
-    registered name -> fingerprint)
+    ``fingerprints`` (plant, or a user's actor, rule or Config subclass, by
+    ``module:attribute`` or by a registered name -> fingerprint; ``program_cache.user_code``)
     go into the group ids."""
     fingerprints = fingerprints or {}
     by_config: dict[Config, list[int]] = {}
@@ -129,9 +149,8 @@ def group_runs(specs: list[RunSpec], fingerprints: dict[str, str] | None = None)
     groups: dict[tuple, Group] = {}
     for config, seeds in by_config.items():
         k = (shape_key(config), tuple(seeds))
-        fp = "+".join([fingerprints.get(config.plant, "")]
-                      + [fingerprints[n] for n in (config.actor, config.rule) + evaluation.names(config)
-                         if n in fingerprints])
+        names = (config.actor, config.rule) + evaluation.names(config) + (config_class_key(type(config)),)
+        fp = "+".join([fingerprints.get(config.plant, "")] + [fingerprints[n] for n in names if n in fingerprints])
         groups.setdefault(k, Group([], list(seeds), fp, axes)).configs.append(config)
     return list(groups.values())
 
@@ -439,9 +458,11 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
                      log=print) -> dict[str, dict | None]:
     """The discrete optimum (``prl_jax.optimal.solve``) of every plant of the sweep at
     the sweep's dt, cached in ``<out>/reference/<plant>_dt<dt>.json`` with the plant's
-    fingerprint: a cache made for another version of the plant is solved again. A solve
+    fingerprint, the exact dt and a digest of the solver's code: a cache made for another
+    version of the plant or of the solver, or another dt, is solved again. A solve
     that fails leaves the plant without gaps; a non-finite C* raises ``BadReference``."""
     from .. import optimal
+    solver = solver_digest()
     dts: dict[str, set] = {}
     for spec in specs:
         dts.setdefault(spec.config.plant, set()).add(spec.config.dt)
@@ -459,11 +480,16 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
             cached = _read_reference(path)
             if cached is None:
                 log(f"reference optimum of {plant}: the cached file {path.name} is unreadable; solving again")
-            elif cached.get("fingerprint") == fingerprints.get(plant):
+            elif cached.get("fingerprint") != fingerprints.get(plant):
+                log(f"reference optimum of {plant}: the cached one is for another version of the plant; solving again")
+            elif cached.get("dt") != float(system.dt):  # the file name rounds dt to 6 digits
+                log(f"reference optimum of {plant}: the cached one is for dt = {cached.get('dt')}; solving again")
+            elif cached.get("solver") != solver:
+                log(f"reference optimum of {plant}: the cached one is from another version of prl_jax.optimal; "
+                    f"solving again")
+            else:
                 out[plant] = cached
                 continue
-            else:
-                log(f"reference optimum of {plant}: the cached one is for another version of the plant; solving again")
         t0 = time.perf_counter()
         try:
             solution = optimal.solve(system, params)
@@ -474,11 +500,18 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         if not np.isfinite(solution.cost):
             raise BadReference(f"the reference optimum of plant {plant!r} is not finite "
                                   f"(C* = {solution.cost}): its costs or dynamics produce NaN/inf")
-        out[plant] = {**solution.to_dict(), "fingerprint": fingerprints.get(plant)}
+        out[plant] = {**solution.to_dict(), "fingerprint": fingerprints.get(plant), "solver": solver}
         results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
         log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
             f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
     return out
+
+
+def solver_digest() -> str:
+    """A digest of ``prl_jax.optimal``'s code and what it imports (the built-in plants'
+    modules left to their fingerprints): a cached optimum names the solver that made it."""
+    from ..attributes import digest_files, package_sources
+    return digest_files(package_sources("prl_jax.optimal", exclude=systems.PLANT_MODULES))
 
 
 def _read_reference(path: Path) -> dict | None:
