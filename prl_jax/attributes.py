@@ -99,7 +99,7 @@ def package_sources(name: str, exclude: tuple[str, ...] = ()) -> list[Path]:
     """The prl_jax source files that module ``name`` runs: it and the prl_jax modules it
     imports, transitively (lazy imports inside functions included), except those whose
     name starts with one of ``exclude``."""
-    keep = lambda m: m.__name__.startswith("prl_jax") and not m.__name__.startswith(exclude)
+    keep = lambda m: m.__name__.split(".")[0] == "prl_jax" and not m.__name__.startswith(exclude)
     return _closure(importlib.import_module(name), keep)
 
 

@@ -117,9 +117,9 @@ def test_a_claim_written_on_a_full_disk_leaves_no_temporary_file(tmp_path, monke
     assert [p.name for p in tmp_path.iterdir()] == ["g.json"] and claims.holds(held)
 
 
-def _one_group_whose_launch_waits(monkeypatch, until):
-    """run_groups over one fake group whose launch blocks (as a long compile does) until
-    ``until()`` holds or 10 s pass, then fails (naming which)."""
+def _groups_whose_launch_waits(monkeypatch, until, n=1):
+    """``n`` fake groups whose launch blocks (as a long compile does) until ``until()``
+    holds or 10 s pass, then fails (naming which)."""
     from types import SimpleNamespace
 
     from prl_jax.sweep import runner
@@ -131,28 +131,46 @@ def _one_group_whose_launch_waits(monkeypatch, until):
         raise RuntimeError("compiled" if until() else "no heartbeat during the launch")
 
     monkeypatch.setattr(runner, "launch_group", launch)
-    return SimpleNamespace(work=1, id="g", label=lambda: "g"), [], runner
+    groups = [SimpleNamespace(work=n - i, id=f"g{i}", label=lambda: "g") for i in range(n)]
+    return groups, [], runner
 
 
 def test_claims_are_refreshed_while_a_group_compiles(monkeypatch):
     beats = []
-    group, failures, runner = _one_group_whose_launch_waits(monkeypatch, lambda: len(beats) >= 3)
-    runner.run_groups([group], [["dev"]], runner.Progress([], enabled=False), done=None,
+    groups, failures, runner = _groups_whose_launch_waits(monkeypatch, lambda: len(beats) >= 3)
+    runner.run_groups(groups, [["dev"]], runner.Progress([], enabled=False), done=None,
                       failed=lambda g, e: failures.append((g.id, str(e))), heartbeat=lambda: beats.append(1),
                       beat_s=0.01)
-    assert failures == [("g", "compiled")]       # the heartbeat went on while launch blocked
+    assert failures == [("g0", "compiled")]       # the heartbeat went on while launch blocked
 
 
-def test_a_heartbeat_that_fails_stops_the_sweep_with_its_error(monkeypatch):
-    calls = []
+def _beat_stopped():
+    import threading
+    return not any(t.name == "claims heartbeat" for t in threading.enumerate())
 
+
+def _failing_heartbeat(calls):
     def heartbeat():
         calls.append(1)
         if len(calls) == 2:
             raise OSError("claims directory gone")
+    return heartbeat
 
-    group, failures, runner = _one_group_whose_launch_waits(monkeypatch, lambda: len(calls) >= 2)
+
+def test_a_heartbeat_that_fails_stops_the_sweep_with_its_error(monkeypatch):
+    calls = []
+    # g0's launch returns once the heartbeat's thread has stopped at its error
+    groups, failures, runner = _groups_whose_launch_waits(monkeypatch, lambda: len(calls) >= 2 and _beat_stopped(), n=2)
     with pytest.raises(OSError, match="claims directory gone"):
-        runner.run_groups([group], [["dev"]], runner.Progress([], enabled=False), done=None,
-                          failed=lambda g, e: failures.append(g.id), heartbeat=heartbeat, beat_s=0.01)
-    assert len(calls) == 2                         # the thread stopped at its error
+        runner.run_groups(groups, [["dev"]], runner.Progress([], enabled=False), done=None,
+                          failed=lambda g, e: failures.append(g.id), heartbeat=_failing_heartbeat(calls), beat_s=0.01)
+    assert failures == ["g0"] and len(calls) == 2  # g1 never launched; the thread stopped at its error
+
+
+def test_a_heartbeat_that_fails_after_the_last_group_is_said_not_raised(monkeypatch, capsys):
+    calls = []
+    groups, failures, runner = _groups_whose_launch_waits(monkeypatch, lambda: len(calls) >= 2)
+    runner.run_groups(groups, [["dev"]], runner.Progress([], enabled=False), done=None,
+                      failed=lambda g, e: failures.append(g.id), heartbeat=_failing_heartbeat(calls), beat_s=0.01)
+    assert failures == ["g0"]
+    assert "the heartbeat failed after the last group (OSError: claims directory gone)" in capsys.readouterr().err

@@ -143,7 +143,8 @@ def test_an_edited_helper_module_of_a_user_actor_changes_its_digest(tmp_path, mo
 
 def test_an_edited_config_subclass_changes_the_group_id(tmp_path, monkeypatch):
     """A --config-class's methods and defaults are code a group runs: editing its module
-    trains the group again on resume."""
+    changes the group's id, so no stale group is reused (the --out of the sweep before the
+    edit is refused, as for an edited user actor or rule)."""
     from helpers import write_user_config
 
     from prl_jax import presets
@@ -724,8 +725,12 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     # a user rule built on ddpg's pieces, through a helper module of its own
     (tmp_path / "user_rule.py").write_text("from user_rule_helper import rule\n")
     (tmp_path / "user_rule_helper.py").write_text("from prl_jax.rules import ddpg\nrule = ddpg.make\n")
-    probe = ("import sys\nfrom prl_jax.sweep.runner import code_digest\n"
-             "rules = ('ddpg', 'td3', 'sac', 'user_rule:rule')\n"
+    # and one registered by name from a user module
+    (tmp_path / "user_reg.py").write_text("import prl_jax.rules.ddpg\nfrom prl_jax import registry\n\n"
+                                          "def rule(ctx):\n    return prl_jax.rules.ddpg.make(ctx)\n\n"
+                                          "registry.register('rule', 'my_ddpg', rule)\n")
+    probe = ("import sys\nimport user_reg\nfrom prl_jax.sweep.runner import code_digest\n"
+             "rules = ('ddpg', 'td3', 'sac', 'user_rule:rule', 'my_ddpg')\n"
              "show = lambda: code_digest.cache_clear() or print(*map(code_digest, rules), flush=True)\n"
              "show()\n"
              "for name in sys.argv[1:]:\n"
@@ -737,11 +742,11 @@ def test_group_ids_carry_the_code_each_group_runs(tmp_path):
                           timeout=120, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-2000:]
     first, second, third, fourth, fifth, sixth, seventh, eighth = (line.split() for line in proc.stdout.splitlines())
-    assert len(set(first[:3])) == 3 and first[3] == first[0]  # the user's rule runs ddpg's code (and its own)
+    assert len(set(first[:3])) == 3 and first[3] == first[4] == first[0]  # the user's rules run ddpg's code
     # td3's groups only: not ddpg's, whose pieces td3 replaces, nor sac's, nor the user's
-    assert [a == b for a, b in zip(first, second)] == [True, False, True, True]
-    assert [a == b for a, b in zip(second, third)] == [True, True, False, True]      # sac groups only
-    assert all(a != b for a, b in zip(fourth, third))  # td3, sac and the user's rule build on ddpg's pieces
+    assert [a == b for a, b in zip(first, second)] == [True, False, True, True, True]
+    assert [a == b for a, b in zip(second, third)] == [True, True, False, True, True]      # sac groups only
+    assert all(a != b for a, b in zip(fourth, third))  # td3, sac and the user's rules build on ddpg's pieces
     assert all(a != b for a, b in zip(fifth, fourth))                              # the trainer: every group
     assert all(a != b for a, b in zip(sixth, fifth))                               # its execution: every group
     assert all(a != b for a, b in zip(seventh, sixth))      # the plants' steps and rewards: every group

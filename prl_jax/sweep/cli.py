@@ -499,8 +499,10 @@ def execute(p: Plan) -> Outcome | int:
     for g in groups:
         if g.id in finished:
             progress.skip(g)
-            # a process killed between writing a group's record and removing its checkpoint
-            (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
+            try:  # a process killed between writing a group's record and removing its checkpoint
+                (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
+            except OSError as e:
+                err(f"checkpoints/{g.id}.npz of the finished group {g.label()} could not be removed ({e})")
     failed = []
 
     # one claim per group (claims.py): a second process on this --out trains other groups,

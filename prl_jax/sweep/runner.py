@@ -68,15 +68,19 @@ def code_digest(rule: str) -> str:
 
 
 def _rules_imported_by(rule: str, rules: tuple[str, ...]) -> list[str]:
-    """The built-in rule modules that the user rule ``module:attr``'s own modules import."""
+    """The built-in rule modules that a user rule's own modules import (``module:attr``, or
+    registered from a user module; ``import prl_jax.rules.ddpg``, ``from prl_jax.rules import
+    ddpg``, not a module reached as an attribute: ``from prl_jax import rules; rules.ddpg``)."""
     import importlib
 
     from ..attributes import imported_modules, user_sources
-    try:
-        module = importlib.import_module(rule.partition(":")[0]) if ":" in rule else None
-    except Exception:  # the rule's own check reports it
+    from ..registry import user_module
+    source = rule.partition(":")[0] if ":" in rule else user_module("rule", rule)  # or registered
+    if source is None:
         return []
-    if module is None:
+    try:
+        module = importlib.import_module(source)
+    except Exception:  # the rule's own check reports it
         return []
     files = set(user_sources(module))
     mods = [m for m in list(sys.modules.values()) if isinstance(getattr(m, "__file__", None), str)
@@ -336,7 +340,8 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     ``"done"`` -- that process wrote it -- or ``"mine"`` -- that process died), ``"done"``
     to skip it. ``heartbeat()`` (it refreshes the claims held) is called every ``beat_s`` in
     a thread of its own, so that claims stay fresh while a group compiles or is written
-    (minutes, for a large group on a loaded machine); what it raises is raised here.
+    (minutes, for a large group on a loaded machine); what it raises is raised here (after
+    the last group, whose work is written, it is printed).
     ``track`` (``prl_jax.trackers``) hears of every chunk of a group as it finishes:
     ``track(episodes_done, metrics, run=<the group's label>)``.
     ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None)."""
@@ -354,7 +359,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                 beat_error.append(e)
                 return
 
-    beat = threading.Thread(target=beating, daemon=True) if heartbeat is not None else None
+    beat = threading.Thread(target=beating, daemon=True, name="claims heartbeat") if heartbeat is not None else None
     if beat is not None:
         heartbeat()
         beat.start()
@@ -365,8 +370,9 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
         stop.set()
         if beat is not None:
             beat.join()
-    if beat_error:
-        raise beat_error[0]
+    if beat_error:  # after the last group: its work is written, so it is said, not raised
+        print(f"claims: the heartbeat failed after the last group ({type(beat_error[0]).__name__}: "
+              f"{beat_error[0]})", file=sys.stderr)
 
 
 def _loop(queue, waiting, active, reported, slots, progress, done, failed, poll_s, claim, recheck_s,
