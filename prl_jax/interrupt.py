@@ -3,15 +3,17 @@ included, with one line ("interrupted") and exit code 130, never a traceback."""
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
 import sys
+import threading
 from collections.abc import Callable
 
 
 def _leave(code: int) -> None:
-    """Exit at once: work dispatched to the devices may still be running; whatever a
-    command keeps (finished sweep groups) is already on disk."""
+    """Exit at once: work dispatched to the devices may still be running (on Ctrl-C);
+    whatever a command keeps (finished sweep groups) is already on disk."""
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
@@ -51,4 +53,17 @@ def run_main(load: Callable[[], Callable[[], int]]) -> None:
         code = 130
     if code == 130:
         _leave(code)
-    sys.exit(code)
+    _finish(code)
+
+
+def _finish(code: int) -> None:
+    """Exit with ``code`` once the command is done, without the interpreter's teardown:
+    freeing JAX's and XLA's objects module by module costs 0.2-0.3 s at the end of every
+    command, after everything is written (benchmarks/README.md, 2026-12-23). The atexit
+    handlers still run (a tracker's, Ray's) and the streams are flushed; if a thread that
+    Python would wait for is still running, the interpreter ends as usual."""
+    others = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon]
+    if any(t.is_alive() for t in others):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    _leave(code)

@@ -36,19 +36,23 @@ def num(v) -> float | None:
     return float(f"{v:.7g}") if math.isfinite(v) else None
 
 
-def atomic_write(path: Path, data: bytes | str) -> None:
+def atomic_write(path: Path, data: bytes | str, durable: bool = True) -> None:
     """Write via a temporary file and ``os.replace``: a kill leaves the old file or the new,
     and a failed write (a full disk) leaves the old file and no temporary one. The
     temporary file is this process's and thread's own: two sweeps on one ``--out``
     assembling results.json at the same instant each replace it whole (a shared name let
-    one replace the other's temporary file from under it)."""
+    one replace the other's temporary file from under it). ``durable``: the data reaches
+    the disk (fsync) before the file is replaced, so a power cut leaves one of the two as
+    well; off for what any rerun or ``--assemble`` rebuilds from groups/ (results.json,
+    curves.csv, summary.md, the figures: about 25 ms a file saved, twice per group)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
     try:
         with open(tmp, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)
             f.flush()
-            os.fsync(f.fileno())
+            if durable:
+                os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -56,10 +60,11 @@ def atomic_write(path: Path, data: bytes | str) -> None:
 
 
 def save_figure(fig, path: Path, dpi: int = 110) -> None:
-    """A matplotlib figure written as PNG through ``atomic_write`` (never a torn image)."""
+    """A matplotlib figure written as PNG through ``atomic_write`` (never a torn image;
+    not fsynced: a figure is redrawn from the records by any rerun)."""
     buf = io.BytesIO()
     fig.savefig(buf, dpi=dpi, format="png")
-    atomic_write(Path(path), buf.getvalue())
+    atomic_write(Path(path), buf.getvalue(), durable=False)
 
 
 def disk_full(error: BaseException) -> bool:
@@ -158,7 +163,7 @@ def with_gaps(runs: list[RunRecord], optima: dict[str, float | None]) -> list[Ru
 
 def write_results(out_dir: Path, runs: list[RunRecord]) -> None:
     public = [{k: v for k, v in r.items() if k not in ("key", "trajectory")} for r in runs]
-    atomic_write(out_dir / "results.json", json.dumps({"runs": public}, indent=1, sort_keys=True))
+    atomic_write(out_dir / "results.json", json.dumps({"runs": public}, indent=1, sort_keys=True), durable=False)
 
 
 def write_curves(out_dir: Path, runs: list[RunRecord]) -> None:
@@ -185,7 +190,7 @@ def write_curves(out_dir: Path, runs: list[RunRecord]) -> None:
             k = at.get(ep)
             w.writerow(head + [ep, cell(j)] + [cell(None if k is None else r["eval"][name][k])
                                                for name in eval_keys])
-    atomic_write(out_dir / "curves.csv", buf.getvalue())
+    atomic_write(out_dir / "curves.csv", buf.getvalue(), durable=False)
 
 
 def n_choices(record: RunRecord) -> int:
@@ -345,4 +350,4 @@ def write_summary(out_dir: Path, runs: list[RunRecord], title: str) -> None:
                           f"{_seconds(r['refine_s'])} |"
                           for r in sel if r["refined"]]
                 lines.append("")
-    atomic_write(out_dir / "summary.md", "\n".join(lines))
+    atomic_write(out_dir / "summary.md", "\n".join(lines), durable=False)

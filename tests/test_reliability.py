@@ -461,10 +461,16 @@ def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, seconds):
     ("def main(): return 3", 3, ""),                                # its own code, untouched
     ("raise KeyboardInterrupt", 130, "interrupted\n"),              # while it imports
     ("os.kill(os.getpid(), signal.SIGINT); time.sleep(30)", 130, "interrupted\n"),  # a signal then
+    # it leaves without the interpreter's teardown, but its atexit handlers run, and a
+    # thread Python would wait for is waited for
+    ("import atexit, sys; atexit.register(lambda: print('bye', file=sys.stderr)); main = lambda: 0", 0, "bye\n"),
+    ("import sys, threading; threading.Thread(target=lambda: (time.sleep(0.5), print('thread done', file=sys.stderr)))"
+     ".start(); main = lambda: 2", 2, "thread done\n"),
 ])
 def test_run_main_ends_a_command_with_its_code_or_130_and_one_line(body, code, err):
     """``interrupt.run_main`` around a hand-made command (``load`` runs ``body`` and returns
-    ``main``), in a process of its own: it exits with os._exit."""
+    ``main``), in a process of its own: it exits with os._exit (after the atexit handlers,
+    unless a non-daemon thread still runs)."""
     script = textwrap.dedent(f"""
         import os, signal, time
         from prl_jax.interrupt import run_main
@@ -701,6 +707,18 @@ def test_a_full_disk_is_one_line_and_leaves_whole_files_only(tmp_path, capsys, m
     monkeypatch.undo()
     assert _main(args, capsys)[0] == 0                       # space again: the rest is trained
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 2
+
+
+def test_records_reach_the_disk_and_the_outputs_rebuilt_from_them_skip_the_fsync(tmp_path, monkeypatch):
+    from prl_jax import results as results_io
+    synced, fsync = [], os.fsync
+    monkeypatch.setattr(results_io.os, "fsync", lambda fd: synced.append(os.readlink(f"/proc/self/fd/{fd}")) or fsync(fd))
+    results_io.atomic_write(tmp_path / "groups" / "g.json", "{}")
+    results_io.save_params(tmp_path / "params" / "g.npz", {"w": np.ones(2)}, {"w": np.ones(2)})
+    results_io.write_results(tmp_path, [])
+    results_io.write_curves(tmp_path, [])
+    assert sorted(Path(f).name.split(".")[0] for f in synced) == ["g", "g"]
+    assert json.loads((tmp_path / "results.json").read_text()) == {"runs": []} and (tmp_path / "curves.csv").is_file()
 
 
 @pytest.mark.slow
