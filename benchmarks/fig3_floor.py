@@ -108,14 +108,16 @@ def figure(machines: list, path: Path) -> None:
 
     names = [r["group"] for r in machines[0][2]]
     width = 0.8 / len(machines)
+    top = 1.0
     for i, (label, _, rows, _) in enumerate(machines):
         xs = [j + (i - (len(machines) - 1) / 2) * width for j in range(len(rows))]
         vals = [r["floor_shapes_s"] / r["run_s"] if r["run_s"] else 0.0 for r in rows]
         ax1.bar(xs, vals, width, color=colors[i], label=label)
+        top = max([top, *vals])
     ax1.axhline(TARGET_SHARE, color="k", ls="--", lw=1)
     ax1.text(-0.5, TARGET_SHARE + 0.02, f"target {TARGET_SHARE:.0%}", fontsize=8)
     ax1.set_xticks(range(len(names)), names, rotation=70, ha="right", fontsize=7)
-    ax1.set_ylim(0, 1.05)
+    ax1.set_ylim(0, top * 1.12)  # above 1: faster than the rate its shapes' matmuls were timed at
     ax1.set_ylabel("floor at its shapes' rate / run time")
     ax1.set_title("each group against its floor (no bar: not measured)", fontsize=10)
     ax1.legend(fontsize=8)
