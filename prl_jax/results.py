@@ -131,6 +131,8 @@ def read_groups(out_dir: Path, log=None) -> dict[str, dict]:
             problem = _group_problem(record)
         except (json.JSONDecodeError, UnicodeDecodeError, RecursionError):
             problem = "is not readable JSON"
+        except OSError as e:  # a directory of that name, no permission: as read_group, not a crash
+            problem = f"cannot be read ({e.strerror or type(e).__name__})"
         if problem is None:
             groups[path.stem] = record
         elif log is not None:

@@ -587,6 +587,15 @@ def test_a_failure_after_a_group_is_written_does_not_report_it_failed(tmp_path, 
     assert json.loads((out / "results.json").read_text())["runs"][0]["final_cost"] is not None
 
 
+def test_a_group_file_that_cannot_be_read_is_one_line_not_a_crash(tmp_path):
+    from prl_jax import results as results_io
+    (tmp_path / "groups" / "a.json").mkdir(parents=True)   # a directory where a record should be
+    (tmp_path / "groups" / "b.json").write_text(json.dumps({"runs": [{"key": ["k", 0]}]}))
+    lines = []
+    assert list(results_io.read_groups(tmp_path, lines.append)) == ["b"]
+    assert lines == ["group file a.json cannot be read (Is a directory): its group is trained again"]
+
+
 @pytest.mark.slow
 def test_corrupted_files_in_out_are_redone_with_one_line(tmp_path, capsys):
     """A group file or cached optimum that cannot be read, or is not what it should be, is
