@@ -29,7 +29,6 @@ import importlib.metadata
 import os
 import pickle
 import sys
-import tempfile
 from functools import cache
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -37,6 +36,7 @@ from typing import Any, NamedTuple
 import jax
 
 from .compilation_cache import cache_dir, compile_side_by_side
+from .results import atomic_write
 
 __all__ = ["run_key", "load", "store", "user_code", "export", "lower_exported", "out_shapes", "compile_cached",
            "Exported", "Program"]
@@ -244,15 +244,8 @@ def store(key: str | None, programs) -> bool:
         blob = pickle.dumps([(bytes(p.exported.serialize()), p.in_tree, p.out_tree) for p in programs])
     except Exception:
         return False
-    tmp = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{key}.", suffix=".tmp")
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
-        os.replace(tmp, path)
+        atomic_write(path, blob, durable=False)
     except OSError:  # a full disk: no half-written temporary file is left behind
-        if tmp is not None:
-            Path(tmp).unlink(missing_ok=True)
         return False
     return True

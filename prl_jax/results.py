@@ -16,7 +16,7 @@ import io
 import json
 import math
 import os
-import threading
+import uuid
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -39,14 +39,15 @@ def num(v) -> float | None:
 def atomic_write(path: Path, data: bytes | str, durable: bool = True) -> None:
     """Write via a temporary file and ``os.replace``: a kill leaves the old file or the new,
     and a failed write (a full disk) leaves the old file and no temporary one. The
-    temporary file is this process's and thread's own: two sweeps on one ``--out``
-    assembling results.json at the same instant each replace it whole (a shared name let
-    one replace the other's temporary file from under it). ``durable``: the data reaches
+    temporary file is this call's own (a random name: processes on other hosts sharing the
+    directory may have the same pid and thread id): two sweeps on one ``--out`` assembling
+    results.json at the same instant each replace it whole (a shared name let one replace
+    the other's temporary file from under it). ``durable``: the data reaches
     the disk (fsync) before the file is replaced, so a power cut leaves one of the two as
     well; off for what any rerun or ``--assemble`` rebuilds from groups/ (results.json,
     curves.csv, summary.md, the figures: about 25 ms a file saved, twice per group)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f"{path.name}.{os.getpid()}-{threading.get_ident()}.tmp")
+    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.tmp")
     try:
         with open(tmp, "wb") as f:
             f.write(data.encode() if isinstance(data, str) else data)

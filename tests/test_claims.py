@@ -100,15 +100,30 @@ def test_two_sweeps_started_together_on_one_out_train_each_group_once(tmp_path):
 
 
 def test_a_claim_written_on_a_full_disk_leaves_no_temporary_file(tmp_path, monkeypatch):
+    import builtins
     import errno
     from pathlib import Path
+
+    from prl_jax import results
     held = claims.try_claim(tmp_path, "g")
     real = Path.write_text
 
     def full(self, data, *a, **k):  # part of the file, then the disk is full
         real(self, data[:5], *a, **k)
         raise OSError(errno.ENOSPC, "No space left on device")
+
+    class Full:  # the same, for a file written through results.atomic_write (a refresh)
+        def __init__(self, f):
+            self.f = f
+        def write(self, data):
+            self.f.write(data[:5])
+            raise OSError(errno.ENOSPC, "No space left on device")
+        def __enter__(self):
+            return self
+        def __exit__(self, *exc):
+            self.f.close()
     monkeypatch.setattr(Path, "write_text", full)
+    monkeypatch.setattr(results, "open", lambda path, *a, **k: Full(builtins.open(path, *a, **k)), raising=False)
     with pytest.raises(OSError, match="No space"):
         claims.refresh(held)
     with pytest.raises(OSError, match="No space"):

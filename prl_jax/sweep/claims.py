@@ -22,6 +22,8 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..results import atomic_write
+
 #: seconds a claim lives without a refresh; holders refresh every TTL_S / 4
 TTL_S = 120.0
 
@@ -117,13 +119,9 @@ def refresh(claim: Claim, ttl: float = TTL_S) -> bool:
     """Push the claim's expiry ``ttl`` ahead (atomically); False if it is no longer ours."""
     if not holds(claim):
         return False
-    tmp = claim.path.with_name(f"{claim.path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        tmp.write_text(json.dumps({"owner": owner(), "token": claim.token, "expires": time.time() + ttl}))
-        os.replace(tmp, claim.path)
-    except BaseException:  # a full disk: the claim stands as it was, no temporary file left
-        tmp.unlink(missing_ok=True)
-        raise
+    # a full disk: the claim stands as it was, no temporary file left
+    atomic_write(claim.path, json.dumps({"owner": owner(), "token": claim.token, "expires": time.time() + ttl}),
+                 durable=False)
     return True
 
 
