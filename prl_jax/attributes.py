@@ -28,6 +28,11 @@ def load_attribute(path: str, what: str):
     return getattr(module, attr)
 
 
+def is_own_module(name: str) -> bool:
+    """``name`` is a module of prl_jax itself (not of a user package named ``prl_jax_...``)."""
+    return name == "prl_jax" or name.startswith("prl_jax.")
+
+
 def _is_user_file(file: str | None) -> bool:
     """A source file of the user's own: not the standard library, not an installed
     package (site-packages), not prl_jax itself."""
@@ -99,7 +104,7 @@ def package_sources(name: str, exclude: tuple[str, ...] = ()) -> list[Path]:
     """The prl_jax source files that module ``name`` runs: it and the prl_jax modules it
     imports, transitively (lazy imports inside functions included), except those whose
     name starts with one of ``exclude``."""
-    keep = lambda m: m.__name__.split(".")[0] == "prl_jax" and not m.__name__.startswith(exclude)
+    keep = lambda m: is_own_module(m.__name__) and not m.__name__.startswith(exclude)
     return _closure(importlib.import_module(name), keep)
 
 

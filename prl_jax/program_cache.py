@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 
 import jax
 
+from .attributes import is_own_module
 from .compilation_cache import cache_dir, compile_side_by_side
 from .results import atomic_write
 
@@ -90,14 +91,9 @@ def user_code(config) -> dict[str, str]:
         if source is not None:
             out[name] = source_digest(source)
     cls = type(config)
-    if not _ours(cls):  # a Config subclass's methods are code too
+    if not is_own_module(cls.__module__):  # a Config subclass's methods are code too
         out[config_class_key(cls)] = source_digest(cls.__module__)
     return out
-
-
-def _ours(cls: type) -> bool:
-    """``cls`` is prl_jax's own (not a user package named ``prl_jax_something``)."""
-    return cls.__module__ == "prl_jax" or cls.__module__.startswith("prl_jax.")
 
 
 def config_class_key(cls: type) -> str:
@@ -112,7 +108,7 @@ def run_key(config, fingerprint: str, *parts) -> str | None:
     cache is off or cannot vouch for the run (a config class defined outside prl_jax, a
     cluster of processes)."""
     cls = type(config)
-    if cache_dir() is None or jax.process_count() > 1 or not _ours(cls):
+    if cache_dir() is None or jax.process_count() > 1 or not is_own_module(cls.__module__):
         return None
     try:
         user = sorted(user_code(config).items())

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .attributes import load_attribute
+from .attributes import is_own_module, load_attribute
 
 KINDS = ("plant", "actor", "rule", "metric")
 _ENTRIES: dict[str, dict[str, Any]] = {kind: {} for kind in KINDS}
@@ -83,4 +83,4 @@ def user_module(kind: str, name: str) -> str | None:
     if obj is None:
         return None
     module = getattr(obj, "__module__", None) or type(obj).__module__
-    return None if module == __package__ or module.startswith(__package__ + ".") else module
+    return None if is_own_module(module) else module
