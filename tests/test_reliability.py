@@ -566,6 +566,16 @@ def test_a_refinement_that_fails_after_training_keeps_the_trained_group(tmp_path
     assert "refinement of fo RL (1,8,16) x1 seeds failed (FileNotFoundError" in err and "Traceback" not in err
 
 
+def test_a_group_that_raises_an_error_without_a_message_is_one_line(tmp_path, capsys, monkeypatch):
+    """(Its report read the message's first line, and an empty message has none: the sweep
+    crashed with an IndexError.)"""
+    def launch(*a, **k):
+        raise RuntimeError()
+    monkeypatch.setattr(runner, "launch_group", launch)
+    code, err = _main(["--plant", "fo", "--no-reference", "--out", str(tmp_path / "o")] + TINY, capsys)
+    assert code == 1 and "group fo RL (1,8,16) x1 seeds failed: RuntimeError: " in err and "Traceback" not in err
+
+
 @pytest.mark.slow
 def test_a_failure_after_a_group_is_written_does_not_report_it_failed(tmp_path, capsys, monkeypatch):
     """The intermediate results.json after a group (runner.assemble) fails once: the group

@@ -246,6 +246,12 @@ def identity(specs, fingerprints) -> str:
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
+def _said(e: BaseException) -> str:
+    """``Type: first line of the message`` of an exception, for a report of one line (an
+    empty message too)."""
+    return f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
+
+
 def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | None:
     """Make ``out_dir`` this sweep's, or say why not: it holds another sweep (or a plant
     changed since), or other files. A directory holding only cached optima (reference/)
@@ -558,8 +564,7 @@ def execute(p: Plan) -> Outcome | int:
     def refine_failed(g, e):
         if results.disk_full(e):
             raise e
-        err(f"refinement of {g.label()} failed ({type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}):"
-            f" the trained group is kept without refined rows")
+        err(f"refinement of {g.label()} failed ({_said(e)}): the trained group is kept without refined rows")
 
     def done(g, result):
         record = runner.group_record(g, result)
@@ -581,8 +586,7 @@ def execute(p: Plan) -> Outcome | int:
         except Exception as e:
             if results.disk_full(e):
                 raise
-            err(f"group {g.label()} is written (groups/{g.id}.json); after it: {type(e).__name__}: "
-                f"{str(e).splitlines()[0] if str(e) else ''}")
+            err(f"group {g.label()} is written (groups/{g.id}.json); after it: {_said(e)}")
 
     def after_written(g, record, result):
         (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
@@ -612,7 +616,7 @@ def execute(p: Plan) -> Outcome | int:
     def group_failed(g, e):
         unclaim(g)
         failed.append(g)
-        err(f"group {g.label()} failed: {type(e).__name__}: {str(e).splitlines()[0]}")
+        err(f"group {g.label()} failed: {_said(e)}")
         progress.skip(g)
 
     def send_to_launcher(todo) -> None:
@@ -625,7 +629,7 @@ def execute(p: Plan) -> Outcome | int:
         except KeyboardInterrupt:
             raise
         except Exception as e:  # the engine itself failed (no cluster, a bad parameter)
-            err(f"--launcher {args.launcher}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+            err(f"--launcher {args.launcher}: {_said(e)}")
             codes = {}
         for g in todo:
             if results.read_group(out_dir, g.id) is not None:
