@@ -6,6 +6,7 @@ optimum, chosen on seeds 0-4 and confirmed on fresh seeds 100-109.
     python experiments/learning_quality/study.py converge           # the convergence rule, mr and fo
     python experiments/learning_quality/study.py budget --seeds 0-4  # spring with 4000 episodes
     python experiments/learning_quality/study.py budget --episodes 2000 --eval-every 1 --population-every 50
+    python experiments/learning_quality/study.py recommended        # the README's set on seeds 100-109
     python experiments/learning_quality/study.py table              # rebuild table.md
 
 ``screen`` trains the variants of a round (a static base and traced changes, all in one
@@ -31,6 +32,9 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))  # the ice plant is experiments.learning_quality.ice
 PLANTS = {"fo": 500, "mr": 300, "spring": 500, "experiments.learning_quality.ice:plant": 300}
 SCREEN_SEEDS, CONFIRM_SEEDS = list(range(5)), list(range(100, 110))
+#: the README's recommended model-free set: tuned + a population step every 50 episodes over
+#: the 5 runs of a program + an evaluation after every episode, answered by the kept-best actor
+RECOMMENDED = dict(population_every=50, eval_every=1)
 
 # the screening rounds, in the order they ran (screen.jsonl holds what they measured;
 # rounds 0 and A-C ran on an earlier revision of the trainer, the same algorithm):
@@ -226,6 +230,39 @@ def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500,
           f"{100 * max(row['best_gap']):.1f} %, run {row['run_s']:.0f} s", flush=True)
 
 
+def recommended(plants=tuple(PLANTS)) -> None:
+    """The recommended set on the tuning plants' fresh seeds 100-109, as two populations of
+    5 (100-104, 105-109: a population is the 5 runs of one program, as on the held-out
+    plants), RL and PRL. Chosen on seeds 0-4 (rounds E1, E2) and never run on these seeds
+    before: this is its confirmation, beside ``confirm``'s independent tuned rows."""
+    from prl_jax.config import Config
+    from prl_jax.execution import run
+    out_path = HERE / "recommended.json"
+    rows = json.loads(out_path.read_text()) if out_path.is_file() else []
+    done = {(r["plant"], r["actor"], r["seeds"][0]) for r in rows}
+    for plant in plants:
+        cstar, zero = c_star(plant), zero_cost(plant)
+        for actor in ("prl", "rl"):
+            for seeds in (CONFIRM_SEEDS[:5], CONFIRM_SEEDS[5:]):
+                if (plant, actor, seeds[0]) in done:
+                    continue
+                config = Config(plant=plant, actor=actor, episodes=PLANTS[plant], **RECOMMENDED).with_options("tuned")
+                t0 = time.perf_counter()
+                result = run(config, seeds=seeds)
+                gap = lambda c: ((np.asarray(c, float) - cstar) / cstar).tolist()
+                row = {"plant": plant, "actor": actor, "options": config.option_set, **RECOMMENDED, "seeds": seeds,
+                       "episodes": config.episodes, "c_star": cstar, "zero_cost": zero,
+                       "final_gap": gap(result.final_cost), "best_gap": gap(result.best_cost),
+                       "diverged": int(result.diverged.sum()), "compile_s": result.compile_s,
+                       "run_s": result.run_s, "wall_s": time.perf_counter() - t0}
+                rows.append(row)
+                out_path.write_text(json.dumps(rows, indent=1))
+                med = lambda v: 100 * float(np.median(v))
+                print(f"recommended {plant} {actor} seeds {seeds[0]}-{seeds[-1]}: kept-best {med(row['best_gap']):.2f} % "
+                      f"/ {100 * max(row['best_gap']):.2f} %, final {med(row['final_gap']):.2f} % / "
+                      f"{100 * max(row['final_gap']):.2f} %, run {row['run_s']:.0f} s", flush=True)
+
+
 def table() -> None:
     lines = []
     confirm_rows = json.loads((HERE / "confirm.json").read_text()) if (HERE / "confirm.json").is_file() else []
@@ -247,6 +284,27 @@ def table() -> None:
                          + f" | {r['critic_bias']:+.3f} | "
                          + (f"{pct(ref['gap_median'])} / {pct(ref['gap_worst'])}" if ref else "not run")
                          + f" | {r['run_s']:.1f} s |")
+        lines.append("")
+    rec_path = HERE / "recommended.json"
+    if rec_path.is_file():
+        lines += ["## The recommended set, confirmed: seeds 100-109 as two populations of 5 (100-104 | 105-109)", "",
+                  "tuned + `population_every=50` + `eval_every=1`; kept-best: the actor of each run's lowest "
+                  "deterministic evaluation from x0 (model-free). Cells: median / worst seed over the 10 seeds, "
+                  "then per population.", "",
+                  "| plant | actor | kept-best: 10 seeds | kept-best: 100-104 \\| 105-109 | final: 10 seeds "
+                  "| every seed below u = 0 | run time (two programs) |", "|---|---|---|---|---|---|---|"]
+        both = lambda v: f"{pct(float(np.median(v)))} / {pct(max(v))}"
+        groups: dict = {}
+        for r in json.loads(rec_path.read_text()):
+            groups.setdefault((r["plant"], r["actor"]), []).append(r)
+        for (plant, actor), rs in groups.items():
+            rs = sorted(rs, key=lambda r: r["seeds"][0])
+            best = [g for r in rs for g in r["best_gap"]]
+            final = [g for r in rs for g in r["final_gap"]]
+            below = all(r["c_star"] * (1 + g) < r["zero_cost"] for r in rs for g in r["best_gap"])
+            lines.append(f"| {plant.split(':')[0].rsplit('.', 1)[-1]} | {actor.upper()} | {both(best)} | "
+                         + " \\| ".join(both(r["best_gap"]) for r in rs) + f" | {both(final)} | "
+                         f"{'yes' if below else 'no'} | {sum(r['run_s'] for r in rs):.0f} s |")
         lines.append("")
     converge_path = HERE / "converge.json"
     if converge_path.is_file():
@@ -292,7 +350,7 @@ def table() -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "table"))
+    p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "recommended", "table"))
     p.add_argument("--seeds", default="0-4", help="budget: first-last seed (0-4 to choose, 100-104 fresh)")
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
@@ -310,6 +368,8 @@ def main():
         confirm(plants or tuple(PLANTS), refine=not args.no_refine)
     elif args.stage == "converge":
         converge(plants or ("mr", "fo"))
+    elif args.stage == "recommended":
+        recommended(plants or tuple(PLANTS))
     elif args.stage == "budget":
         first, last = (int(x) for x in args.seeds.split("-"))
         budget((plants or ("spring",))[0], episodes=args.episodes, seeds=tuple(range(first, last + 1)),
