@@ -10,6 +10,8 @@ import sys
 import sysconfig
 from pathlib import Path
 
+from .errors import first_line
+
 
 def load_attribute(path: str, what: str):
     """The object named by ``package.module:attribute``, or a ValueError of one line that
@@ -20,7 +22,7 @@ def load_attribute(path: str, what: str):
     try:
         module = importlib.import_module(mod_name)
     except Exception as e:  # ImportError, SyntaxError, an error at the module's import
-        detail = str(e).splitlines()[0] if str(e) else ""
+        detail = first_line(e)
         raise ValueError(f"{what} {path!r}: cannot import module {mod_name!r} "
                          f"({type(e).__name__}: {detail})") from None
     if not hasattr(module, attr):
@@ -103,8 +105,10 @@ def user_sources(module) -> list[Path]:
 def package_sources(name: str, exclude: tuple[str, ...] = ()) -> list[Path]:
     """The prl_jax source files that module ``name`` runs: it and the prl_jax modules it
     imports, transitively (lazy imports inside functions included), except those whose
-    name starts with one of ``exclude``."""
-    keep = lambda m: is_own_module(m.__name__) and not m.__name__.startswith(exclude)
+    name is one of ``exclude`` or inside one (``prl_jax.systems.fo`` excludes
+    ``prl_jax.systems.fo.x``, not ``prl_jax.systems.forward``)."""
+    inside = lambda n: any(n == e or n.startswith(e + ".") for e in exclude)
+    keep = lambda m: is_own_module(m.__name__) and not inside(m.__name__)
     return _closure(importlib.import_module(name), keep)
 
 
@@ -133,5 +137,5 @@ def call_user(fn, where: str, *args):
     try:
         return fn(*args)
     except Exception as e:
-        detail = str(e).splitlines()[0] if str(e) else ""
+        detail = first_line(e)
         raise ValueError(f"{where}: calling it raised {type(e).__name__}: {detail}") from None

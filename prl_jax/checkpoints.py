@@ -12,7 +12,8 @@ without the kill (bit-identical results; tested with a SIGKILL between chunks).
 
 A checkpoint names the run that wrote it (``fingerprint``: configuration, seeds, grid,
 chunking, devices and the carry's shapes); one written by another run is refused
-rather than half-applied.
+rather than half-applied (``Unusable``, which a caller that can start afresh -- the
+sweep, whose checkpoints are only a cache of work -- may catch instead).
 """
 
 from __future__ import annotations
@@ -31,6 +32,12 @@ import numpy as np
 from .results import atomic_write
 
 FORMAT = 1
+
+
+
+class Unusable(ValueError):
+    """A checkpoint that cannot be read, or that another run wrote (other configuration,
+    code, packages, seeds, chunking, devices or carry shapes)."""
 
 
 def fingerprint(*parts: Any) -> str:
@@ -74,7 +81,7 @@ def read(path) -> tuple[dict, dict]:
         with np.load(path, allow_pickle=False) as z:
             return json.loads(bytes(z["meta"]).decode()), {k: z[k] for k in z.files if k != "meta"}
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
-        raise ValueError(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); delete it to start "
+        raise Unusable(f"checkpoint {path} cannot be read ({type(e).__name__}: {e}); delete it to start "
                          f"the run afresh") from None
 
 
@@ -86,16 +93,16 @@ def restore(path, content: tuple[dict, dict], *, key: str, state, hp, part_tree)
     path = Path(path)
     meta, data = content
     if meta.get("format") != FORMAT or meta.get("key") != key:
-        raise ValueError(f"checkpoint {path} was written by another run (another configuration, seeds, "
-                         f"grid, chunking or device count); delete it or give this run another path")
+        raise Unusable(f"checkpoint {path} was written by another run (another configuration, code, packages, "
+                       f"seeds, grid, chunking or device count); delete it or give this run another path")
     template, treedef = jax.tree.flatten((state, hp))
     if meta["n_carry"] != len(template):
-        raise ValueError(f"checkpoint {path}: {meta['n_carry']} carry arrays where this run has {len(template)}")
+        raise Unusable(f"checkpoint {path}: {meta['n_carry']} carry arrays where this run has {len(template)}")
     leaves = []
     for i, t in enumerate(template):
         a = data[f"c{i}"]
         if a.shape != t.shape or a.dtype != t.dtype:
-            raise ValueError(f"checkpoint {path}: carry array {i} is {a.dtype}{list(a.shape)} where this run "
+            raise Unusable(f"checkpoint {path}: carry array {i} is {a.dtype}{list(a.shape)} where this run "
                              f"has {t.dtype}{list(t.shape)}")
         leaves.append(jax.device_put(a, t.sharding))
     state, hp = jax.tree.unflatten(treedef, leaves)
@@ -122,7 +129,8 @@ class Writer:
     newest finished kept carry, and the one being written.
     ``wait(n)`` blocks until the checkpoint of ``n`` chunks, or a later one, is on disk;
     ``close()`` drops what waits, finishes a write under way and raises what writing
-    raised (a full disk)."""
+    raised (a full disk); ``abandon()`` does the same without raising (for a run that
+    failed)."""
 
     def __init__(self, path, key: str, every: int, n_chunks: int, on_disk: int = 0):
         self.path, self.key, self.every, self.n_chunks = Path(path), key, every, n_chunks
@@ -150,17 +158,18 @@ class Writer:
                 if self.closed:
                     return
                 oldest = self.pending[0]
-            jax.block_until_ready(oldest[1:3])  # its chunk has run (outside the lock: put goes on)
-            with self.cond:
-                if self.closed:
-                    return
-                newest = max(i for i, (_, state, hp, _) in enumerate(self.pending) if i == 0 or _ready((state, hp)))
-                (n, state, hp, parts), self.pending = self.pending[newest], self.pending[newest + 1:]
-            try:
+            try:  # a chunk that failed as it ran raises here too: no traceback from this thread
+                jax.block_until_ready(oldest[1:3])  # its chunk has run (outside the lock: put goes on)
+                with self.cond:
+                    if self.closed:
+                        return
+                    newest = max(i for i, (_, state, hp, _) in enumerate(self.pending)
+                                 if i == 0 or _ready((state, hp)))
+                    (n, state, hp, parts), self.pending = self.pending[newest], self.pending[newest + 1:]
                 write(self.path, snapshot(key=self.key, chunks_done=n, state=state, hp=hp, parts=parts))
             except BaseException as e:  # raised in the caller's thread by wait / close
                 with self.cond:
-                    self.error, self.closed = e, True
+                    self.error, self.closed, self.pending = e, True, []
                     self.cond.notify_all()
                 return
             with self.cond:
@@ -174,9 +183,13 @@ class Writer:
             raise self.error
 
     def close(self) -> None:
+        self.abandon()
+        if self.error is not None:
+            raise self.error
+
+    def abandon(self) -> None:
+        """``close`` without raising: the run failed, and what writing raised matters less."""
         with self.cond:
             self.closed, self.pending = True, []
             self.cond.notify_all()
         self.thread.join()
-        if self.error is not None:
-            raise self.error

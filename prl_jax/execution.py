@@ -395,9 +395,14 @@ class Launched:
         return _to_host(a)[:self.n_runs].reshape(self.lead + np.shape(a)[1:])
 
     def result(self) -> RunResult:
-        self._dispatch(block=True)
-        jax.block_until_ready((self.state, self.ends))
-        self.watcher.join()
+        try:
+            self._dispatch(block=True)
+            jax.block_until_ready((self.state, self.ends))
+            self.watcher.join()
+        except BaseException:  # a chunk that failed as it ran: its writer and the carries it holds go too
+            if self.checkpoint is not None:
+                self.checkpoint.abandon()
+            raise
         if self.checkpoint is not None:  # nothing is written after the result (its caller deletes it)
             self.checkpoint.close()
         run_s = self.t_done - self.t_launch
@@ -427,9 +432,13 @@ class Launched:
 
 def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = None,
            actor=None, critic=None, plant=None, rule=None, chunks: int | None = None,
-           devices=None, checkpoint=None, checkpoint_every: int = 1) -> Launched:
+           devices=None, checkpoint=None, checkpoint_every: int = 1,
+           on_unusable_checkpoint: Callable[[str], None] | None = None) -> Launched:
     """Compile the programs of a run (or take them from the cache) and dispatch it -- the
-    start, the chunks, the finish -- without waiting; see ``run``."""
+    start, the chunks, the finish -- without waiting; see ``run``. A checkpoint that cannot
+    be used (``checkpoints.Unusable``: torn, or another run's) is refused, unless
+    ``on_unusable_checkpoint`` is given: then it hears the reason and the run starts afresh
+    (its first checkpoint replaces the file)."""
     if not isinstance(config, Config):
         raise TypeError(f"run: config must be a prl_jax Config, got {type(config).__name__}")
     if not (isinstance(checkpoint_every, int) and not isinstance(checkpoint_every, bool) and checkpoint_every >= 1):
@@ -443,11 +452,11 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
     # another run (a sweep's other group) is executing there, and wait for it to finish.
     with jax.default_device(list(jax.devices() if devices is None else devices)[0]):
         return _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices,
-                       checkpoint, checkpoint_every)
+                       checkpoint, checkpoint_every, on_unusable_checkpoint)
 
 
 def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chunks, devices,
-            checkpoint=None, checkpoint_every=1) -> Launched:
+            checkpoint=None, checkpoint_every=1, on_unusable=None) -> Launched:
     if grid is not None:
         check_grid(config, grid)
     trainer = cached_trainer(config, actor=actor, critic=critic, plant=plant, rule=rule)
@@ -483,10 +492,19 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     # run); without a population the chunk program ignores it
     pop_key = (jax.random.fold_in(jax.random.PRNGKey(seed_list[0]), n_runs) if config.population_every
                else _prng_keys(np.zeros(1, np.uint32))[0])
+    from . import checkpoints
+
+    def unusable(e: checkpoints.Unusable) -> None:
+        if on_unusable is None:
+            raise e
+        on_unusable(str(e))
+
     saved_content = None
     if checkpoint is not None and Path(checkpoint).is_file():
-        from . import checkpoints
-        saved_content = checkpoints.read(checkpoint)  # a torn file is refused before compiling
+        try:
+            saved_content = checkpoints.read(checkpoint)  # a torn file is refused before compiling
+        except checkpoints.Unusable as e:
+            unusable(e)
     t0 = time.perf_counter()
     # a checkpointed run keeps each chunk's carry readable while the next runs (no donation)
     start_c, chunk_c, finish_c, programs_from = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
@@ -497,12 +515,14 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     lead = (n_seeds,) if grid is None else (n_grid, n_seeds)
     parts, saved = [], None
     if checkpoint is not None:
-        from . import checkpoints
         key = checkpoint_key(trainer, seed_list, hp_flat, chunks, n_devices, state, (actor, critic, plant, rule))
         if saved_content is not None:
             part_tree = jax.tree_util.treedef_children(chunk_c.out_tree)[2]
-            state, hp_flat, parts = checkpoints.restore(checkpoint, saved_content, key=key, state=state,
-                                                        hp=hp_flat, part_tree=part_tree)[:3]
+            try:
+                state, hp_flat, parts = checkpoints.restore(checkpoint, saved_content, key=key, state=state,
+                                                            hp=hp_flat, part_tree=part_tree)[:3]
+            except checkpoints.Unusable as e:
+                unusable(e)
         saved = checkpoints.Writer(checkpoint, key, checkpoint_every, chunks, on_disk=len(parts))
     launched = Launched(config, seed_list, trainer, lead, n_runs, n_devices, compile_s, t_launch,
                         eval0, parts, state, None, chunks, (chunk_c, finish_c, per_chunk, pop_key), hp_flat,

@@ -60,6 +60,23 @@ def atomic_write(path: Path, data: bytes | str, durable: bool = True) -> None:
         raise
 
 
+def create_exclusive(path: Path, data: str) -> bool:
+    """Create ``path`` holding ``data``, whole or not at all, only if no file of that name
+    exists: written aside (a hidden, random name), then hard-linked into place (``link``
+    fails if the name exists, so of two creators exactly one succeeds, and no reader sees
+    half a file). False if it existed; the temporary file is gone either way (a full
+    disk too)."""
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        tmp.write_text(data)
+        os.link(tmp, path)
+        return True
+    except FileExistsError:
+        return False
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def save_figure(fig, path: Path, dpi: int = 110) -> None:
     """A matplotlib figure written as PNG through ``atomic_write`` (never a torn image;
     not fsynced: a figure is redrawn from the records by any rerun)."""

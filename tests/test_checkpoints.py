@@ -99,10 +99,13 @@ def test_a_sweep_killed_mid_group_resumes_from_its_checkpoint(tmp_path, capsys):
     (ckpt,) = (killed / "checkpoints").glob("*.npz")
     assert 1 <= _chunks_on_disk(ckpt) < 10 and not list((killed / "groups").glob("*.json"))
     left = ckpt.read_bytes()
+    torn = ckpt.with_name(f"{ckpt.name}.0123abcd.tmp")  # what a kill during a checkpoint's write leaves
+    torn.write_bytes(left[:100])
 
     assert subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args[:-1], "--out", str(killed)], env=env,
                           capture_output=True, text=True, check=True).stderr.count("resumes from its checkpoint") == 1
     assert not list((killed / "checkpoints").glob("*.npz"))  # deleted with the record written
+    assert not torn.exists()  # removed by the process that took the group
     # a kill between writing the record and removing the checkpoint: the next sweep removes it
     ckpt.write_bytes(left)
     subprocess.run([sys.executable, "-m", "prl_jax.sweep", *args, "--out", str(killed)], env=env, check=True)
@@ -161,6 +164,31 @@ def test_the_writer_keeps_every_carry_as_its_chunk_finishes_and_skips_to_the_new
     chunks[7].finish()
     closer.join(10)
     assert not closer.is_alive() and written == [1, 2, 5, 6]
+
+
+def test_a_chunk_that_fails_as_it_runs_reaches_the_caller_not_a_thread_traceback(tmp_path, monkeypatch):
+    """The writer waits on a chunk that raises (a run-time failure): the error is raised by
+    wait / close in the caller's thread; the writer's thread ends quietly and drops the
+    carries it held."""
+    from prl_jax import checkpoints
+    hooked = []
+    monkeypatch.setattr(threading, "excepthook", hooked.append)
+
+    class Failed(_Chunk):
+        def block_until_ready(self):
+            raise RuntimeError("chunk 1 failed on the device")
+
+    writer = checkpoints.Writer(tmp_path / "c.npz", "key", every=1, n_chunks=3)
+    writer.put(1, {"x": Failed()}, {}, [])
+    writer.put(2, {"x": _Chunk()}, {}, [])
+    with pytest.raises(RuntimeError, match="chunk 1 failed"):
+        writer.wait(1)
+    writer.thread.join(10)
+    assert not writer.thread.is_alive() and writer.pending == [] and hooked == []
+    writer.abandon()  # a failed run's cleanup raises nothing
+    with pytest.raises(RuntimeError, match="chunk 1 failed"):
+        writer.close()
+    assert not (tmp_path / "c.npz").exists()
 
 
 def test_a_checkpoint_names_its_plant_and_code():

@@ -139,7 +139,7 @@ def _groups_whose_launch_waits(monkeypatch, until, n=1):
 
     from prl_jax.sweep import runner
 
-    def launch(group, devices, checkpoint=None, checkpoint_every=1):
+    def launch(group, devices, checkpoint=None, checkpoint_every=1, on_unusable_checkpoint=None):
         deadline = time.monotonic() + 10
         while not until() and time.monotonic() < deadline:
             time.sleep(0.005)
@@ -189,3 +189,44 @@ def test_a_heartbeat_that_fails_after_the_last_group_is_said_not_raised(monkeypa
                       failed=lambda g, e: failures.append(g.id), heartbeat=_failing_heartbeat(calls), beat_s=0.01)
     assert failures == ["g0"]
     assert "the heartbeat failed after the last group (OSError: claims directory gone)" in capsys.readouterr().err
+
+
+def test_a_refresh_that_fails_for_a_moment_keeps_the_claim_and_one_taken_over_is_dropped(tmp_path, monkeypatch):
+    """refresh_held: a write refused for a moment (a stalled NFS) is said once and tried again
+    while the claim cannot lapse; a claim another process took over leaves ``mine``."""
+    import errno
+    mine = {g: claims.try_claim(tmp_path, g) for g in ("a", "b")}
+    failing, said, clock = {}, [], [0.0]
+    real = claims.atomic_write
+
+    def flaky(path, *a, **k):
+        if path.name == "a.json" and clock[0] < 10:
+            raise OSError(errno.ESTALE, "Stale file handle")
+        return real(path, *a, **k)
+    monkeypatch.setattr(claims, "atomic_write", flaky)
+    for t in (0.0, 1.0, 2.0):  # three beats while a's write is refused: said once, still held
+        clock[0] = t
+        claims.refresh_held(mine, failing, said.append, now=lambda: clock[0])
+    assert set(mine) == {"a", "b"} and failing == {"a": 0.0}
+    assert said == ["claims: refreshing the claim of group a failed (OSError: [Errno 116] Stale file handle); "
+                    "trying again"]
+    clock[0] = 10.0  # the write goes through again
+    claims.refresh_held(mine, failing, said.append, now=lambda: clock[0])
+    assert failing == {} and claims.holds(mine["a"]) and len(said) == 1
+    # b is taken over by another process (its claim expired while this one stalled)
+    _plant(tmp_path, "b", "elsewhere:1", time.time() + 60)
+    claims.refresh_held(mine, failing, said.append, now=lambda: clock[0])
+    assert set(mine) == {"a"} and "group b was taken over by another process" in said[-1]
+    # a refresh that keeps failing until the claim could lapse raises
+    clock[0] = 0.0
+    monkeypatch.setattr(claims, "atomic_write", lambda *a, **k: (_ for _ in ()).throw(OSError(errno.EIO, "I/O")))
+    claims.refresh_held(mine, failing, said.append, now=lambda: clock[0])
+    clock[0] = claims.TTL_S / 2 + 1
+    with pytest.raises(OSError, match="I/O"):
+        claims.refresh_held(mine, failing, said.append, now=lambda: clock[0])
+    # a full disk raises at once
+    failing.clear()
+    monkeypatch.setattr(claims, "atomic_write",
+                        lambda *a, **k: (_ for _ in ()).throw(OSError(errno.ENOSPC, "No space left on device")))
+    with pytest.raises(OSError, match="No space"):
+        claims.refresh_held(mine, failing, said.append, now=lambda: clock[0])

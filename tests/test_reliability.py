@@ -209,6 +209,38 @@ def test_a_reference_cached_for_another_dt_or_solver_is_solved_again(tmp_path, m
     assert json.loads(path.read_text())["solver"] == runner.solver_digest()
 
 
+def test_a_reference_that_cannot_be_read_or_cached_is_solved_and_said_in_one_line(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    import prl_jax.optimal as optimal
+    monkeypatch.setattr(optimal, "solve", lambda system, params: SimpleNamespace(
+        cost=2.0, method="fake", to_dict=lambda: {"cost": 2.0, "dt": float(system.dt)}))
+    fp = {"fo": systems.fingerprint(*systems.make("fo"))}
+    path = tmp_path / "reference" / "fo_dt0.01.json"
+    path.mkdir(parents=True)  # a directory where the cached optimum goes: neither read nor written
+    lines = []
+    got = runner.reference_optima([RunSpec(Config(plant="fo"), 0)], tmp_path, fp, log=lines.append)
+    assert got["fo"]["cost"] == 2.0
+    (said,) = [line for line in lines if "not cached" in line]
+    assert said.startswith("reference optimum of fo: not cached (IsADirectoryError: ") and \
+        said.endswith("); a rerun solves it again"), said
+    assert sorted(p.name for p in path.parent.iterdir()) == ["fo_dt0.01.json"]  # no temporary file left
+    path.rmdir()
+    path.write_text("{}")
+    monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: (_ for _ in ()).throw(PermissionError(13, "denied")))
+    assert runner._read_reference(path) is None  # unreadable: solved again, not a traceback
+
+
+def test_the_solver_digest_covers_every_module_of_the_lazily_loaded_optimal_package():
+    # prl_jax.optimal's __init__ imports its modules by name on first use, so following its
+    # imports alone digested __init__.py and nothing of the solver
+    names = {str(f).replace("\\", "/").split("prl_jax/")[1] for f in runner.solver_sources()}
+    assert {"optimal/__init__.py", "optimal/solver.py", "optimal/dp.py", "optimal/schedule.py",
+            "optimal/lbfgs.py", "optimal/solution.py"} <= names, names
+    assert "optimal/__main__.py" not in names
+    assert not any(n in names for n in ("systems/fo.py", "systems/mr.py", "systems/spring.py"))
+
+
 @pytest.mark.slow
 def test_an_out_dir_holding_another_sweep_or_other_files_is_refused(tmp_path, capsys):
     out = tmp_path / "a"
@@ -595,6 +627,33 @@ def test_a_failure_after_a_group_is_written_does_not_report_it_failed(tmp_path, 
     assert "after it: ValueError: figure backend missing" in err and "failed" not in err
     assert len(calls) == 2 and not list((out / "claims").glob("*.json"))
     assert json.loads((out / "results.json").read_text())["runs"][0]["final_cost"] is not None
+
+
+@pytest.mark.parametrize("left", ["torn", "another version's"])
+def test_a_checkpoint_the_sweep_cannot_resume_is_dropped_and_its_group_trained_afresh(tmp_path, capsys, left):
+    # the group id does not cover every file (the CLI, plots) or package version that a
+    # checkpoint's key does: a checkpoint left by another version used to fail its group on
+    # every rerun, until it was deleted by hand
+    from prl_jax import checkpoints
+    out = tmp_path / "out"
+    args = ["--plant", "fo", "--out", str(out), "--no-reference"] + TINY
+    assert _main(args, capsys)[0] == 0
+    (record,) = (out / "groups").glob("*.json")
+    first = json.loads(record.read_text())
+    record.unlink()
+    ckpt = out / "checkpoints" / record.with_suffix(".npz").name
+    ckpt.parent.mkdir(exist_ok=True)
+    if left == "torn":
+        ckpt.write_bytes(b"PK\x03\x04 torn")
+    else:
+        checkpoints.save(ckpt, key="written-by-another-version", chunks_done=1, state={"a": np.zeros(2)}, hp={},
+                         parts=[])
+    code, said = _main(args, capsys)
+    assert code == 0, said
+    assert said.count("starts afresh: checkpoint") == 1 and "failed" not in said, said
+    assert not ckpt.exists()
+    again = json.loads(record.read_text())
+    assert [r["final_cost"] for r in again["runs"]] == [r["final_cost"] for r in first["runs"]]
 
 
 def test_a_group_file_that_cannot_be_read_is_one_line_not_a_crash(tmp_path):

@@ -141,11 +141,11 @@ def test_kill_after_one_group_keeps_it(tiny_sweep, tmp_path, monkeypatch):
     real = runner.launch_group
     calls = []
 
-    def interrupted_second(group, devices, *checkpointing):
+    def interrupted_second(group, devices, *checkpointing, **kw):
         calls.append(group.id)
         if len(calls) == 2:
             raise KeyboardInterrupt
-        return real(group, devices, *checkpointing)
+        return real(group, devices, *checkpointing, **kw)
 
     # one group at a time (the sweep's own layout puts each group on a device of its own,
     # so the numbers are those of the full run): the first finishes, the second is cut
@@ -170,10 +170,10 @@ def test_group_failure_does_not_stop_the_others(tiny_sweep, tmp_path, monkeypatc
     cfg, _ = tiny_sweep
     real = runner.launch_group
 
-    def rl_breaks(group, devices, *checkpointing):
+    def rl_breaks(group, devices, *checkpointing, **kw):
         if group.configs[0].actor == "rl":
             raise FloatingPointError("boom")
-        return real(group, devices, *checkpointing)
+        return real(group, devices, *checkpointing, **kw)
 
     monkeypatch.setattr(runner, "launch_group", rl_breaks)
     out = tmp_path / "o"

@@ -16,6 +16,8 @@ import math
 import os
 from pathlib import Path
 
+from ..errors import first_line
+
 
 def _describe(sol, region_names) -> str:
     names = lambda q: region_names[q] if q < len(region_names) else f"R{q + 1}"
@@ -92,7 +94,7 @@ def main(argv=None) -> int:
                 check_size(system.replace(dt=args.dt))  # validates: t_f must be a multiple of dt
             require_ok(system, params)  # a broken plant: one line, before any solve
         except (ValueError, TypeError) as e:
-            ap.error(str(e).splitlines()[0])
+            ap.error(first_line(e))
         plants[name] = (system, params)
     out = {}
     for name, (system, params) in plants.items():

@@ -22,7 +22,8 @@ import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..results import atomic_write
+from ..errors import said
+from ..results import atomic_write, create_exclusive, disk_full
 
 #: seconds a claim lives without a refresh; holders refresh every TTL_S / 4
 TTL_S = 120.0
@@ -65,19 +66,11 @@ def _alive(holder: dict, now: float) -> bool:
 
 
 def _create(path: Path, ttl: float) -> Claim | None:
-    """The claim file, whole or not at all: written aside, then hard-linked into place
-    (``link`` fails if the name exists, so two creators cannot both succeed, and no reader
-    ever sees a half-written claim)."""
+    """The claim file, whole or not at all, unless one exists (``results.create_exclusive``:
+    two creators cannot both succeed, and no reader ever sees a half-written claim)."""
     token = uuid.uuid4().hex
-    tmp = path.with_name(f"{path.name}.{token}.tmp")
-    try:
-        tmp.write_text(json.dumps({"owner": owner(), "token": token, "expires": time.time() + ttl}))
-        os.link(tmp, path)
-    except FileExistsError:
-        return None
-    finally:
-        tmp.unlink(missing_ok=True)
-    return Claim(path, token)
+    made = create_exclusive(path, json.dumps({"owner": owner(), "token": token, "expires": time.time() + ttl}))
+    return Claim(path, token) if made else None
 
 
 def try_claim(claims_dir: Path, name: str, ttl: float = TTL_S) -> Claim | None:
@@ -116,13 +109,43 @@ def holds(claim: Claim) -> bool:
 
 
 def refresh(claim: Claim, ttl: float = TTL_S) -> bool:
-    """Push the claim's expiry ``ttl`` ahead (atomically); False if it is no longer ours."""
-    if not holds(claim):
+    """Push the claim's expiry ``ttl`` ahead (atomically); False if it is no longer ours
+    (removed, or another process's claim is in its place). A file that cannot be read or
+    written right now raises the OSError: not knowing is not losing it."""
+    try:
+        data = json.loads(claim.path.read_text())
+    except (FileNotFoundError, ValueError):
+        return False
+    if not isinstance(data, dict) or data.get("token") != claim.token:
         return False
     # a full disk: the claim stands as it was, no temporary file left
     atomic_write(claim.path, json.dumps({"owner": owner(), "token": claim.token, "expires": time.time() + ttl}),
                  durable=False)
     return True
+
+
+def refresh_held(mine: dict[str, Claim], failing: dict[str, float], say, now=time.monotonic) -> None:
+    """Refresh every claim of ``mine`` (group id -> claim). One that fails to refresh (a
+    shared file system that refuses or stalls a write for a moment) stays held and is tried
+    again at the next call, said once; ``failing`` keeps when each began to fail. Only a
+    full disk, or a claim gone unrefreshed for half its TTL (it could lapse), raises. A
+    claim another process took over (this one stalled past its expiry) is said and
+    dropped from ``mine``: both may then train the group, to the same record."""
+    for gid, c in list(mine.items()):
+        try:
+            ours = refresh(c)
+        except OSError as e:
+            first = gid not in failing
+            if disk_full(e) or now() - failing.setdefault(gid, now()) > TTL_S / 2:
+                raise
+            if first:
+                say(f"claims: refreshing the claim of group {gid} failed ({said(e)}); trying again")
+            continue
+        failing.pop(gid, None)
+        if not ours:
+            del mine[gid]
+            say(f"claims: the claim of group {gid} was taken over by another process (this one stalled past "
+                f"its expiry); both may train it")
 
 
 def release(claim: Claim) -> None:

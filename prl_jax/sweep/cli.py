@@ -24,6 +24,7 @@ from ..attributes import load_attribute
 from ..config import Config
 from ..devices import fmt_bytes as _gb
 from ..devices import memory_available
+from ..errors import first_line, said
 from ..networks import Critic, make_actor
 from ..program_cache import user_code
 from ..rules import RuleContext, make_rule
@@ -246,12 +247,6 @@ def identity(specs, fingerprints) -> str:
     return hashlib.sha1(blob.encode()).hexdigest()[:16]
 
 
-def _said(e: BaseException) -> str:
-    """``Type: first line of the message`` of an exception, for a report of one line (an
-    empty message too)."""
-    return f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"
-
-
 def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | None:
     """Make ``out_dir`` this sweep's, or say why not: it holds another sweep (or a plant
     changed since), or other files. A directory holding only cached optima (reference/)
@@ -277,16 +272,10 @@ def claim_out_dir(out_dir: Path, title: str, ident: str, n_runs: int) -> str | N
             return (f"--out {out_dir} is not empty and holds no prl_jax sweep (no {MANIFEST}): "
                     f"give a new or empty directory")
         out_dir.mkdir(parents=True, exist_ok=True)
-        # whole or not at all, and only if no other process made it first (link fails then)
-        tmp = out_dir / f".{MANIFEST}.{os.getpid()}.{time.time_ns()}.tmp"
-        tmp.write_text(json.dumps({"title": title, "identity": ident, "n_runs": n_runs}, indent=1))
-        try:
-            os.link(tmp, manifest)
+        # whole or not at all, and only if no other process made it first
+        if results.create_exclusive(manifest, json.dumps({"title": title, "identity": ident, "n_runs": n_runs},
+                                                         indent=1)):
             return None
-        except FileExistsError:
-            continue
-        finally:
-            tmp.unlink(missing_ok=True)
     return f"--out {out_dir}: {MANIFEST} changed while it was being claimed; try again"
 
 
@@ -413,7 +402,7 @@ def plan(argv: list[str] | None = None) -> Plan:
             make_rule(RuleContext(config, actor, Critic(c_l=config.c_l, c_hid=config.c_hid), system.obs_dim,
                                   system.n_u, 1))
     except (ValueError, TypeError) as e:
-        parser.error(str(e).splitlines()[0])
+        parser.error(first_line(e))
 
     from ..devices import use_host_devices
     try:
@@ -437,7 +426,7 @@ def plan(argv: list[str] | None = None) -> Plan:
         try:
             warnings = systems.require_ok(system, params, cache_dir())
         except ValueError as e:
-            parser.error(str(e).splitlines()[0])
+            parser.error(first_line(e))
         for w in warnings:
             log(f"plant {name!r}: warning: {w}")
     fingerprints = {name: systems.fingerprint(*plant) for name, plant in plants.items()}
@@ -501,6 +490,10 @@ def execute(p: Plan) -> Outcome | int:
     except KeyboardInterrupt:
         err(f"interrupted during the reference solve: nothing trained yet; rerun with --out {out_dir}")
         return 130
+    except OSError as e:  # writing the solved optimum
+        if not results.disk_full(e):
+            raise
+        return _out_of_space(out_dir, e, err)
     progress = runner.Progress(groups, enabled=not args.quiet)
     for g in groups:
         if g.id in finished:
@@ -548,12 +541,15 @@ def execute(p: Plan) -> Outcome | int:
         mine[g.id] = c
         return "mine"
 
+    failing: dict[str, float] = {}  # group id -> when refreshing its claim began to fail
+
     def heartbeat() -> None:
-        if time.monotonic() - last_beat[0] >= claims.TTL_S / 4:
+        """Refresh the claims held every TTL/4 (``claims.refresh_held``), at every beat while
+        one fails."""
+        if time.monotonic() - last_beat[0] >= claims.TTL_S / 4 or failing:
             last_beat[0] = time.monotonic()
             with held:
-                for c in list(mine.values()):
-                    claims.refresh(c)
+                claims.refresh_held(mine, failing, err)
 
     def unclaim(g) -> None:
         with held:
@@ -564,7 +560,7 @@ def execute(p: Plan) -> Outcome | int:
     def refine_failed(g, e):
         if results.disk_full(e):
             raise e
-        err(f"refinement of {g.label()} failed ({_said(e)}): the trained group is kept without refined rows")
+        err(f"refinement of {g.label()} failed ({said(e)}): the trained group is kept without refined rows")
 
     def done(g, result):
         record = runner.group_record(g, result)
@@ -586,7 +582,7 @@ def execute(p: Plan) -> Outcome | int:
         except Exception as e:
             if results.disk_full(e):
                 raise
-            err(f"group {g.label()} is written (groups/{g.id}.json); after it: {_said(e)}")
+            err(f"group {g.label()} is written (groups/{g.id}.json); after it: {said(e)}")
 
     def after_written(g, record, result):
         (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
@@ -609,14 +605,29 @@ def execute(p: Plan) -> Outcome | int:
         if not args.checkpoint_every:
             return None
         path = out_dir / "checkpoints" / f"{g.id}.npz"
+        # a write that a kill cut short leaves its temporary file (the size of a carry); the
+        # group is this process's now, so no other is writing one
+        for tmp in path.parent.glob(f"{g.id}.npz.*.tmp"):
+            tmp.unlink(missing_ok=True)
         if path.is_file():
             log(f"group {g.label()} resumes from its checkpoint ({path.relative_to(out_dir)})")
         return path
 
+    def unusable_checkpoint(g, reason: str) -> None:
+        # a checkpoint is a cache of work: one this code cannot resume (another version of
+        # prl_jax or of its packages wrote it, or it is torn) is dropped, not a failed group
+        path = out_dir / "checkpoints" / f"{g.id}.npz"
+        err(f"group {g.label()} starts afresh: {reason.split(';')[0]}")  # work is lost: said with --quiet too
+        try:
+            path.unlink(missing_ok=True)
+        except OSError as e:
+            err(f"checkpoints/{g.id}.npz could not be removed ({said(e)}); the group's first checkpoint "
+                f"replaces it")
+
     def group_failed(g, e):
         unclaim(g)
         failed.append(g)
-        err(f"group {g.label()} failed: {_said(e)}")
+        err(f"group {g.label()} failed: {said(e)}")
         progress.skip(g)
 
     def send_to_launcher(todo) -> None:
@@ -629,7 +640,7 @@ def execute(p: Plan) -> Outcome | int:
         except KeyboardInterrupt:
             raise
         except Exception as e:  # the engine itself failed (no cluster, a bad parameter)
-            err(f"--launcher {args.launcher}: {_said(e)}")
+            err(f"--launcher {args.launcher}: {said(e)}")
             codes = {}
         for g in todo:
             if results.read_group(out_dir, g.id) is not None:
@@ -663,7 +674,8 @@ def execute(p: Plan) -> Outcome | int:
                 try:
                     runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done,
                                       group_failed, claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
-                                      checkpoint_every=max(args.checkpoint_every, 1), track=tracker)
+                                      checkpoint_every=max(args.checkpoint_every, 1), track=tracker,
+                                      unusable_checkpoint=unusable_checkpoint)
                 finally:
                     if tracker is not None:
                         tracker.close()

@@ -21,6 +21,8 @@ import warnings
 from collections.abc import Callable
 from pathlib import Path
 
+from ..errors import said
+
 LAUNCHERS = ("local", "submitit", "ray")
 
 
@@ -89,7 +91,7 @@ def _submitit(args, indices, labels, out_dir, opts, log) -> dict[int, int]:
         try:
             codes[i] = job.result()
         except Exception as e:  # a job that died (killed, pre-empted, out of time)
-            log(f"group {label}: job {job.job_id} failed ({type(e).__name__}: {str(e).splitlines()[0]}); "
+            log(f"group {label}: job {job.job_id} failed ({said(e)}); "
                 f"its log is in {folder}")
             codes[i] = 1
         else:
@@ -115,7 +117,7 @@ def _ray(args, indices, labels, opts, log) -> dict[int, int]:
             try:
                 codes[i] = ray.get(ref)
             except Exception as e:
-                log(f"group {label}: ray job failed ({type(e).__name__}: {str(e).splitlines()[0]})")
+                log(f"group {label}: ray job failed ({said(e)})")
                 codes[i] = 1
             else:
                 log(f"group {label}: ray job ended with exit code {codes[i]}")

@@ -25,6 +25,7 @@ import numpy as np
 
 from .. import evaluation, results, systems
 from ..config import Config, stack_hparams
+from ..errors import said
 from ..execution import Launched, RunResult, launch
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
@@ -315,21 +316,25 @@ def device_slots(n_groups: int, devices) -> list[list]:
     return [[d] for d in devices] if n_groups >= len(devices) else [devices]
 
 
-def launch_group(group: Group, devices, checkpoint: Path | None = None, checkpoint_every: int = 1) -> Launched:
+def launch_group(group: Group, devices, checkpoint: Path | None = None, checkpoint_every: int = 1,
+                 on_unusable_checkpoint: Callable[[str], None] | None = None) -> Launched:
     """Compile a group's programs and dispatch its training on ``devices``; with a
     ``checkpoint`` path its carry is kept there every ``checkpoint_every`` chunks, and a
-    checkpoint already there is resumed."""
+    checkpoint already there is resumed (one it cannot use goes to
+    ``on_unusable_checkpoint``, and the group starts afresh; without it, it fails)."""
     base = group.configs[0]
     return launch(base, seeds=group.seeds, grid=stack_hparams(group.configs),
                   chunks=_chunks(base.episodes // base.eval_every), devices=devices,
-                  checkpoint=checkpoint, checkpoint_every=checkpoint_every)
+                  checkpoint=checkpoint, checkpoint_every=checkpoint_every,
+                  on_unusable_checkpoint=on_unusable_checkpoint)
 
 
 def run_groups(groups: list[Group], slots: list[list], progress: Progress,
                done: Callable, failed: Callable, poll_s: float = 0.05,
                claim: Callable[[Group], str] | None = None, heartbeat: Callable[[], None] | None = None,
                recheck_s: float = 1.0, checkpoint: Callable[[Group], Path | None] | None = None,
-               checkpoint_every: int = 1, track: Callable | None = None, beat_s: float = 1.0) -> None:
+               checkpoint_every: int = 1, track: Callable | None = None, beat_s: float = 1.0,
+               unusable_checkpoint: Callable[[Group, str], None] | None = None) -> None:
     """Train ``groups`` on the device ``slots``, one group per slot at a time, largest
     first: a free slot gets the next group, compiled and dispatched at once (JAX runs it
     asynchronously) while the other slots keep training. ``done(group, result)`` for
@@ -344,7 +349,9 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     the last group, whose work is written, it is printed).
     ``track`` (``prl_jax.trackers``) hears of every chunk of a group as it finishes:
     ``track(episodes_done, metrics, run=<the group's label>)``.
-    ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None)."""
+    ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None);
+    ``unusable_checkpoint(group, reason)`` hears of one that cannot be resumed (another
+    version of the code or packages wrote it), and the group starts afresh."""
     queue = sorted(groups, key=lambda g: -g.work)
     waiting: list[Group] = []
     active: dict[int, tuple[Group, Launched]] = {}
@@ -365,18 +372,17 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
         beat.start()
     try:
         _loop(queue, waiting, active, reported, slots, progress, done, failed, poll_s, claim, recheck_s,
-              checkpoint, checkpoint_every, track, beat_error)
+              checkpoint, checkpoint_every, track, beat_error, unusable_checkpoint)
     finally:
         stop.set()
         if beat is not None:
             beat.join()
     if beat_error:  # after the last group: its work is written, so it is said, not raised
-        print(f"claims: the heartbeat failed after the last group ({type(beat_error[0]).__name__}: "
-              f"{beat_error[0]})", file=sys.stderr)
+        print(f"claims: the heartbeat failed after the last group ({said(beat_error[0])})", file=sys.stderr)
 
 
 def _loop(queue, waiting, active, reported, slots, progress, done, failed, poll_s, claim, recheck_s,
-          checkpoint, checkpoint_every, track, beat_error) -> None:
+          checkpoint, checkpoint_every, track, beat_error, unusable_checkpoint) -> None:
     """``run_groups``' loop: claim, launch, poll and finish groups until none is left."""
     last_check = time.perf_counter()
     while queue or active or waiting:
@@ -399,7 +405,9 @@ def _loop(queue, waiting, active, reported, slots, progress, done, failed, poll_
                         waiting.append(g)
                     continue
                 try:
-                    job = launch_group(g, slot, None if checkpoint is None else checkpoint(g), checkpoint_every)
+                    job = launch_group(g, slot, None if checkpoint is None else checkpoint(g), checkpoint_every,
+                                       on_unusable_checkpoint=None if unusable_checkpoint is None else
+                                       functools.partial(unusable_checkpoint, g))
                     active[i] = (g, job)
                     progress.show(g, job.episodes_after(job.resumed_chunks))
                 except KeyboardInterrupt:
@@ -500,31 +508,50 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         try:
             solution = optimal.solve(system, params)
         except Exception as e:  # no optimum: the sweep still runs, without gaps
-            log(f"reference optimum of {plant}: failed ({type(e).__name__}: {str(e).splitlines()[0]})")
+            log(f"reference optimum of {plant}: failed ({said(e)})")
             out[plant] = None
             continue
         if not np.isfinite(solution.cost):
             raise BadReference(f"the reference optimum of plant {plant!r} is not finite "
                                   f"(C* = {solution.cost}): its costs or dynamics produce NaN/inf")
         out[plant] = {**solution.to_dict(), "fingerprint": fingerprints.get(plant), "solver": solver}
-        results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
+        try:
+            results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
+        except OSError as e:  # a full disk stops the sweep (nothing can be written); else it is not cached
+            if results.disk_full(e):
+                raise
+            log(f"reference optimum of {plant}: not cached ({said(e)}); a rerun solves it again")
         log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
             f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
     return out
 
 
+def solver_sources() -> list[Path]:
+    """The files of ``prl_jax.optimal``'s modules and what they import (the built-in plants'
+    modules left to their fingerprints). The package loads its modules lazily, so its
+    ``__init__`` imports none of them: each is followed on its own (not ``__main__``, the
+    command line)."""
+    import pkgutil
+
+    from .. import optimal
+    from ..attributes import package_sources
+    names = ["prl_jax.optimal"] + [f"prl_jax.optimal.{m.name}" for m in pkgutil.iter_modules(optimal.__path__)
+                                   if m.name != "__main__"]
+    return sorted({f for n in names for f in package_sources(n, exclude=systems.PLANT_MODULES)})
+
+
 def solver_digest() -> str:
-    """A digest of ``prl_jax.optimal``'s code and what it imports (the built-in plants'
-    modules left to their fingerprints): a cached optimum names the solver that made it."""
-    from ..attributes import digest_files, package_sources
-    return digest_files(package_sources("prl_jax.optimal", exclude=systems.PLANT_MODULES))
+    """A digest of ``solver_sources``: a cached optimum names the solver that made it."""
+    from ..attributes import digest_files
+    return digest_files(solver_sources())
 
 
 def _read_reference(path: Path) -> dict | None:
-    """A cached optimum, or None if the file is torn, not JSON, or has no finite cost."""
+    """A cached optimum, or None if the file cannot be read, is torn, not JSON, or has no
+    finite cost."""
     try:
         cached = json.loads(path.read_text())
-    except (ValueError, RecursionError):  # json.JSONDecodeError and UnicodeDecodeError are ValueErrors
+    except (OSError, ValueError, RecursionError):  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         return None
     cost = cached.get("cost") if isinstance(cached, dict) else None
     if isinstance(cost, bool) or not isinstance(cost, (int, float)) or not np.isfinite(cost):

@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import first_line
 from .core import HybridSystem, PlantParams, validate_params
 from .rollout import rollout
 
@@ -47,7 +48,7 @@ def _try(label, fn, problems):
         problems.append(f"{label}: Python branching or conversion on a traced value "
                         f"(use jnp.where / jnp.select instead): {type(e).__name__}")
     except Exception as e:  # noqa: BLE001 -- the point is to report anything
-        problems.append(f"{label}: raised {type(e).__name__}: {str(e).splitlines()[0][:200]}")
+        problems.append(f"{label}: raised {type(e).__name__}: {first_line(e)[:200]}")
     return None
 
 
