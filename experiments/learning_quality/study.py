@@ -85,6 +85,21 @@ ROUNDS = {
     "E1": (ALL, dict(_N, eval_every=1), [("tuned, evaluated every episode", _T)]),
     # and with the population study's choice (a step every 50 episodes over the 5 seeds)
     "E2": (ALL, dict(_N, eval_every=1, population_every=50), [("tuned + pbt50, evaluated every episode", _T)]),
+    # fo's fresh seeds 105-109 (and 3 of 10 of 100-109) end at the local optimum that does not
+    # cross x = 1 (C = 6.94-6.97, 5.2-5.6 %), which seeds 0-4 never showed: more exploration,
+    # screened on 15 more choosing seeds (5-19, --seeds 5-19) for its rate of such seeds
+    "R": (("fo",), _N, [("tuned", _T), ("x0n.5 dec.9", dict(_T, x0_noise=0.5, x0_noise_decay=0.9)),
+                        ("x0n1", dict(_T, x0_noise=1.0)), ("sig.1 sigdec1", dict(_T, sigma=0.1, sigma_decay=1.0)),
+                        ("sig.2 sigdec1", dict(_T, sigma=0.2, sigma_decay=1.0)), ("alr5e-4", dict(_T, actor_lr=5e-4))]),
+    # round R's two variants without a seed above 5 % on fo, on the other tuning plants'
+    # choosing seeds 0-4 (a variant for every plant must not cost them; x0n.5 is absolute
+    # and cost spring in round K)
+    "R2": (("mr", "spring", "experiments.learning_quality.ice:plant"), _N,
+           [("tuned", _T), ("x0n.5 dec.9", dict(_T, x0_noise=0.5, x0_noise_decay=0.9)),
+            ("sig.2 sigdec1", dict(_T, sigma=0.2, sigma_decay=1.0))]),
+    # the one that passed R and R2, against tuned on fresh seeds (--seeds 300-309), every
+    # tuning plant: its confirmation
+    "R3": (ALL, _N, [("tuned", _T), ("sig.2 sigdec1", dict(_T, sigma=0.2, sigma_decay=1.0))]),
 }
 
 
@@ -118,20 +133,21 @@ def summarise(result, idx: tuple, cstar: float) -> dict:
             "diverged": int(result.diverged[idx].sum())}
 
 
-def screen(round_name: str, plants=None) -> None:
+def screen(round_name: str, plants=None, seeds=tuple(SCREEN_SEEDS)) -> None:
     from prl_jax.config import Config, stack_hparams
     from prl_jax.execution import run
     round_plants, static, variants = ROUNDS[round_name]
+    seeds = list(seeds)
     for plant in plants or round_plants:
         cstar = c_star(plant)
         base = Config(plant=plant, actor="prl", episodes=PLANTS[plant], **static)
         configs = [base.replace(**changes) for _, changes in variants]
         t0 = time.perf_counter()
-        result = run(base, seeds=SCREEN_SEEDS, grid=stack_hparams(configs))
+        result = run(base, seeds=seeds, grid=stack_hparams(configs))
         with open(HERE / "screen.jsonl", "a") as f:
             for g, (name, changes) in enumerate(variants):
                 row = {"round": round_name, "plant": plant, "actor": "prl", "variant": name,
-                       "static": static, "changes": changes, "seeds": SCREEN_SEEDS,
+                       "static": static, "changes": changes, "seeds": seeds,
                        **summarise(result, (g,), cstar), "wall_s": time.perf_counter() - t0}
                 f.write(json.dumps(row) + "\n")
                 print(f"{round_name} {plant} {name:28s} median {100 * row['gap_median']:6.2f} %  "
@@ -351,7 +367,7 @@ def table() -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "recommended", "table"))
-    p.add_argument("--seeds", default="0-4", help="budget: first-last seed (0-4 to choose, 100-104 fresh)")
+    p.add_argument("--seeds", default="0-4", help="screen, budget: first-last seed (0-4 to choose, 100-104 fresh)")
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
     p.add_argument("--no-refine", action="store_true")
@@ -362,8 +378,9 @@ def main():
     from prl_jax.devices import use_host_devices
     use_host_devices()
     plants = tuple(args.plants.split(",")) if args.plants else None
+    first, last = (int(x) for x in args.seeds.split("-"))
     if args.stage == "screen":
-        screen(args.round, plants)
+        screen(args.round, plants, range(first, last + 1))
     elif args.stage == "confirm":
         confirm(plants or tuple(PLANTS), refine=not args.no_refine)
     elif args.stage == "converge":
@@ -371,7 +388,6 @@ def main():
     elif args.stage == "recommended":
         recommended(plants or tuple(PLANTS))
     elif args.stage == "budget":
-        first, last = (int(x) for x in args.seeds.split("-"))
         budget((plants or ("spring",))[0], episodes=args.episodes, seeds=tuple(range(first, last + 1)),
                eval_every=args.eval_every, population_every=args.population_every)
     table()
