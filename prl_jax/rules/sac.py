@@ -9,8 +9,13 @@ m(s) = atanh(mu(s)) (the actor's pre-tanh output; for PRL the acting sub-policy'
 so the deterministic policy that is evaluated and returned is the mean action mu(s), and
 every actor (RL, PRL, yours) is a SAC actor unchanged. With alpha = exp(log_alpha):
 
-critic:  twin critics regress on the n-step target of ``nstep`` with the soft bootstrap
-         min_i Q'_i(s', a') - alpha log pi(a'|s'), a' drawn from the current policy;
+critic:  twin critics regress on the soft n-step target
+             y = sum_{j<m} gamma^j (r_j - alpha [j >= 1] log pi(a_j|s_j))
+                 + gamma^m (1 - done) (min_i Q'_i(s', a') - alpha log pi(a'|s')),
+         the n-step unrolling of the one-step soft backup: every step after the first
+         carries its entropy bonus (the window's stored actions a_j scored under the
+         current policy), and a' is drawn from the current policy at s' = s_m (``nstep``'s
+         window, cut at the episode end);
 actor:   minimise E[alpha log pi(a|s) - min_i Q_i(s, a)] (reparameterised a), plus the
          saturation guard and selector balance of ``actor_loss``;
 alpha:   minimise -log_alpha (log pi(a|s) + entropy_target * n_u), so the policy's entropy
@@ -67,13 +72,25 @@ def pre_tanh_mean(u: jax.Array) -> jax.Array:
     return jnp.arctanh(jnp.clip(u, -_EDGE, _EDGE))
 
 
-def squashed_sample(mean: jax.Array, log_std: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
-    """a = tanh(mean + std e) and log pi(a) = sum_i [log N(e_i) - log std_i - log(1 - a_i^2)],
-    with the squash's log-Jacobian in the stable form 2 (log 2 - z - softplus(-2 z))."""
-    z = mean + jnp.exp(log_std) * eps
+def _log_prob(z: jax.Array, eps: jax.Array, log_std: jax.Array) -> jax.Array:
+    """sum_i [log N(e_i) - log std_i - log(1 - tanh(z_i)^2)], the squash's log-Jacobian in
+    the stable form 2 (log 2 - z - softplus(-2 z))."""
     log_n = -0.5 * eps ** 2 - 0.5 * math.log(2 * math.pi) - log_std
     log_jac = 2.0 * (math.log(2.0) - z - jax.nn.softplus(-2.0 * z))
-    return jnp.tanh(z), jnp.sum(log_n - log_jac, axis=-1)
+    return jnp.sum(log_n - log_jac, axis=-1)
+
+
+def squashed_sample(mean: jax.Array, log_std: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """a = tanh(mean + std e) and log pi(a)."""
+    z = mean + jnp.exp(log_std) * eps
+    return jnp.tanh(z), _log_prob(z, eps, log_std)
+
+
+def squashed_log_prob(mean: jax.Array, log_std: jax.Array, a: jax.Array) -> jax.Array:
+    """log pi(a) of a given action (a stored one) under the squashed Gaussian around
+    ``mean``; |a| is clipped below 1 as the mean is."""
+    z = jnp.arctanh(jnp.clip(a, -_EDGE, _EDGE))
+    return _log_prob(z, (z - mean) * jnp.exp(-log_std), log_std)
 
 
 @ignores("sigma", "sigma_decay", "noise_correlation", "target_noise", "target_noise_clip")
@@ -105,12 +122,25 @@ def make(ctx: RuleContext) -> LearningRule:
         return SACState(a, cs, cs, log_alpha, actor_tx(hp).init(a), critic_tx(hp).init(cs),
                         alpha_tx(hp).init(log_alpha))
 
+    def step_log_probs(actor_params, batch: nstep.NStepBatch, key, hp):
+        """(B, n - 1): log pi(a_j|s_j) of the window's steps j >= 1 under the current policy
+        (for PRL, each scored under the sub-policy a fresh selector draw picks)."""
+        obs, act = batch.steps_obs[:, 1:], batch.steps_action[:, 1:]
+        flat = lambda a: a.reshape((-1,) + a.shape[2:])
+        u, _ = actor.apply(actor_params["net"], flat(obs), key, hp["temperature"])
+        logp = squashed_log_prob(pre_tanh_mean(u), actor_params["log_std"], flat(act))
+        return logp.reshape(obs.shape[:2])
+
     def update(s: SACState, batch: nstep.NStepBatch, key, hp):
-        k_next, k_now = jax.random.split(key)
+        k_next, k_now, k_steps = jax.random.split(key, 3)
         alpha = jnp.exp(s.log_alpha)
         next_a, next_logp, _ = policy_sample(s.actor, batch.next_obs, k_next, hp)
         soft = jnp.min(twin(s.critics_target, batch.next_obs, next_a), 0) - alpha * next_logp
-        y = nstep.target(batch, hp["gamma"], soft)
+        rewards = batch.rewards
+        if rewards.shape[-1] > 1:  # the entropy bonus of the steps inside the window
+            bonus = -alpha * step_log_probs(s.actor, batch, k_steps, hp)
+            rewards = rewards + jnp.pad(bonus, ((0, 0), (1, 0)))
+        y = nstep.target(batch._replace(rewards=rewards), hp["gamma"], soft)
 
         c_loss, q, critics, critic_opt = twin_update(twin, critic_tx(hp), s.critics, s.critic_opt, batch, y)
 
