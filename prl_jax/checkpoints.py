@@ -129,8 +129,8 @@ class Writer:
     newest finished kept carry, and the one being written.
     ``wait(n)`` blocks until the checkpoint of ``n`` chunks, or a later one, is on disk;
     ``close()`` drops what waits, finishes a write under way and raises what writing
-    raised (a full disk); ``abandon()`` does the same without raising (for a run that
-    failed)."""
+    raised (a full disk); ``abandon()`` drops what waits and returns at once (for a run
+    that failed or was interrupted)."""
 
     def __init__(self, path, key: str, every: int, n_chunks: int, on_disk: int = 0):
         self.path, self.key, self.every, self.n_chunks = Path(path), key, every, n_chunks
@@ -184,12 +184,14 @@ class Writer:
 
     def close(self) -> None:
         self.abandon()
+        self.thread.join()
         if self.error is not None:
             raise self.error
 
     def abandon(self) -> None:
-        """``close`` without raising: the run failed, and what writing raised matters less."""
+        """Drop what waits and stop, without waiting or raising: the run failed or was
+        interrupted (the thread may be waiting on a chunk still running; it ends when that
+        chunk does, writing nothing more, or after the write it is doing)."""
         with self.cond:
             self.closed, self.pending = True, []
             self.cond.notify_all()
-        self.thread.join()
