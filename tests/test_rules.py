@@ -257,7 +257,7 @@ def test_a_user_rule_by_module_path_plugs_in_without_touching_the_trainer():
 
 
 def test_sac_squashed_gaussian_log_prob_is_the_change_of_variables_density():
-    from prl_jax.rules.sac import pre_tanh_mean, squashed_log_prob, squashed_sample
+    from prl_jax.rules.sac import pre_tanh_mean, squashed_sample
     mean = jnp.array([[0.3, -1.2], [2.5, 0.0]])
     log_std = jnp.array([-1.0, 0.4])
     eps = jnp.array([[0.7, -1.1], [-2.0, 0.05]])
@@ -269,8 +269,6 @@ def test_sac_squashed_gaussian_log_prob_is_the_change_of_variables_density():
     want = np.sum(-0.5 * ((z - m) / s) ** 2 - np.log(s * np.sqrt(2 * np.pi)) - np.log(1 - want_a ** 2), -1)
     np.testing.assert_allclose(a, want_a, rtol=1e-6)
     np.testing.assert_allclose(logp, want, rtol=1e-5)
-    # a stored action scored afterwards: the same density
-    np.testing.assert_allclose(squashed_log_prob(mean, log_std, a), want, rtol=1e-4)
     # a saturated actor still has a finite mean
     assert np.all(np.isfinite(pre_tanh_mean(jnp.array([-1.0, 1.0]))))
     np.testing.assert_allclose(pre_tanh_mean(jnp.tanh(jnp.array([0.5, -2.0]))), [0.5, -2.0], rtol=1e-5)
@@ -284,12 +282,11 @@ def test_sac_update_soft_target_and_alpha_step_by_hand():
     hp = config.hparams()
     k = jnp.arange(8.0)[:, None]
     obs0, obs1 = jnp.concatenate([k / 8, 1 - k / 8], 1), jnp.concatenate([k / 4, k / 8], 1)
-    a0, a1 = jnp.linspace(-0.5, 0.5, 8)[:, None], jnp.linspace(0.9, -0.3, 8)[:, None]
+    a0 = jnp.linspace(-0.5, 0.5, 8)[:, None]
     ended = jnp.arange(8) >= 6  # the last two windows end on their first step (a terminal one)
     b = nstep.NStepBatch(obs=obs0, action=a0, rewards=jnp.stack([jnp.full(8, -1.0), jnp.full(8, -0.5)], 1),
                          next_obs=jnp.where(ended[:, None], obs1, obs1 * 0.5), live=jnp.stack([k[:, 0] >= 0, ~ended], 1),
-                         done=ended.astype(jnp.float32), steps_obs=jnp.stack([obs0, obs1], 1),
-                         steps_action=jnp.stack([a0, a1], 1))
+                         done=ended.astype(jnp.float32), steps_obs=jnp.stack([obs0, obs1], 1))
     key = jax.random.PRNGKey(1)
 
     @jax.jit
@@ -297,24 +294,27 @@ def test_sac_update_soft_target_and_alpha_step_by_hand():
         s = rule.init(jax.random.PRNGKey(0), hp)
         new, m = rule.update(s, b, key, hp)
         # the draws the update makes for the next states: keys split as in sac.update
-        k_next = jax.random.split(key, 3)[0]
+        k_next, _, k_steps = jax.random.split(key, 3)
         k_act, k_eps = jax.random.split(k_next)
         u, _ = ctx.actor.apply(s.actor["net"], b.next_obs, k_act, hp["temperature"])
         eps = jax.random.normal(k_eps, u.shape, u.dtype)
         u1, _ = ctx.actor.apply(s.actor["net"], obs1)  # the RL actor draws nothing
-        return s, new, m, u, eps, u1
+        eps1 = jax.random.normal(jax.random.split(k_steps)[1], u1.shape, u1.dtype)
+        return s, new, m, u, eps, u1, eps1
 
-    s, new, m, u, eps, u1 = update_and_pieces()
+    s, new, m, u, eps, u1, eps1 = update_and_pieces()
     # the soft target, by hand in numpy:
-    # y = r0 + r1 - alpha log pi(a1|s1) + min_i Q'_i(s', a') - alpha log pi(a'|s'),
+    # y = r0 + r1 - alpha log pi(a~1|s1) + min_i Q'_i(s', a') - alpha log pi(a'|s'), with
+    # a~1 a fresh draw of the current policy at s1 (not the stored action, an older policy's),
     # and y = r0 where the window ends on its first step (no bonus, no bootstrap)
     a_next, logp_next = squashed_sample(pre_tanh_mean(u), s.actor["log_std"], eps)
     q1, q2 = (np.asarray(ctx.critic.apply(jax.tree.map(lambda p: p[i], s.critics_target), b.next_obs, a_next))
               for i in range(2))
     alpha = float(config.alpha_init)
     std = float(np.exp(s.actor["log_std"][0]))
-    z1, mean1 = (np.arctanh(np.asarray(v, np.float64)[:, 0]) for v in (a1, u1))
-    logp1 = -0.5 * ((z1 - mean1) / std) ** 2 - np.log(std * np.sqrt(2 * np.pi)) - np.log(1 - np.tanh(z1) ** 2)
+    e1 = np.asarray(eps1, np.float64)[:, 0]
+    z1 = np.arctanh(np.asarray(u1, np.float64)[:, 0]) + std * e1
+    logp1 = -0.5 * e1 ** 2 - np.log(std * np.sqrt(2 * np.pi)) - np.log(1 - np.tanh(z1) ** 2)
     y = np.where(np.asarray(ended), -1.0,
                  -1.5 - alpha * logp1 + np.minimum(q1, q2) - alpha * np.asarray(logp_next))
     np.testing.assert_allclose(m["target_mean"], y.mean(), rtol=1e-5)

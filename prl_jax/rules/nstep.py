@@ -30,11 +30,10 @@ class NStepBatch(NamedTuple):
     next_obs: jax.Array   # (B, obs_dim) s'_{m-1}, where the target bootstraps
     live: jax.Array       # (B, n) bool: step j is part of the target (j < m)
     done: jax.Array       # (B,) done_{m-1}: 1 if the window ends on the terminal step
-    # every step's observation and action (B, n, ...): for a target that scores the steps
+    # (B, n, obs_dim) every step's observation s_j: for a target that scores the states
     # inside the window too (SAC's entropy bonus); unused by DDPG and TD3 (and then
     # dropped from their compiled programs)
     steps_obs: jax.Array | None = None
-    steps_action: jax.Array | None = None
 
 
 def window_mask(done: jax.Array, written: jax.Array) -> jax.Array:
@@ -51,7 +50,7 @@ def sample(buffer, key: jax.Array, count: jax.Array, batch_size: int, n: int,
     last = jnp.sum(live, axis=-1) - 1                       # m - 1 >= 0: step 0 always counts
     at_last = lambda a: jnp.take_along_axis(a, last.reshape((-1,) + (1,) * (a.ndim - 1)), axis=1)[:, 0]
     return NStepBatch(obs=w.obs[:, 0], action=w.action[:, 0], rewards=w.reward, next_obs=at_last(w.next_obs),
-                      live=live, done=at_last(w.done), steps_obs=w.obs, steps_action=w.action)
+                      live=live, done=at_last(w.done), steps_obs=w.obs)
 
 
 def target(batch: NStepBatch, gamma, bootstrap: jax.Array) -> jax.Array:

@@ -10,12 +10,12 @@ so the deterministic policy that is evaluated and returned is the mean action mu
 every actor (RL, PRL, yours) is a SAC actor unchanged. With alpha = exp(log_alpha):
 
 critic:  twin critics regress on the soft n-step target
-             y = sum_{j<m} gamma^j (r_j - alpha [j >= 1] log pi(a_j|s_j))
+             y = sum_{j<m} gamma^j (r_j - alpha [j >= 1] log pi(a~_j|s_j))
                  + gamma^m (1 - done) (min_i Q'_i(s', a') - alpha log pi(a'|s')),
-         the n-step unrolling of the one-step soft backup: every step after the first
-         carries its entropy bonus (the window's stored actions a_j scored under the
-         current policy), and a' is drawn from the current policy at s' = s_m (``nstep``'s
-         window, cut at the episode end);
+         the n-step unrolling of the one-step soft backup: every state of the window after
+         the first carries its entropy bonus, estimated like the bootstrap's from one
+         action a~_j drawn from the current policy there, and a' is drawn from the current
+         policy at s' = s_m (``nstep``'s window, cut at the episode end);
 actor:   minimise E[alpha log pi(a|s) - min_i Q_i(s, a)] (reparameterised a), plus the
          saturation guard and selector balance of ``actor_loss``;
 alpha:   minimise -log_alpha (log pi(a|s) + entropy_target * n_u), so the policy's entropy
@@ -86,13 +86,6 @@ def squashed_sample(mean: jax.Array, log_std: jax.Array, eps: jax.Array) -> tupl
     return jnp.tanh(z), _log_prob(z, eps, log_std)
 
 
-def squashed_log_prob(mean: jax.Array, log_std: jax.Array, a: jax.Array) -> jax.Array:
-    """log pi(a) of a given action (a stored one) under the squashed Gaussian around
-    ``mean``; |a| is clipped below 1 as the mean is."""
-    z = jnp.arctanh(jnp.clip(a, -_EDGE, _EDGE))
-    return _log_prob(z, (z - mean) * jnp.exp(-log_std), log_std)
-
-
 @ignores("sigma", "sigma_decay", "noise_correlation", "target_noise", "target_noise_clip")
 def make(ctx: RuleContext) -> LearningRule:
     if ctx.config.policy_delay != 1:
@@ -123,12 +116,13 @@ def make(ctx: RuleContext) -> LearningRule:
                         alpha_tx(hp).init(log_alpha))
 
     def step_log_probs(actor_params, batch: nstep.NStepBatch, key, hp):
-        """(B, n - 1): log pi(a_j|s_j) of the window's steps j >= 1 under the current policy
-        (for PRL, each scored under the sub-policy a fresh selector draw picks)."""
-        obs, act = batch.steps_obs[:, 1:], batch.steps_action[:, 1:]
-        flat = lambda a: a.reshape((-1,) + a.shape[2:])
-        u, _ = actor.apply(actor_params["net"], flat(obs), key, hp["temperature"])
-        logp = squashed_log_prob(pre_tanh_mean(u), actor_params["log_std"], flat(act))
+        """(B, n - 1): log pi(a|s_j) of an action a drawn from the current policy at each of
+        the window's states s_j, j >= 1 -- a one-sample estimate of minus its entropy
+        there, as the bootstrap's at s'. Not the stored action's log pi: that action came
+        from an older policy, and its surprisal under the current one is no entropy (an
+        action far from today's mean would read as a large bonus)."""
+        obs = batch.steps_obs[:, 1:]
+        _, logp, _ = policy_sample(actor_params, obs.reshape((-1,) + obs.shape[2:]), key, hp)
         return logp.reshape(obs.shape[:2])
 
     def update(s: SACState, batch: nstep.NStepBatch, key, hp):
