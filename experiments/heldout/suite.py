@@ -44,6 +44,9 @@ VARIANTS = {
     # same training as without, kept-best over 10x as many policies
     "tuned+eval1": ("tuned", {"eval_every": 1}, EPISODES),
     "tuned+pbt50+eval1": ("tuned", {"population_every": 50, "eval_every": 1}, EPISODES),
+    # exploration noise from 0.2 falling to 0 (learning_quality rounds R-R3: fewer fo seeds
+    # at its non-crossing local optimum); reported here, chosen on the tuning plants
+    "tuned+explore": ("tuned", {"sigma": 0.2, "sigma_decay": 1.0}, EPISODES),
 }
 #: the grid DP's box and resolution per plant (n_x <= 2): wide enough for every sensible path
 DP_GRIDS = {"tri": ([-1.0], [4.0], 2001, 241), "furnace": ([0.0], [100.0], 2001, 201),
