@@ -208,7 +208,9 @@ def bellman_residual(value_fn: ValueFn, system: HybridSystem, params: PlantParam
                      n_search: int = 401) -> Array:
     """One-step residual of the discrete problem per point, shape (P,):
     ``V(x, t) - min_u [L_q(x, u) dt + V(x + f_q(x, u) dt, t + dt)]`` (u over the box, or
-    u = clip(policy(obs))), and ``V(x, t_f) - psi(x)`` where t >= t_f - dt/2."""
+    u = clip(policy(obs))), with psi in place of V(., t_f) at the last step (a critic is
+    never trained at t_f: the last step does not bootstrap), and ``V(x, t_f) - psi(x)``
+    where t >= t_f - dt/2."""
     _check_method(method)
     xs, ts = _points(system, params, xs, ts)
     return _bellman_batch(params, xs, ts, value_fn=value_fn, system=system, policy=policy,
@@ -218,9 +220,11 @@ def bellman_residual(value_fn: ValueFn, system: HybridSystem, params: PlantParam
 def _bellman_one(value_fn, system, policy, method, n_search, params, x, t):
     dt = system.dt
 
+    last = t + dt >= system.t_f - 0.5 * dt
+
     def step(u):
         x_next, _, cost = system.euler(params, x, u)
-        return cost + value_fn(x_next, t + dt)
+        return cost + jnp.where(last, system.terminal(params, x_next), value_fn(x_next, t + dt))
 
     if policy is None:
         _, best = minimize_box(step, params.u_low, params.u_high, method=method, n_search=n_search)

@@ -389,11 +389,11 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             margins, _ = _pad(margins, schedules)
             new, costs = descend(best, jnp.asarray(cands, jnp.int32), jnp.asarray(targets), jnp.asarray(n),
                                  jnp.asarray(margins, dtype))
-            won = np.asarray(costs) < cost
-            pick = lambda a, b: jnp.where(jnp.asarray(won).reshape((-1,) + (1,) * (b.ndim - 1)), a, b)
-            best = jax.tree.map(pick, new, best)
-            before = cost
+            previous = (best, cost, modes, controls)
+            best = _rows_where(np.asarray(costs) < cost, new, best)
             cost, modes, controls, _ = (np.asarray(a) for a in inspect(best))
+            best, cost, modes, controls = never_worse(previous, (best, cost, modes, controls))
+            before = previous[1]
             history.append(cost.copy())
             if np.all((before - cost <= tol * np.abs(before))[:n_pol]):
                 break
@@ -401,6 +401,24 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         return RefineResult(best, cost[:n_pol], c0[:n_pol], np.stack(history, axis=1)[:n_pol], modes[:n_pol])
 
     return refine
+
+
+def _rows_where(rows, a, b):
+    """Per row (leading axis) of every leaf: ``a`` where ``rows``, else ``b``."""
+    rows = np.asarray(rows)
+    return jax.tree.map(lambda x, y: jnp.where(jnp.asarray(rows).reshape((-1,) + (1,) * (y.ndim - 1)), x, y), a, b)
+
+
+def never_worse(previous: tuple, now: tuple) -> tuple:
+    """``(params, cost, modes, controls)`` of ``now``, with ``previous``'s rows wherever
+    ``now``'s cost is higher: the refinement is never worse than its input by
+    construction. The descent's cost and inspect's come from two programs, and a
+    trajectory that grazes an interface can flip its mode on a last-bit difference."""
+    worse = np.asarray(now[1]) > np.asarray(previous[1])
+    if not worse.any():
+        return now
+    keep = lambda old, new: np.where(worse.reshape((-1,) + (1,) * (np.ndim(new) - 1)), old, new)
+    return (_rows_where(worse, previous[0], now[0]), *(keep(o, n) for o, n in zip(previous[1:], now[1:])))
 
 
 _REFINERS: OrderedDict = OrderedDict()

@@ -121,6 +121,11 @@ def test_bellman_residual_of_the_discrete_value(x64, lq):
     assert 1e-5 < float(jnp.max(jnp.abs(b_cont))) < 1e-2
     b_wrong = hjb.bellman_residual(lambda x, t: 1.2 * v_disc(x, t), system, params, xs, tk)
     assert float(jnp.max(jnp.abs(b_wrong))) > 0.3
+    # the last step backs up psi, not V(., t_f): a value that is exact before t_f and
+    # wrong at t_f (a critic, never trained there) has no residual at t_f - dt
+    last = jnp.full(9, 1.0 - system.dt)
+    off_at_tf = lambda x, t: v_disc(x, t) + jnp.where(t >= 1.0 - system.dt / 2, 5.0, 0.0)
+    assert float(jnp.max(jnp.abs(hjb.bellman_residual(off_at_tf, system, params, xs[::11], last)))) < 1e-10
     # along the closed-loop optimal trajectory, both residuals vanish
     traj = S.rollout_policy(system, params, riccati_mu)
     r, modes = hjb.along_trajectory(riccati_v, system, params, traj.states)
@@ -154,6 +159,21 @@ def fo_dp():
         value_fn = hjb.value_from_dp(system, params, [-0.5], [3.0], n_grid=(701,), n_controls=61)
         v0 = float(value_fn(params.x0, 0.0))
     return system, params, value_fn, v0
+
+
+def test_dp_value_at_a_step_time_takes_the_step_that_starts_there():
+    """t = k dt in float32 divides to just under k for some k: V(x, t_k) is values[k] and
+    dV/dt the forward difference at every step time, not the backward one at some."""
+    from prl_jax.optimal.dp import ValueGrid, value
+    n, dt = 100, 0.01
+    vals = jnp.asarray((np.arange(n + 1) ** 2)[:, None] * np.ones((1, 3)), jnp.float32)  # V_k = k^2, flat in x
+    grid = ValueGrid(jnp.zeros(1), jnp.ones(1), vals, dt)
+    ks = np.arange(n)
+    ts = jnp.asarray(ks, jnp.float32) * jnp.float32(dt)
+    v = jax.vmap(lambda t: value(grid, jnp.array([0.5]), t))(ts)
+    dv = jax.vmap(jax.grad(lambda t: value(grid, jnp.array([0.5]), t)))(ts)
+    np.testing.assert_allclose(v, ks ** 2, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(dv, (2 * ks + 1) / dt, rtol=1e-5)  # ((k+1)^2 - k^2) / dt
 
 
 def test_dp_value_is_continuous_across_the_interface(fo_dp):

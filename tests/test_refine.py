@@ -78,6 +78,18 @@ def test_refiner_settings_are_checked_and_refiners_are_kept():
 
 
 @pytest.mark.slow
+def test_a_round_whose_cost_rose_keeps_the_previous_policy_of_that_row():
+    from prl_jax.refine import never_worse
+    params = {"w": jnp.arange(6.0).reshape(3, 2)}
+    previous = (params, np.array([5.0, 4.0, 3.0]), np.zeros((3, 4), int), np.zeros((3, 4, 1)))
+    now = ({"w": -params["w"]}, np.array([4.5, 4.2, 3.0]), np.ones((3, 4), int), np.ones((3, 4, 1)))
+    p, cost, modes, controls = never_worse(previous, now)
+    np.testing.assert_array_equal(cost, [4.5, 4.0, 3.0])            # row 1 rose: its previous cost
+    np.testing.assert_array_equal(p["w"], [[-0.0, -1.0], [2.0, 3.0], [-4.0, -5.0]])
+    np.testing.assert_array_equal(modes[:, 0], [1, 0, 1]) and np.testing.assert_array_equal(controls[:, 0, 0], [1, 0, 1])
+    assert never_worse(previous, previous)[1] is previous[1]          # nothing rose: unchanged
+
+
 def test_refine_crosses_an_interface_and_is_never_worse(monkeypatch):
     """From u = -4 (x stays at 2, in R1) descent on a fixed schedule can only reach the
     trajectory that hugs x = 1 from above (C ~ 6.96); the schedule moves insert the

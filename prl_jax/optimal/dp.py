@@ -104,9 +104,14 @@ def greedy_rollout(system: HybridSystem, params: PlantParams, grid: ValueGrid,
 def value(grid: ValueGrid, x: Array, t: Array) -> Array:
     """V(x, t) from the grid: multilinear in x, linear in t between steps t_k = k dt."""
     n = grid.values.shape[0] - 1
-    s = jnp.clip(jnp.asarray(t) / grid.dt, 0.0, n)
-    k = jnp.clip(jnp.floor(s), 0, n - 1).astype(jnp.int32)
-    a = s - k
+    s = jnp.asarray(t) / grid.dt
+    # clamped by where, not clip: at t = 0 (or t_f) clip's derivative is 1/2, which halved dV/dt
+    s = jnp.where(s < 0.0, 0.0, jnp.where(s > n, float(n), s))
+    # t = k dt in float32 divides to just under k for some k (k = 5, 10, 15, ... at dt =
+    # 0.01): such a step time belongs to [t_k, t_k+1], as every other one does, or its
+    # dV/dt would be the backward difference
+    k = jnp.clip(jnp.floor(s + 1e-4), 0, n - 1).astype(jnp.int32)
+    a = s - k  # >= -1e-4: a step time read a hair early is values[k] to that precision
     v0 = interpolate(grid.values[k], grid.lo, grid.hi, x)
     v1 = interpolate(grid.values[k + 1], grid.lo, grid.hi, x)
     return (1.0 - a) * v0 + a * v1
