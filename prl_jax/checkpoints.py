@@ -151,6 +151,15 @@ class Writer:
             self.pending.append((n, state, hp, list(parts)))
             self.cond.notify_all()
 
+    def trim(self) -> None:
+        """Drop the queued carries that a newer finished one supersedes -- the writer would
+        skip them -- so that they are freed while a write is under way instead of piling up
+        behind a slow disk (the run polls this between chunks)."""
+        with self.cond:
+            ready = [i for i, (_, state, hp, _) in enumerate(self.pending) if _ready((state, hp))]
+            if ready and ready[-1] > 0:
+                self.pending = self.pending[ready[-1]:]
+
     def _loop(self) -> None:
         while True:
             with self.cond:

@@ -361,6 +361,8 @@ class Launched:
     def chunks_done(self) -> int:
         """How many of the dispatched chunks have finished (without blocking)."""
         self._dispatch(block=False)
+        if self.checkpoint is not None:
+            self.checkpoint.trim()
         return sum(all(leaf.is_ready() for leaf in jax.tree.leaves(p)) for p in self.parts)
 
     def wait_chunk(self, c: int) -> bool:

@@ -166,6 +166,35 @@ def test_the_writer_keeps_every_carry_as_its_chunk_finishes_and_skips_to_the_new
     assert not closer.is_alive() and written == [1, 2, 5, 6]
 
 
+def test_carries_a_newer_finished_one_supersedes_are_freed_while_a_write_is_under_way(tmp_path, monkeypatch):
+    from prl_jax import checkpoints
+    writing, release, written = threading.Event(), threading.Event(), []
+    monkeypatch.setattr(checkpoints, "snapshot", lambda **kw: kw["chunks_done"])
+
+    def slow_write(path, n):
+        writing.set()
+        release.wait(10)
+        written.append(n)
+    monkeypatch.setattr(checkpoints, "write", slow_write)
+    writer = checkpoints.Writer(tmp_path / "c.npz", "key", every=1, n_chunks=9)
+    chunks = {n: _Chunk() for n in range(1, 7)}
+    for n, c in chunks.items():
+        writer.put(n, {"x": c}, {}, [])
+    chunks[1].finish()
+    assert writing.wait(10)  # chunk 1's write is under way (a slow disk) ...
+    for n in (2, 3, 4):      # ... while three more chunks finish
+        chunks[n].finish()
+    writer.trim()
+    assert [entry[0] for entry in writer.pending] == [4, 5, 6]  # 2 and 3 are no longer held
+    release.set()
+    writer.wait(4)
+    for n in (5, 6):
+        chunks[n].finish()
+        writer.wait(n)
+    writer.close()
+    assert written == [1, 4, 5, 6]
+
+
 def test_a_chunk_that_fails_as_it_runs_reaches_the_caller_not_a_thread_traceback(tmp_path, monkeypatch):
     """The writer waits on a chunk that raises (a run-time failure): the error is raised by
     wait / close in the caller's thread; the writer's thread ends quietly and drops the
