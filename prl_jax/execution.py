@@ -26,7 +26,7 @@ import numpy as np
 
 from . import program_cache, systems
 from .compilation_cache import use_compilation_cache
-from .config import Config, HParams
+from .config import Config, HParams, field_problem
 from .devices import use_host_devices
 from .metrics import selector_report
 from .networks import actor_info
@@ -256,6 +256,24 @@ def check_seeds(seeds) -> list[int]:
     return [int(s) for s in seeds]
 
 
+def check_objects(*, plant=None, actor=None, critic=None, rule=None) -> None:
+    """A TypeError naming the argument unless each object given in place of the config's
+    name is what it stands for: ``plant`` a (HybridSystem, PlantParams) pair (a name goes
+    in ``Config.plant``), ``actor`` and ``critic`` flax modules, ``rule`` a factory."""
+    if plant is not None and not (isinstance(plant, tuple) and len(plant) == 2
+                                  and isinstance(plant[0], systems.HybridSystem)
+                                  and isinstance(plant[1], systems.PlantParams)):
+        raise TypeError(f"run: plant must be a (HybridSystem, PlantParams) pair such as systems.make(...); a plant's "
+                        f"name goes in Config(plant=...); got {type(plant).__name__}")
+    for name, module in (("actor", actor), ("critic", critic)):
+        if module is not None and not (callable(getattr(module, "init", None)) and callable(getattr(module, "apply", None))):
+            builtin = "is named in Config(actor=...)" if name == "actor" else "is shaped by Config(c_l=..., c_hid=...)"
+            raise TypeError(f"run: {name} must be a flax module (with init and apply); the built-in one {builtin}; "
+                            f"got {type(module).__name__}")
+    if rule is not None and not callable(rule):
+        raise TypeError(f"run: rule must be a factory make(ctx) -> LearningRule; got {type(rule).__name__}")
+
+
 def check_grid(config: Config, grid) -> int:
     """The grid's length; ValueError naming the problem unless ``grid`` maps every traced
     field of ``config`` (and nothing else) to a 1-D array of one common length."""
@@ -279,10 +297,29 @@ def check_grid(config: Config, grid) -> int:
         by = {n: sorted(k for k, sh in shapes.items() if sh[0] == n) for n in sorted(lengths)}
         raise ValueError("run: grid arrays have different lengths: " +
                          ", ".join(f"{n} ({', '.join(ks[:3])}{', ...' if len(ks) > 3 else ''})" for n, ks in by.items()))
-    nonfinite = sorted(k for k, v in grid.items() if not np.all(np.isfinite(np.asarray(v, float))))
+    try:
+        values = {k: np.asarray(v, float) for k, v in grid.items()}
+    except (TypeError, ValueError):
+        bad = next(k for k, v in grid.items() if not _is_numeric(v))
+        raise ValueError(f"run: grid[{bad!r}] must hold numbers, got {np.asarray(grid[bad]).dtype} values") from None
+    nonfinite = sorted(k for k, v in values.items() if not np.all(np.isfinite(v)))
     if nonfinite:
         raise ValueError(f"run: grid[{nonfinite[0]!r}] is not finite")
+    fields = {f.name: f for f in type(config).fields_of("traced")}
+    for k in sorted(values):  # each value as the field's own check takes it (temperature > 0, tau <= 1, ...)
+        for i, v in enumerate(values[k].tolist()):
+            problem = field_problem(fields[k], v)
+            if problem is not None:
+                raise ValueError(f"run: grid[{k!r}][{i}]: {problem}")
     return lengths.pop()
+
+
+def _is_numeric(v) -> bool:
+    try:
+        np.asarray(v, float)
+        return True
+    except (TypeError, ValueError):
+        return False
 
 
 @dataclasses.dataclass
@@ -446,6 +483,11 @@ def launch(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None =
     if not (isinstance(checkpoint_every, int) and not isinstance(checkpoint_every, bool) and checkpoint_every >= 1):
         raise ValueError(f"run: checkpoint_every={checkpoint_every!r} must be a whole number of chunks >= 1")
     seed_list = check_seeds(seeds)
+    if devices is not None and (isinstance(devices, (str, bytes)) or not hasattr(devices, "__len__") or not len(devices)
+                                or not all(isinstance(d, jax.Device) for d in devices)):
+        raise TypeError(f"run: devices must be a non-empty list of jax devices (e.g. jax.devices()[:1]), "
+                        f"got {devices!r}")
+    check_objects(plant=plant, actor=actor, critic=critic, rule=rule)
     n_devices = use_host_devices() if devices is None else len(devices)
     use_compilation_cache()
     use_unrolled_threefry()

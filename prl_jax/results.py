@@ -17,6 +17,7 @@ import json
 import math
 import os
 import uuid
+import zipfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -108,11 +109,25 @@ def load_params(path: Path, kept_best: bool = False) -> tuple[dict, dict]:
     """(actor_params, critic_params) with their stacked leading axes; with ``kept_best``
     the actor is the kept-best one (files written before it was saved have none: an error
     says so)."""
-    with np.load(path) as z:
-        nets = {"actor": {}, "critic": {}, "best_actor": {}}
-        for name in z.files:
-            net, _, rest = name.partition("/")
-            nets[net][tuple(rest.split("/"))] = z[name]
+    from .errors import said
+    nets = {"actor": {}, "critic": {}, "best_actor": {}}
+    not_ours = lambda why: ValueError(f"{path} is not a params file that a sweep wrote ({why}): rerun its group, "
+                                      f"or delete the file")
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path} is missing (params/ not kept, or another sweep's group)")
+    if not zipfile.is_zipfile(path):
+        raise not_ours("not an .npz archive")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            for name in z.files:
+                net, _, rest = name.partition("/")
+                nets[net][tuple(rest.split("/"))] = z[name]
+    except KeyError as e:
+        raise not_ours(f"an array {e} that is not actor/, critic/ or best_actor/") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise not_ours(said(e)) from None
+    if not nets["actor"]:
+        raise not_ours("no actor/ arrays")
     if kept_best and not nets["best_actor"]:
         raise ValueError(f"{path} holds no kept-best actor (written by a prl_jax that saved only the "
                          f"final one); load it with kept_best=False")

@@ -325,6 +325,9 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None, rule=None
 def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> int | None:
     """The policy count of ``actor_params`` (None for one policy) after checking it has the
     trainer's actor parameter structure, with a leading policy axis when ``batched``."""
+    if not isinstance(trainer, Trainer):
+        raise TypeError(f"{where}: the first argument must be a Trainer (cached_trainer(config), "
+                        f"make_trainer(config) or a result's .trainer), got {type(trainer).__name__}")
     obs = jnp.zeros((1, trainer.system.obs_dim), trainer.params.x0.dtype)
     one = jax.eval_shape(lambda: trainer.actor.init(jax.random.PRNGKey(0), obs))
     try:
@@ -336,9 +339,14 @@ def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> i
                             and isinstance(x[0], tuple))
     if not batched:
         if any(w != g for w, g in pairs):
-            lead = {g[:len(g) - len(w)] for w, g in pairs if g[len(g) - len(w):] == w}
-            hint = f" (they have leading axes {lead.pop()}: pick one policy, e.g. a[0])" if len(lead) == 1 else ""
-            raise ValueError(f"{where}: expected one policy's actor parameters{hint}")
+            lead = {g[:len(g) - len(w)] for w, g in pairs if len(g) >= len(w) and g[len(g) - len(w):] == w}
+            if len(lead) == 1 and all(len(g) >= len(w) and g[len(g) - len(w):] == w for w, g in pairs):
+                raise ValueError(f"{where}: expected one policy's actor parameters (they have leading axes "
+                                 f"{lead.pop()}: pick one policy, e.g. a[0])")
+            paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(one)]
+            name, (w, g) = next((n, wg) for n, wg in zip(paths, pairs) if wg[0] != wg[1])
+            raise ValueError(f"{where}: expected one policy's actor parameters; {name} has shape {g}, "
+                             f"this actor's is {w}")
         return None
     if all(w == g for w, g in pairs):
         raise ValueError(f"{where}: got one policy's actor parameters; give a batch with a leading policy "

@@ -3,6 +3,7 @@
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -739,6 +740,13 @@ def test_api_misuse_is_refused_at_the_entry_point_naming_the_argument():
         run(config, seeds=2, grid={k: v for k, v in grid.items() if k != "tau"})
     with pytest.raises(ValueError, match=r"grid\['sigma'\] has shape \(\)"):
         run(config, seeds=2, grid={**grid, "sigma": np.float32(0.1)})
+    # each value as its field's own check takes it (these trained, to NaN, before)
+    with pytest.raises(ValueError, match=r"grid\['temperature'\]\[1\]: must be > 0, got 0.0"):
+        run(config, seeds=2, grid={**grid, "temperature": np.array([0.01, 0.0])})
+    with pytest.raises(ValueError, match=r"grid\['tau'\]\[0\]: must be in \(0, 1\], got 7.0"):
+        run(config, seeds=2, grid={**grid, "tau": np.array([7.0, 0.01])})
+    with pytest.raises(ValueError, match=r"grid\['tau'\] must hold numbers"):
+        run(config, seeds=2, grid={**grid, "tau": np.array(["a", "b"])})
     with pytest.raises(TypeError, match="progress must be a callable"):
         run(config, seeds=2, progress="x")
     with pytest.raises(TypeError, match="config must be a prl_jax Config, got str"):
@@ -865,3 +873,45 @@ def test_a_config_subclass_reaches_the_rule_the_records_and_load_policy(tmp_path
     trainer, actor, _ = load_policy(out, rec)
     assert type(trainer.config).__name__ == "MyConfig" and trainer.config.huber_delta == 0.5
     assert evaluate(trainer, actor)["cost"] == pytest.approx(rec["final_cost"], rel=1e-6)
+
+
+@pytest.mark.parametrize("flag,value", [("--plant", "fo,"), ("--temperature", "0.1,,0.2"), ("--setting", "1,,8,8")])
+def test_an_empty_item_in_a_comma_separated_flag_is_refused_not_dropped(flag, value, capsys, tmp_path):
+    # '0.1,,0.2' ran two temperatures and '--plant fo,' one plant, silently
+    _fails([flag, value, "--out", str(tmp_path / "o")], capsys, f"got {value!r} (an empty item)")
+
+
+def test_objects_passed_for_a_plant_actor_critic_rule_or_devices_are_checked_by_name():
+    # each used to fail deep inside (an AttributeError on 'str', an IndexError on [])
+    from prl_jax.execution import launch
+    config = Config(actor="rl", episodes=10)
+    for kw, says in [({"plant": "fo"}, "plant must be a (HybridSystem, PlantParams) pair"),
+                     ({"actor": 1}, "actor must be a flax module"), ({"critic": "x"}, "critic must be a flax module"),
+                     ({"rule": 1}, "rule must be a factory"), ({"devices": []}, "devices must be a non-empty list"),
+                     ({"devices": "cpu"}, "devices must be a non-empty list"), ({"devices": [0]}, "of jax devices")]:
+        with pytest.raises(TypeError, match=re.escape(says)):
+            launch(config, 1, **kw)
+
+
+def test_a_params_file_that_is_not_one_says_so_naming_it(tmp_path):
+    from prl_jax.results import load_params
+    (tmp_path / "garbage.npz").write_bytes(b"not a zip")
+    np.savez(tmp_path / "wrong.npz", foo=np.zeros(2))
+    np.savez(tmp_path / "critic_only.npz", **{"critic/x": np.zeros(2)})
+    for name, why in [("garbage", "not an .npz archive"), ("wrong", "an array 'foo' that is not actor/"),
+                      ("critic_only", "no actor/ arrays")]:
+        with pytest.raises(ValueError, match=f"{name}.npz is not a params file that a sweep wrote \\({why}"):
+            load_params(tmp_path / f"{name}.npz")
+    with pytest.raises(FileNotFoundError, match="missing.npz is missing"):
+        load_params(tmp_path / "missing.npz")
+
+
+def test_evaluate_names_a_leaf_of_the_wrong_shape_and_refuses_a_config():
+    from prl_jax.execution import cached_trainer
+    trainer = cached_trainer(Config(actor="rl"))
+    p = trainer.actor.init(jax.random.PRNGKey(0), np.zeros((1, trainer.system.obs_dim), np.float32))
+    with pytest.raises(ValueError, match=re.escape("['params']['MLP_0']['Dense_0']['bias'] has shape (1,), this "
+                                                   "actor's is (64,)")):
+        evaluate(trainer, jax.tree.map(lambda a: a[..., :1], p))
+    with pytest.raises(TypeError, match="the first argument must be a Trainer .* got Config"):
+        evaluate(Config(), p)

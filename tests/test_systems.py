@@ -266,6 +266,14 @@ def test_bad_params(x0, msg):
         S.validate_params(system, params.replace(x0=jnp.asarray(x0)))
 
 
+@pytest.mark.parametrize("noise", [float("nan"), -1.0, [0.1, 0.2, 0.3]])
+def test_a_bad_x0_noise_is_refused_by_name(noise):
+    system, params = S.make("fo")
+    with pytest.raises(ValueError, match=r"plant 'fo': x0_noise must be finite and >= 0, a scalar or \(1,\)"):
+        S.validate_params(system, params.replace(x0_noise=jnp.asarray(noise)))
+    S.validate_params(system, params.replace(x0_noise=jnp.asarray([0.2])))  # per coordinate: fine
+
+
 def test_bad_structure():
     with pytest.raises(ValueError, match="3 guards for 2 regions"):
         S.HybridSystem(name="bad", n_x=1, n_u=1, guards=(None,) * 3,
@@ -303,6 +311,13 @@ def test_check_reports_python_branching_and_bad_outputs():
                                     vector_fields=(lambda p, x, u: u, lambda p, x, u: -u),
                                     **base), params)
     assert "index out of range [0, 2)" in str(report)
+    # an index vector, or a fractional "index", is refused by name (it used to crash the
+    # check with a numpy IndexError, or to be truncated to an int)
+    for bad, says in ((lambda p, x: jnp.array([0, 1]), "int32 of shape (2,)"),
+                      (lambda p, x: jnp.clip(x[0] * 0.4, 0.0, 1.9), "float32 of shape ()")):
+        report = S.check(S.HybridSystem(guards=(), mode_fn=bad, vector_fields=(lambda p, x, u: u, lambda p, x, u: -u),
+                                        **base), params)
+        assert not report.ok and f"mode_fn returned {says}; return an integer index" in str(report), str(report)
 
 
 def test_register_rejects_duplicates_and_accepts_user_plants():

@@ -33,11 +33,18 @@ from . import claims, launchers, runner
 
 def _csv(kind):
     def parse(text):
+        items = [v.strip() for v in text.split(",")]
+        if "" in items:  # 'fo,' or '0.1,,0.2': a slip, not one value fewer
+            raise argparse.ArgumentTypeError(f"expected comma-separated {kind.__name__} values, got {text!r} "
+                                             f"(an empty item)")
         try:
-            return [kind(v) for v in text.split(",") if v != ""]
+            values = [kind(v) for v in items]
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected comma-separated {kind.__name__} values, "
                                              f"got {text!r}") from None
+        if kind is float and not all(np.isfinite(values)):
+            raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+        return values
     return parse
 
 

@@ -154,6 +154,9 @@ class HybridSystem:
         else:
             out = jnp.asarray(self.mode_fn(params, x))
             if out.dtype != jnp.bool_:
+                if out.shape != () or not jnp.issubdtype(out.dtype, jnp.integer):
+                    raise ValueError(f"plant {self.name!r}: mode_fn returned {out.dtype} of shape {out.shape}; "
+                                     f"return an integer index (a scalar) or ({self.n_regions},) boolean masks")
                 return out.astype(jnp.int32)
             if out.shape != (self.n_regions,):
                 raise ValueError(f"plant {self.name!r}: mode_fn returned masks of shape "
@@ -247,6 +250,10 @@ def validate_params(system: HybridSystem, params: PlantParams) -> PlantParams:
             raise ValueError(f"plant {system.name!r}: {nm} is not finite: {b.tolist()}")
     if not np.all(lo < hi):
         raise ValueError(f"plant {system.name!r}: need u_low < u_high, got {lo.tolist()} and {hi.tolist()}")
+    noise = np.asarray(params.x0_noise)
+    if noise.shape not in ((), (system.n_x,)) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        raise ValueError(f"plant {system.name!r}: x0_noise must be finite and >= 0, a scalar or ({system.n_x},), "
+                         f"got {noise.tolist()}")
     for path, leaf in jax.tree_util.tree_leaves_with_path(params.consts):
         if not np.all(np.isfinite(np.asarray(leaf))):
             raise ValueError(f"plant {system.name!r}: constant {jax.tree_util.keystr(path)} is not finite")
