@@ -172,6 +172,9 @@ class Config:
     target_noise_clip: float = traced(0.5, "TD3 clip of the target smoothing noise", ge0)
 
     def __post_init__(self):
+        for f in self.fields_of():  # numpy scalars (np.int64(10), np.float32(0.1)) as the Python values they hold
+            if isinstance(getattr(self, f.name), np.generic):
+                object.__setattr__(self, f.name, getattr(self, f.name).item())
         for f in self.fields_of():
             msg = field_problem(f, getattr(self, f.name))
             if msg is not None:

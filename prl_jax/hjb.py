@@ -58,6 +58,13 @@ def _points(system: HybridSystem, params: PlantParams, xs, ts):
     if ts.ndim > 1 or (ts.ndim == 1 and ts.shape[0] != xs.shape[0]):
         raise ValueError(f"plant {system.name!r}: ts must be a scalar or have shape (P,) = "
                          f"({xs.shape[0]},), got {tuple(ts.shape)}")
+    for name, a, what in (("xs", xs, "states"), ("ts", ts, "times")):
+        try:  # concrete points only (under a trace there is nothing to look at)
+            rows = np.flatnonzero(~np.isfinite(np.asarray(a).reshape(np.shape(a)[:1] + (-1,))).all(axis=-1))
+        except jax.errors.TracerArrayConversionError:
+            continue
+        if rows.size:
+            raise ValueError(f"plant {system.name!r}: {name} holds non-finite {what} (at {rows[:5].tolist()})")
     return xs, jnp.broadcast_to(ts, (xs.shape[0],))
 
 

@@ -239,3 +239,12 @@ def test_one_registry_names_plants_actors_and_rules(tmp_path, monkeypatch):
         registry._ENTRIES["actor"].pop("fixed")
         registry._ENTRIES["rule"].pop("careful")
         registry._ENTRIES["rule"].pop("boom", None)
+
+
+def test_numpy_scalars_are_taken_as_the_python_values_they_hold():
+    # a value read from an array (np.int64(10)) was refused as "must be an integer"
+    c = Config(episodes=np.int64(20), eval_every=np.int32(10), temperature=np.float32(0.5), scaled_obs=np.bool_(True))
+    assert (type(c.episodes), type(c.temperature), type(c.scaled_obs)) == (int, float, bool)
+    assert c == Config(episodes=20, eval_every=10, temperature=0.5, scaled_obs=True)
+    with pytest.raises(ValueError, match="Config.episodes: must be an integer, got 10.0"):
+        Config(episodes=np.float32(10))

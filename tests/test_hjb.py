@@ -226,6 +226,11 @@ def test_bad_input():
         hjb.residual(v, system, params, jnp.zeros((4, 2)), jnp.zeros(3))
     with pytest.raises(ValueError, match="method must be one of"):
         hjb.residual(v, system, params, jnp.zeros((4, 2)), 0.0, method="exact")
+    # a non-finite state or time is named (the residuals were NaN, silently)
+    with pytest.raises(ValueError, match=r"plant 'mr': xs holds non-finite states \(at \[2\]\)"):
+        hjb.residual(v, system, params, jnp.zeros((4, 2)).at[2, 1].set(jnp.nan), 0.0)
+    with pytest.raises(ValueError, match=r"ts holds non-finite times \(at \[0\]\)"):
+        hjb.bellman_residual(v, system, params, jnp.zeros((2, 2)), jnp.array([jnp.inf, 0.0]))
     with pytest.raises(ValueError, match="same region"):
         hjb.interface_points(system, params, jnp.array([[1.0, 1.0]]), jnp.array([[2.0, 2.0]]))
     with pytest.raises(ValueError, match="kind must be"):

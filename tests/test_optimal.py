@@ -2,6 +2,7 @@
 values, Riccati, constant-control baselines, and the float32 replay of what it returns."""
 
 import json
+import re
 
 import jax
 import jax.numpy as jnp
@@ -227,6 +228,13 @@ def test_bad_input():
         solve(system, params, dp=False, constants=False, n_random=0)
     with pytest.raises(ValueError, match=r"x0 has shape"):
         solve(system, params.replace(x0=jnp.zeros(2)))
+    # options out of range and a non-finite start, named (they were accepted silently)
+    for kw, says in [({"n_random": -1}, "n_random must be an integer >= 0, got -1"),
+                     ({"n_polish": 0}, "n_polish must be an integer >= 1, got 0"),
+                     ({"init": np.full((10, 1), np.nan)}, "with non-finite values"),
+                     ({"init": np.zeros((10, 2))}, "shape (steps, n_u) = (steps, 1), got shape (10, 2)")]:
+        with pytest.raises(ValueError, match=re.escape(says)):
+            solve(system, params, **kw)
 
 
 def test_cli_prints_optimum_switches_and_method(monkeypatch, capsys, tmp_path):

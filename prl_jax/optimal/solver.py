@@ -326,6 +326,18 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if not isinstance(system, HybridSystem):
         raise TypeError(f"system must be a HybridSystem, got {type(system).__name__}")
     validate_params(system, params)
+    is_int = lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+    for name, value, least in (("n_random", n_random, 0), ("n_iter", n_iter, 1), ("n_polish", n_polish, 1),
+                               ("max_search", max_search, 0), ("n_search_starts", n_search_starts, 1),
+                               ("seed", seed, 0)):
+        if not is_int(value) or value < least:
+            raise ValueError(f"solve: {name} must be an integer >= {least}, got {value!r}")
+    if init is not None:
+        u = np.asarray(init, float)
+        u = u[:, None] if u.ndim == 1 and system.n_u == 1 else u
+        if u.ndim != 2 or u.shape[0] < 1 or u.shape[1] != system.n_u or not np.all(np.isfinite(u)):
+            raise ValueError(f"solve: init must be finite controls of shape (steps, n_u) = (steps, {system.n_u}), "
+                             f"got shape {u.shape}" + ("" if np.all(np.isfinite(u)) else " with non-finite values"))
     check_size(system, n_random)
     require_ok(system, params)  # a broken plant is refused before the solve
     if dp not in ("auto", True, False):
