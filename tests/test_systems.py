@@ -1,6 +1,7 @@
 """Switched-system core: Euler steps, modes, reference costs, rollouts, gradients, errors."""
 
 import dataclasses
+import re
 
 import chex
 import jax
@@ -278,6 +279,17 @@ def test_bad_structure():
     with pytest.raises(ValueError, match="3 guards for 2 regions"):
         S.HybridSystem(name="bad", n_x=1, n_u=1, guards=(None,) * 3,
                        vector_fields=(None, None), stage_costs=None)
+    # each named before the plant check runs (they were accepted, or failed deep inside)
+    f, L, g = (lambda p, x, u: u), (lambda p, x, u: 0.0), (lambda p, x: x[0] > 0)
+    base = dict(name="bad", n_x=1, n_u=1, guards=(g,), vector_fields=(f, f), stage_costs=L)
+    for changes, error, says in [({"dt": "0.01"}, TypeError, "dt must be a number, got '0.01'"),
+                                 ({"guards": None}, TypeError, "guards must be a tuple of functions, got NoneType"),
+                                 ({"vector_fields": (f, 3)}, TypeError, "vector_fields[1] is not a function, got int"),
+                                 ({"region_names": "ab"}, TypeError, "region_names must be a tuple of names"),
+                                 ({"n_x": True}, ValueError, "n_x and n_u must be positive ints"),
+                                 ({"name": 7}, TypeError, "name must be a str, got 7")]:
+        with pytest.raises(error, match=re.escape(says)):
+            S.HybridSystem(**{**base, **changes})
 
 
 @pytest.mark.slow

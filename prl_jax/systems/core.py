@@ -87,6 +87,13 @@ class HybridSystem:
     margins: tuple[Callable[[PlantParams, Array], Array], ...] | None = None
 
     def __post_init__(self):
+        if not isinstance(self.name, str):
+            raise TypeError(f"HybridSystem: name must be a str, got {self.name!r}")
+        for what in ("vector_fields", "guards"):
+            value = getattr(self, what)
+            if not isinstance(value, (tuple, list)):
+                raise TypeError(f"plant {self.name!r}: {what} must be a tuple of functions, got "
+                                f"{type(value).__name__}")
         fields = tuple(self.vector_fields)
         object.__setattr__(self, "vector_fields", fields)
         object.__setattr__(self, "guards", tuple(self.guards))
@@ -105,10 +112,13 @@ class HybridSystem:
         if len(costs) != m:
             raise ValueError(f"plant {self.name!r}: {len(costs)} stage costs for {m} regions")
         object.__setattr__(self, "stage_costs", costs)
-        if not (isinstance(self.n_x, int) and self.n_x >= 1 and isinstance(self.n_u, int)
-                and self.n_u >= 1):
+        if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in (self.n_x, self.n_u)):
             raise ValueError(f"plant {self.name!r}: n_x and n_u must be positive ints, "
                              f"got n_x={self.n_x!r}, n_u={self.n_u!r}")
+        for what in ("dt", "t_f"):
+            value = getattr(self, what)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise TypeError(f"plant {self.name!r}: {what} must be a number, got {value!r}")
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"plant {self.name!r}: dt must be > 0, got dt={self.dt!r}")
         if not (math.isfinite(self.t_f) and self.t_f > 0):
@@ -122,6 +132,14 @@ class HybridSystem:
             if len(self.margins) not in (m, m - 1):
                 raise ValueError(f"plant {self.name!r}: {len(self.margins)} margins for {m} regions; "
                                  f"give one per guard ({m - 1} or {m})")
+        for what, fns in (("vector_fields", fields), ("guards", self.guards), ("stage_costs", costs)):
+            bad = [i for i, fn in enumerate(fns) if not callable(fn)]
+            if bad:
+                raise TypeError(f"plant {self.name!r}: {what}[{bad[0]}] is not a function, got "
+                                f"{type(fns[bad[0]]).__name__}")
+        if isinstance(self.region_names, str):
+            raise TypeError(f"plant {self.name!r}: region_names must be a tuple of names, got the string "
+                            f"{self.region_names!r}")
         names = self.region_names or tuple(f"R{i + 1}" for i in range(m))
         if len(names) != m:
             raise ValueError(f"plant {self.name!r}: {len(names)} region names for {m} regions")
