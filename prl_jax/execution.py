@@ -517,7 +517,8 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
                              f"at least 2 runs (grid x seeds), got {n_grid * len(seed_list)}")
     if chunks is None:  # with a convergence rule: a chance to stop after every evaluation
         chunks = n_blocks if converging else 1
-    if not (isinstance(chunks, int) and 1 <= chunks <= n_blocks and n_blocks % chunks == 0):
+    if not (isinstance(chunks, int) and not isinstance(chunks, bool) and 1 <= chunks <= n_blocks
+            and n_blocks % chunks == 0):
         raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
     per_chunk = n_blocks // chunks
     n_seeds = len(seed_list)

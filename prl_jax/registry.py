@@ -65,8 +65,9 @@ def resolve(kind: str, name: str) -> Any:
         return entries[name]
     if isinstance(name, str) and ":" in name:
         return load_attribute(name, kind)
-    raise ValueError(f"unknown {kind} {name!r}; choose from {', '.join(sorted(entries))}, or give "
-                     f"'package.module:attribute'")
+    known = (f"choose from {', '.join(sorted(entries))}, or give" if entries
+             else f"none is registered (prl_jax.registry.register({kind!r}, name, obj)); give")
+    raise ValueError(f"unknown {kind} {name!r}; {known} 'package.module:attribute'")
 
 
 def is_builtin(kind: str, name: str) -> bool:

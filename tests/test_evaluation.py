@@ -121,3 +121,11 @@ def _ddpg_reporting(name):
 def test_a_rule_metric_named_like_the_trainers_own_is_refused_naming_the_rule(name, message):
     with pytest.raises(ValueError, match=message):
         _traced_evaluations(Config(actor="rl", **SMALL), rule=_ddpg_reporting(name))
+
+
+def test_an_unknown_name_of_a_kind_with_nothing_registered_says_how_to_register(monkeypatch):
+    # it said "choose from , or give ..." (an empty list)
+    monkeypatch.setattr(registry, "_kind", lambda kind: {})
+    with pytest.raises(ValueError, match=r"unknown metric 'nope'; none is registered \(prl_jax.registry.register"
+                                         r"\('metric', name, obj\)\); give 'package.module:attribute'"):
+        registry.resolve("metric", "nope")
