@@ -122,6 +122,15 @@ def minimize_box(g: Callable[[Array], Array], u_low: Array, u_high: Array, *,
     tie within rounding).
     """
     _check_method(method)
+    if not (isinstance(n_search, (int, np.integer)) and n_search >= 2):
+        raise ValueError(f"n_search must be an int >= 2, got {n_search!r}")
+    try:  # concrete bounds only (minimize_box also runs under a trace)
+        reversed_ = bool(np.any(np.asarray(u_low) >= np.asarray(u_high)))
+    except jax.errors.TracerArrayConversionError:
+        reversed_ = False
+    if reversed_:
+        raise ValueError(f"minimize_box: need u_low < u_high, got {np.asarray(u_low).tolist()} and "
+                         f"{np.asarray(u_high).tolist()}")
     n_u = u_low.shape[0]
     mid = (u_low + u_high) / 2
     cands = []
@@ -269,8 +278,16 @@ def interface_jump(value_fn: ValueFn, system: HybridSystem, params: PlantParams,
     """
     xs, ts = _points(system, params, xs, ts)
     d = jnp.eye(system.n_x, dtype=xs.dtype)[0] if direction is None else jnp.asarray(direction, xs.dtype)
+    if d.shape not in ((system.n_x,), xs.shape):
+        raise ValueError(f"plant {system.name!r}: direction must have shape (n_x,) = ({system.n_x},) or "
+                         f"(P, n_x) = {tuple(xs.shape)}, got {tuple(d.shape)}")
     d = jnp.broadcast_to(d, xs.shape)
-    d = d / jnp.linalg.norm(d, axis=1, keepdims=True)
+    norm = jnp.linalg.norm(d, axis=1, keepdims=True)
+    if not bool(jnp.all(jnp.isfinite(norm) & (norm > 0))):
+        raise ValueError(f"plant {system.name!r}: direction must be finite and nonzero")
+    if not (float(eps) > 0):
+        raise ValueError(f"interface_jump: eps must be > 0, got {eps!r}")
+    d = d / norm
 
     return _jump_batch(params, xs, ts, d, jnp.asarray(eps, xs.dtype), value_fn=value_fn, system=system)
 
@@ -411,7 +428,13 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
     hi = jnp.asarray(np.atleast_1d(hi), params.x0.dtype)
     if lo.shape != (system.n_x,) or hi.shape != (system.n_x,):
         raise ValueError(f"plant {system.name!r}: lo and hi must have shape ({system.n_x},)")
+    if not bool(jnp.all(jnp.isfinite(lo) & jnp.isfinite(hi) & (lo < hi))):
+        raise ValueError(f"plant {system.name!r}: need finite lo < hi, got lo={lo.tolist()}, hi={hi.tolist()}")
     counts = (n_points,) * system.n_x if np.isscalar(n_points) else tuple(n_points)
+    if len(counts) != system.n_x or not all(isinstance(c, (int, np.integer)) and c >= 2 for c in counts) \
+            or not (isinstance(n_t, (int, np.integer)) and n_t >= 1):
+        raise ValueError(f"on_grid: n_points must be an int >= 2 (or one per axis) and n_t an int >= 1, "
+                         f"got n_points={n_points!r}, n_t={n_t!r}")
     pts = grid_points(lo, hi, counts)
     t_max = system.t_f - system.dt if t_max is None else t_max
     ts = jnp.linspace(0.0, t_max, n_t).astype(pts.dtype)

@@ -231,6 +231,18 @@ def test_bad_input():
         hjb.residual(v, system, params, jnp.zeros((4, 2)).at[2, 1].set(jnp.nan), 0.0)
     with pytest.raises(ValueError, match=r"ts holds non-finite times \(at \[0\]\)"):
         hjb.bellman_residual(v, system, params, jnp.zeros((2, 2)), jnp.array([jnp.inf, 0.0]))
+    with pytest.raises(ValueError, match="direction must be finite and nonzero"):
+        hjb.interface_jump(v, system, params, jnp.ones((2, 2)), 0.0, direction=jnp.zeros(2))
+    with pytest.raises(ValueError, match=r"direction must have shape \(n_x,\) = \(2,\)"):
+        hjb.interface_jump(v, system, params, jnp.ones((2, 2)), 0.0, direction=jnp.ones(3))
+    with pytest.raises(ValueError, match="need finite lo < hi"):
+        hjb.on_grid(v, system, params, [1.0, 1.0], [0.0, 2.0])
+    with pytest.raises(ValueError, match="n_points must be an int >= 2"):
+        hjb.on_grid(v, system, params, [0.0, 0.0], [1.0, 1.0], n_points=0)
+    with pytest.raises(ValueError, match="minimize_box: need u_low < u_high"):
+        hjb.minimize_box(lambda u: u @ u, jnp.ones(1), -jnp.ones(1))
+    with pytest.raises(ValueError, match="n_search must be an int >= 2, got 0"):
+        hjb.residual(v, system, params, jnp.zeros((4, 2)), 0.0, method="search", n_search=0)
     with pytest.raises(ValueError, match="same region"):
         hjb.interface_points(system, params, jnp.array([[1.0, 1.0]]), jnp.array([[2.0, 2.0]]))
     with pytest.raises(ValueError, match="kind must be"):

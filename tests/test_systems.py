@@ -275,6 +275,14 @@ def test_a_bad_x0_noise_is_refused_by_name(noise):
     S.validate_params(system, params.replace(x0_noise=jnp.asarray([0.2])))  # per coordinate: fine
 
 
+def test_check_refuses_what_it_cannot_sample_from():
+    system, params = S.make("fo")
+    with pytest.raises(ValueError, match="check: n_samples must be an int >= 8, got 0"):
+        S.check(system, params, n_samples=0)
+    with pytest.raises(TypeError, match=r"check: system must be a HybridSystem \(systems.make\(name\)\[0\]\), got str"):
+        S.check("fo", params)
+
+
 def test_bad_structure():
     with pytest.raises(ValueError, match="3 guards for 2 regions"):
         S.HybridSystem(name="bad", n_x=1, n_u=1, guards=(None,) * 3,

@@ -106,6 +106,12 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
     controls in the bounds, and check every guard, vector field and cost under
     jit + vmap, their gradients, the margins' signs, and a rollout. The report says how
     many states fell in each region and warns about regions none reached."""
+    if not isinstance(system, HybridSystem):
+        raise TypeError(f"check: system must be a HybridSystem (systems.make(name)[0]), got {type(system).__name__}")
+    if not (isinstance(n_samples, int) and not isinstance(n_samples, bool) and n_samples >= 8):
+        raise ValueError(f"check: n_samples must be an int >= 8, got {n_samples!r}")
+    if not (isinstance(state_scale, (int, float)) and state_scale > 0):
+        raise ValueError(f"check: state_scale must be > 0, got {state_scale!r}")
     problems: list[str] = []
     passed: list[str] = []
     try:
