@@ -68,6 +68,20 @@ def _points(system: HybridSystem, params: PlantParams, xs, ts):
     return xs, jnp.broadcast_to(ts, (xs.shape[0],))
 
 
+def _check_fns(system: HybridSystem, params: PlantParams, value_fn, policy=None) -> None:
+    """A ValueError naming the shape unless ``value_fn(x, t)`` is a scalar and
+    ``policy(obs)`` gives n_u actions (they fail inside jax.grad or a reshape otherwise)."""
+    x, t = jnp.asarray(params.x0), jnp.zeros((), jnp.asarray(params.x0).dtype)
+    v = jax.eval_shape(value_fn, x, t)
+    if np.shape(v) != ():
+        raise ValueError(f"plant {system.name!r}: value_fn(x, t) must return a scalar, got shape {np.shape(v)}")
+    if policy is not None:
+        u = jax.eval_shape(policy, _obs(x, t))
+        if int(np.prod(np.shape(u))) != system.n_u:
+            raise ValueError(f"plant {system.name!r}: policy(obs) must return ({system.n_u},) actions, got shape "
+                             f"{np.shape(u)}")
+
+
 def _check_method(method):
     if method not in _METHODS:
         raise ValueError(f"method must be one of {_METHODS}, got {method!r}")
@@ -190,6 +204,7 @@ def hjb_terms(value_fn: ValueFn, system: HybridSystem, params: PlantParams, xs, 
     """The HJB residual (eq. 5-6, cost convention) with its parts, per point (x_i, t_i).
     ``policy(obs) -> u`` with obs = (x, t) gives the policy residual instead of the min."""
     _check_method(method)
+    _check_fns(system, params, value_fn, policy)
     xs, ts = _points(system, params, xs, ts)
     return _hjb_batch(params, xs, ts, value_fn=value_fn, system=system, policy=policy,
                       method=method, n_search=n_search)
@@ -228,6 +243,7 @@ def bellman_residual(value_fn: ValueFn, system: HybridSystem, params: PlantParam
     never trained at t_f: the last step does not bootstrap), and ``V(x, t_f) - psi(x)``
     where t >= t_f - dt/2."""
     _check_method(method)
+    _check_fns(system, params, value_fn, policy)
     xs, ts = _points(system, params, xs, ts)
     return _bellman_batch(params, xs, ts, value_fn=value_fn, system=system, policy=policy,
                           method=method, n_search=n_search)

@@ -241,6 +241,10 @@ def test_bad_input():
         hjb.on_grid(v, system, params, [0.0, 0.0], [1.0, 1.0], n_points=0)
     with pytest.raises(ValueError, match="minimize_box: need u_low < u_high"):
         hjb.minimize_box(lambda u: u @ u, jnp.ones(1), -jnp.ones(1))
+    with pytest.raises(ValueError, match=r"value_fn\(x, t\) must return a scalar, got shape \(2,\)"):
+        hjb.residual(lambda x, t: x, system, params, jnp.zeros((4, 2)), 0.0)
+    with pytest.raises(ValueError, match=r"policy\(obs\) must return \(1,\) actions, got shape \(3,\)"):
+        hjb.bellman_residual(v, system, params, jnp.zeros((4, 2)), 0.0, policy=lambda obs: jnp.ones(3))
     with pytest.raises(ValueError, match="n_search must be an int >= 2, got 0"):
         hjb.residual(v, system, params, jnp.zeros((4, 2)), 0.0, method="search", n_search=0)
     with pytest.raises(ValueError, match="same region"):

@@ -275,6 +275,15 @@ def test_a_bad_x0_noise_is_refused_by_name(noise):
     S.validate_params(system, params.replace(x0_noise=jnp.asarray([0.2])))  # per coordinate: fine
 
 
+def test_int_parameters_and_a_policy_of_the_wrong_shape_are_named():
+    system, params = S.make("fo")
+    with pytest.raises(ValueError, match=r"x0 must be a float array, got dtype int32 \(write 2.0, not 2\)"):
+        S.validate_params(system, params.replace(x0=jnp.asarray([2], jnp.int32)))
+    with pytest.raises(ValueError, match=r"the policy returned shape \(3,\); expected \(1,\) actions"):
+        S.rollout_policy(system, params, lambda obs: jnp.ones(3))
+    assert float(S.rollout_policy(system, params, lambda obs: jnp.zeros(())).cost) == pytest.approx(25.4876, abs=1e-3)
+
+
 def test_check_refuses_what_it_cannot_sample_from():
     system, params = S.make("fo")
     with pytest.raises(ValueError, match="check: n_samples must be an int >= 8, got 0"):

@@ -256,6 +256,10 @@ def validate_params(system: HybridSystem, params: PlantParams) -> PlantParams:
     if not isinstance(params, PlantParams):
         raise TypeError(f"plant {system.name!r}: params must be PlantParams, got {type(params).__name__}")
     x0 = np.asarray(params.x0)
+    for nm, a in (("x0", x0), ("u_low", np.asarray(params.u_low)), ("u_high", np.asarray(params.u_high))):
+        if not np.issubdtype(a.dtype, np.floating):
+            raise ValueError(f"plant {system.name!r}: {nm} must be a float array, got dtype {a.dtype} "
+                             f"(write 2.0, not 2)")
     if x0.shape != (system.n_x,):
         raise ValueError(f"plant {system.name!r}: x0 has shape {x0.shape}, expected ({system.n_x},)")
     if not np.all(np.isfinite(x0)):

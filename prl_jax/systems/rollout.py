@@ -72,6 +72,10 @@ def rollout_policy(system: HybridSystem, params: PlantParams,
                    policy: Callable[[jax.Array], jax.Array]) -> Trajectory:
     """Closed loop from x0: u_k = policy(obs_k) with obs_k = (x_k, t_k)."""
     _check_finite(system, "x0", params.x0)
+    out = jax.eval_shape(policy, observe(system, EnvState(x=params.x0, k=jnp.int32(0))))
+    if int(np.prod(np.shape(out))) != system.n_u:
+        raise ValueError(f"plant {system.name!r}: the policy returned shape {tuple(np.shape(out))}; expected "
+                         f"({system.n_u},) actions (or a scalar when n_u = 1)")
 
     def body(x, k):
         obs = observe(system, EnvState(x=x, k=k))
