@@ -297,11 +297,12 @@ def check_grid(config: Config, grid) -> int:
         by = {n: sorted(k for k, sh in shapes.items() if sh[0] == n) for n in sorted(lengths)}
         raise ValueError("run: grid arrays have different lengths: " +
                          ", ".join(f"{n} ({', '.join(ks[:3])}{', ...' if len(ks) > 3 else ''})" for n, ks in by.items()))
-    try:
-        values = {k: np.asarray(v, float) for k, v in grid.items()}
-    except (TypeError, ValueError):
-        bad = next(k for k, v in grid.items() if not _is_numeric(v))
-        raise ValueError(f"run: grid[{bad!r}] must hold numbers, got {np.asarray(grid[bad]).dtype} values") from None
+    values = {}
+    for k, v in grid.items():
+        try:
+            values[k] = np.asarray(v, float)
+        except (TypeError, ValueError):
+            raise ValueError(f"run: grid[{k!r}] must hold numbers, got {np.asarray(v).dtype} values") from None
     nonfinite = sorted(k for k, v in values.items() if not np.all(np.isfinite(v)))
     if nonfinite:
         raise ValueError(f"run: grid[{nonfinite[0]!r}] is not finite")
@@ -312,14 +313,6 @@ def check_grid(config: Config, grid) -> int:
             if problem is not None:
                 raise ValueError(f"run: grid[{k!r}][{i}]: {problem}")
     return lengths.pop()
-
-
-def _is_numeric(v) -> bool:
-    try:
-        np.asarray(v, float)
-        return True
-    except (TypeError, ValueError):
-        return False
 
 
 @dataclasses.dataclass

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING
 import flax.traverse_util as tu
 import numpy as np
 
+from .errors import said
+
 if TYPE_CHECKING:  # records.load_policy reads params files through this module
     from .records import RunRecord
 
@@ -109,7 +111,6 @@ def load_params(path: Path, kept_best: bool = False) -> tuple[dict, dict]:
     """(actor_params, critic_params) with their stacked leading axes; with ``kept_best``
     the actor is the kept-best one (files written before it was saved have none: an error
     says so)."""
-    from .errors import said
     nets = {"actor": {}, "critic": {}, "best_actor": {}}
     not_ours = lambda why: ValueError(f"{path} is not a params file that a sweep wrote ({why}): rerun its group, "
                                       f"or delete the file")

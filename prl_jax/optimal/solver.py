@@ -259,12 +259,11 @@ def _replay_user(system, params, controls):
 
 
 def _resample(init, n_steps: int) -> np.ndarray:
-    """Controls given on another step count, held piecewise constant in time."""
+    """Controls given on another step count, held piecewise constant in time (``solve``
+    has checked their shape)."""
     init = np.asarray(init, np.float64)
     if init.ndim == 1:
         init = init[:, None]
-    if init.ndim != 2 or len(init) == 0:
-        raise ValueError(f"init must be controls of shape (steps, n_u), got shape {init.shape}")
     idx = np.minimum((np.arange(n_steps) * len(init)) // n_steps, len(init) - 1)
     return init[idx]
 

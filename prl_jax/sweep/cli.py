@@ -484,6 +484,7 @@ def execute(p: Plan) -> Outcome | int:
     parser, argv, args, sweep, title, out_dir = p.parser, p.argv, p.args, p.sweep, p.title, p.out_dir
     specs, groups, fingerprints, finished, todo = p.specs, p.groups, p.fingerprints, p.finished, p.todo
     launcher_opts, log, err = p.launcher_opts, p.log, p.err
+    checkpoint_file = lambda g: out_dir / "checkpoints" / f"{g.id}.npz"  # a group's carry between chunks
 
     from ..compilation_cache import use_compilation_cache
     from ..threefry import use_unrolled_threefry
@@ -506,7 +507,7 @@ def execute(p: Plan) -> Outcome | int:
         if g.id in finished:
             progress.skip(g)
             try:  # a process killed between writing a group's record and removing its checkpoint
-                (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
+                checkpoint_file(g).unlink(missing_ok=True)
             except OSError as e:
                 err(f"checkpoints/{g.id}.npz of the finished group {g.label()} could not be removed ({e})")
     failed = []
@@ -592,7 +593,7 @@ def execute(p: Plan) -> Outcome | int:
             err(f"group {g.label()} is written (groups/{g.id}.json); after it: {said(e)}")
 
     def after_written(g, record, result):
-        (out_dir / "checkpoints" / f"{g.id}.npz").unlink(missing_ok=True)
+        checkpoint_file(g).unlink(missing_ok=True)
         unclaim(g)
         progress.finish_group(g)
         n_div = sum(r["diverged"] for r in record["runs"])
@@ -611,7 +612,7 @@ def execute(p: Plan) -> Outcome | int:
     def checkpoint_of(g) -> Path | None:
         if not args.checkpoint_every:
             return None
-        path = out_dir / "checkpoints" / f"{g.id}.npz"
+        path = checkpoint_file(g)
         # a write that a kill cut short leaves its temporary file (the size of a carry); the
         # group is this process's now, so no other is writing one
         for tmp in path.parent.glob(f"{g.id}.npz.*.tmp"):
@@ -623,7 +624,7 @@ def execute(p: Plan) -> Outcome | int:
     def unusable_checkpoint(g, reason: str) -> None:
         # a checkpoint is a cache of work: one this code cannot resume (another version of
         # prl_jax or of its packages wrote it, or it is torn) is dropped, not a failed group
-        path = out_dir / "checkpoints" / f"{g.id}.npz"
+        path = checkpoint_file(g)
         err(f"group {g.label()} starts afresh: {reason.split(';')[0]}")  # work is lost: said with --quiet too
         try:
             path.unlink(missing_ok=True)
