@@ -242,10 +242,11 @@ class Config:
 
     def with_options(self, name: str, **overrides) -> Config:
         """This config with the named option set applied (``prl_jax.options``), then
-        ``overrides``. The set assigns every option field (``options.OPTION_FIELDS``), so an
-        option changed *before* is replaced: change options through ``overrides`` (or
-        ``.replace`` after), e.g. ``Config().with_options("tuned", n_step=5)``."""
-        return options.apply(self, name).replace(**overrides)
+        ``overrides``. The set assigns every option field (``options.OPTION_FIELDS``), so
+        change options through ``overrides`` (or ``.replace`` after), e.g.
+        ``Config().with_options("tuned", n_step=5)``; an option changed *before* that the
+        set would replace is refused with its name (``Config(sigma=0.2).with_options("tuned")``)."""
+        return options.apply(self, name, keep=frozenset(overrides)).replace(**overrides)
 
     @property
     def option_set(self) -> str:

@@ -58,9 +58,30 @@ def values(name: str, config_class: type[Config]) -> dict:
     return {**defaults, **OPTION_SETS[name]}
 
 
-def apply(config: Config, name: str) -> Config:
-    """``config`` with every option field set to the named set's value."""
-    return config.replace(**values(name, type(config)))
+def changes(config: Config) -> tuple[str, dict]:
+    """The option set ``config`` is closest to, and the option fields it changed from it."""
+    best, diff = None, None
+    for name in OPTION_SETS:
+        d = {k: getattr(config, k) for k, v in values(name, type(config)).items() if getattr(config, k) != v}
+        if diff is None or len(d) < len(diff):
+            best, diff = name, d
+    return best, diff
+
+
+def apply(config: Config, name: str, keep: frozenset = frozenset()) -> Config:
+    """``config`` with every option field set to the named set's value. An option that
+    ``config`` changed from its own set (``Config(population_every=50)`` is ``paper +
+    population_every=50``) and that the set would replace is refused, naming it, unless it
+    is in ``keep`` (the fields the caller sets again afterwards): silently training
+    without it is the mistake this catches."""
+    new = values(name, type(config))
+    _, diff = changes(config)
+    lost = {k: v for k, v in diff.items() if k not in keep and new[k] != v}
+    if lost:
+        given = ", ".join(f"{k}={v!r}" for k, v in sorted(lost.items()))
+        raise ValueError(f"option set {name!r} would replace {given}, which the config set before it; pass "
+                         f"{'it' if len(lost) == 1 else 'them'} after the set: with_options({name!r}, {given})")
+    return config.replace(**new)
 
 
 def describe(config: Config) -> str:
@@ -68,11 +89,7 @@ def describe(config: Config) -> str:
     fields that label claims (the set's own values, the changes) which the config's rule
     ignores (``rules.ignores``): 'tuned + rule=sac (noise_correlation ignored by rule sac)'."""
     from .rules import ignored_options
-    best, diff = None, None
-    for name in OPTION_SETS:
-        d = {k: getattr(config, k) for k, v in values(name, type(config)).items() if getattr(config, k) != v}
-        if diff is None or len(d) < len(diff):
-            best, diff = name, d
+    best, diff = changes(config)
     label = best if not diff else best + " + " + ", ".join(f"{k}={v}" for k, v in sorted(diff.items()))
     ignored = [k for k in ignored_options(config.rule) if k in OPTION_SETS[best] or k in diff]
     return label + (f" ({', '.join(ignored)} ignored by rule {config.rule})" if ignored else "")

@@ -105,6 +105,17 @@ def test_option_sets():
     assert scaled.option_set == "scaled" and tuned.replace(x0_noise=0.1).option_set == "tuned + x0_noise=0.1"
     assert {k for k in options.OPTION_FIELDS if getattr(scaled, k) != getattr(tuned, k)} == {
         "scaled_obs", "scaled_reward", "scaled_x0_noise", "x0_noise"}
+    # an option changed before the set, which the set would replace, is refused by name (it
+    # is not trained silently without it); switching between sets, a value the set agrees
+    # with, and the same field given again as an override all pass
+    with pytest.raises(ValueError, match=r"option set 'tuned' would replace population_every=50, which the "
+                                         r"config set before it; pass it after the set: "
+                                         r"with_options\('tuned', population_every=50\)"):
+        Config(population_every=50).with_options("tuned")
+    with pytest.raises(ValueError, match=r"replace sigma=0.1, x0_noise=0.3, .*pass them after"):
+        tuned.replace(sigma=0.1, x0_noise=0.3).with_options("paper")
+    assert Config(population_every=50).with_options("tuned", population_every=50).population_every == 50
+    assert scaled.with_options("tuned") == tuned and Config(n_step=10).with_options("tuned") == Config().with_options("tuned")
 
 
 def test_cli_options_flag_and_config_table_axes():

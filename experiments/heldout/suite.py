@@ -3,6 +3,7 @@
     python experiments/heldout/suite.py            # optima, training, table.md (resumes)
     python experiments/heldout/suite.py optima     # C* and its second opinion only
     python experiments/heldout/suite.py table      # table.md from optima.json, results.json
+    python experiments/heldout/suite.py train --variants tuned+pbt50+eval1 --actors prl --seeds 400-424 --populations-of 5
 
 The plants (``plants.py``) were written before any option was measured on them, and no
 option was chosen on them: options are chosen on the tuning plants (fo, mr, spring, ice;
@@ -104,7 +105,14 @@ def _key(row) -> tuple:
     return row["plant"], row["actor"], row["variant"], tuple(row["seeds"])
 
 
-def train(names, variants, actors, seeds=SEEDS) -> None:
+def train(names, variants, actors, seeds=SEEDS, populations_of: int | None = None) -> None:
+    """Each (plant, actor, variant) on ``seeds`` as one program, or with ``populations_of``
+    as one program (a row, and for a population variant one population) per consecutive
+    ``populations_of`` seeds."""
+    if populations_of:
+        for i in range(0, len(seeds), populations_of):
+            train(names, variants, actors, seeds[i:i + populations_of])
+        return
     from prl_jax.config import Config
     from prl_jax.execution import run
     from prl_jax.metrics import selector_report
@@ -178,7 +186,27 @@ def table() -> None:
     if res_path.is_file():
         rows = json.loads(res_path.read_text())
         order = {v: i for i, v in enumerate(VARIANTS)}
-        for seeds in sorted({tuple(r["seeds"]) for r in rows}):
+        # seed sets trained as several programs (--populations-of): one table over all of them
+        blocks: dict = {}
+        for r in rows:
+            if r["seeds"][0] >= 400:
+                blocks.setdefault((r["plant"], r["actor"], r["variant"]), []).append(r)
+        if blocks:
+            lines += ["", "## Training, seeds from 400 on, as programs (populations) of 5", "",
+                      "| plant | actor | variant | seeds | programs | gap median | gap worst | kept-best median "
+                      "| kept-best worst | kept-best above 6 % | programs with a kept-best median above 3 % | run time |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+            for (plant, actor, variant), rs in sorted(blocks.items(), key=lambda kv: (
+                    list(PLANTS).index(kv[0][0]), kv[0][1] != "prl", order.get(kv[0][2], 99))):
+                rs = sorted(rs, key=lambda r: r["seeds"][0])
+                gaps = [(c - r["c_star"]) / r["c_star"] for r in rs for c in r["costs"]]
+                best = [(c - r["c_star"]) / r["c_star"] for r in rs for c in r["best_costs"]]
+                lines.append(f"| {plant} | {actor.upper()} | {variant} | {rs[0]['seeds'][0]}-{rs[-1]['seeds'][-1]} | "
+                             f"{len(rs)} | {pct(float(np.median(gaps)))} | {pct(max(gaps))} | "
+                             f"{pct(float(np.median(best)))} | {pct(max(best))} | {sum(b > 0.06 for b in best)} of "
+                             f"{len(best)} | {sum(r['best_gap_median'] > 0.03 for r in rs)} of {len(rs)} | "
+                             f"{sum(r['run_s'] for r in rs):.0f} s |")
+        for seeds in sorted({tuple(r["seeds"]) for r in rows if r["seeds"][0] < 400}):
             lines += ["", f"## Training, seeds {seeds[0]}-{seeds[-1]}", "",
                       "| plant | actor | variant | gap median | gap worst | kept-best median | kept-best worst "
                       "| ≥ 2 regions | C < C(u = 0) | episodes run | run time |",
@@ -202,6 +230,8 @@ def main():
     p.add_argument("--actors", default="prl,rl")
     p.add_argument("--seeds", default=f"{SEEDS[0]}-{SEEDS[-1]}",
                    help="first-last (inclusive) or a comma-separated list; never seeds 0-4, the tuning seeds")
+    p.add_argument("--populations-of", type=int, default=None,
+                   help="train the seeds as programs of this many (a population each, for a population variant)")
     args = p.parse_args()
     if "-" in args.seeds:
         first, last = (int(v) for v in args.seeds.split("-"))
@@ -219,7 +249,7 @@ def main():
     if args.stage in ("all", "optima"):
         optima(names)
     if args.stage in ("all", "train"):
-        train(names, args.variants.split(","), args.actors.split(","), seeds)
+        train(names, args.variants.split(","), args.actors.split(","), seeds, args.populations_of)
     table()
 
 

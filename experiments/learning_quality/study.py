@@ -7,6 +7,7 @@ optimum, chosen on seeds 0-4 and confirmed on fresh seeds 100-109.
     python experiments/learning_quality/study.py budget --seeds 0-4  # spring with 4000 episodes
     python experiments/learning_quality/study.py budget --episodes 2000 --eval-every 1 --population-every 50
     python experiments/learning_quality/study.py recommended        # the README's set on seeds 100-109
+    python experiments/learning_quality/study.py recommended --plants fo --actors prl --seeds 400-449
     python experiments/learning_quality/study.py table              # rebuild table.md
 
 ``screen`` trains the variants of a round (a static base and traced changes, all in one
@@ -100,6 +101,31 @@ ROUNDS = {
     # the one that passed R and R2, against tuned on fresh seeds (--seeds 300-309), every
     # tuning plant: its confirmation
     "R3": (ALL, _N, [("tuned", _T), ("sig.2 sigdec1", dict(_T, sigma=0.2, sigma_decay=1.0))]),
+    # R3's exploration inside the recommended set (a population of 5 copies its best member
+    # into its worst, so one crossing member could carry the others over x = 1): fo's 15 more
+    # choosing seeds (--seeds 5-19, three populations), counting kept-best seeds above 5 %.
+    # The rule, fixed before it ran: it goes to P2 if it has fewer such seeds than the
+    # recommended set and a kept-best median at most 0.3 points higher
+    "P": (("fo",), dict(_N, **RECOMMENDED), [("recommended", _T),
+                                             ("recommended+explore", dict(_T, sigma=0.2, sigma_decay=1.0))]),
+    # ... on the other tuning plants' choosing seeds 0-4 (one population each): it must not
+    # cost them (kept-best median at most 0.3 points higher on mr and ice, 10 on spring);
+    # then P3, fresh seeds 400-409 of every tuning plant (--seeds 400-409, two populations)
+    "P2": (("mr", "spring", "experiments.learning_quality.ice:plant"), dict(_N, **RECOMMENDED),
+           [("recommended", _T), ("recommended+explore", dict(_T, sigma=0.2, sigma_decay=1.0))]),
+    "P3": (ALL, dict(_N, **RECOMMENDED), [("recommended", _T),
+                                          ("recommended+explore", dict(_T, sigma=0.2, sigma_decay=1.0))]),
+    # P ended both with no seed above 5 % (the explore variant's median 0.56 points higher:
+    # out). The recommended set's recorded miss on fresh seeds (105-109: 3 of 5 runs at the
+    # non-crossing optimum) was thought to be a population's, so: 25 more choosing seeds
+    # (--seeds 20-44, five populations), and two ways for a crossing member to reach more of
+    # the others -- two copiers a step instead of one, or a step every 25 episodes instead
+    # of 50. The rule, fixed before it ran: a variant with fewer kept-best seeds above 5 %
+    # than the recommended set and a median at most 0.3 points higher goes to the other
+    # plants. (That miss had run without the population: ``recommended`` dropped it until
+    # 2026-12-24, see recommended.json's ``corrected``; rerun with it, 105-109 end at most 2.1 %.)
+    "P4": (("fo",), dict(_N, **RECOMMENDED), [("recommended", _T), ("recommended, 2 copiers", dict(_T, population_fraction=0.4)),
+                                             ("recommended, pbt25", dict(_T, population_every=25))]),
 }
 
 
@@ -117,23 +143,29 @@ def zero_cost(plant: str) -> float:
     return float(systems.rollout(system, params, jnp.zeros((system.n_steps, system.n_u))).cost)
 
 
-def summarise(result, idx: tuple, cstar: float) -> dict:
-    """The seeds of one grid point (``idx``: (g,), or () without a grid) of a RunResult."""
+def summarise(result, idx: tuple, cstar: float, more=()) -> dict:
+    """The seeds of one grid point (``idx``: (g,), or () without a grid) of a RunResult,
+    and of the same point of each RunResult in ``more`` (other seeds: populations of 5)."""
     from prl_jax.metrics import selector_report
-    fc, bc = result.final_cost[idx], result.best_cost[idx]
+    results = [result, *more]
+    cat = lambda get: np.concatenate([np.asarray(get(r)[idx]) for r in results])
+    fc, bc = cat(lambda r: r.final_cost), cat(lambda r: r.best_cost)
     gap = (fc - cstar) / cstar
     reports = [selector_report(c, m, int(c.max()) + 1, int(m.max()) + 1)
-               for c, m in zip(result.final["choices"][idx], result.final["modes"][idx])]
+               for c, m in zip(cat(lambda r: r.final["choices"]), cat(lambda r: r.final["modes"]))]
     return {"costs": fc.tolist(), "best_costs": bc.tolist(), "gap_median": float(np.median(gap)),
             "gap_worst": float(np.max(gap)), "best_gap_median": float(np.median((bc - cstar) / cstar)),
             "multi_region": int(sum(len(r["regions_visited"]) >= 2 for r in reports)),
             "agreement": [r["agreement"] for r in reports],
             "subpolicies_used": [len(r["subpolicies_used"]) for r in reports],
-            "critic_bias": float(np.median(result.eval_metrics["V_pred"][idx][:, -1] - fc)),
-            "diverged": int(result.diverged[idx].sum())}
+            "critic_bias": float(np.median(cat(lambda r: r.eval_metrics["V_pred"])[:, -1] - fc)),
+            "diverged": int(cat(lambda r: r.diverged).sum())}
 
 
 def screen(round_name: str, plants=None, seeds=tuple(SCREEN_SEEDS)) -> None:
+    """A round's variants on ``seeds``, PRL: all in one program (a grid of traced changes),
+    or, where the round's static base has a population step, each variant as populations
+    of 5 seeds of its own (a population spans a program's runs: variants must not mix)."""
     from prl_jax.config import Config, stack_hparams
     from prl_jax.execution import run
     round_plants, static, variants = ROUNDS[round_name]
@@ -143,15 +175,25 @@ def screen(round_name: str, plants=None, seeds=tuple(SCREEN_SEEDS)) -> None:
         base = Config(plant=plant, actor="prl", episodes=PLANTS[plant], **static)
         configs = [base.replace(**changes) for _, changes in variants]
         t0 = time.perf_counter()
-        result = run(base, seeds=seeds, grid=stack_hparams(configs))
+        if static.get("population_every"):
+            populations = [seeds[i:i + 5] for i in range(0, len(seeds), 5)]
+            summaries = []
+            for config in configs:
+                results = [run(config, seeds=pop) for pop in populations]
+                summaries.append(summarise(results[0], (), cstar, results[1:]))
+        else:
+            result = run(base, seeds=seeds, grid=stack_hparams(configs))
+            summaries = [summarise(result, (g,), cstar) for g in range(len(configs))]
         with open(HERE / "screen.jsonl", "a") as f:
-            for g, (name, changes) in enumerate(variants):
+            for (name, changes), summary in zip(variants, summaries):
                 row = {"round": round_name, "plant": plant, "actor": "prl", "variant": name,
                        "static": static, "changes": changes, "seeds": seeds,
-                       **summarise(result, (g,), cstar), "wall_s": time.perf_counter() - t0}
+                       **summary, "wall_s": time.perf_counter() - t0}
                 f.write(json.dumps(row) + "\n")
+                above = sum(c > 1.05 * cstar for c in row["best_costs"])
                 print(f"{round_name} {plant} {name:28s} median {100 * row['gap_median']:6.2f} %  "
-                      f"worst {100 * row['gap_worst']:6.2f} %", flush=True)
+                      f"worst {100 * row['gap_worst']:6.2f} %  kept-best {100 * row['best_gap_median']:6.2f} % / "
+                      f"{100 * (max(row['best_costs']) / cstar - 1):6.2f} %, {above} above 5 %", flush=True)
 
 
 def confirm(plants=tuple(PLANTS), refine=True) -> None:
@@ -223,8 +265,8 @@ def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500,
     out_path = HERE / "budget.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
     cstar, zero = c_star(plant), zero_cost(plant)
-    config = Config(plant=plant, actor="prl", episodes=episodes, eval_every=eval_every,
-                    population_every=population_every).with_options("tuned")
+    config = Config(plant=plant, actor="prl", episodes=episodes).with_options(
+        "tuned", eval_every=eval_every, population_every=population_every)
     t0 = time.perf_counter()
     result = run(config, seeds=list(seeds))
     gap = lambda c: ((np.asarray(c, float) - cstar) / cstar).tolist()
@@ -246,27 +288,31 @@ def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500,
           f"{100 * max(row['best_gap']):.1f} %, run {row['run_s']:.0f} s", flush=True)
 
 
-def recommended(plants=tuple(PLANTS)) -> None:
-    """The recommended set on the tuning plants' fresh seeds 100-109, as two populations of
-    5 (100-104, 105-109: a population is the 5 runs of one program, as on the held-out
+def recommended(plants=tuple(PLANTS), seeds=tuple(CONFIRM_SEEDS), actors=("prl", "rl"), population=True) -> None:
+    """The recommended set on the tuning plants' fresh seeds (100-109), as populations of 5
+    (100-104, 105-109: a population is the 5 runs of one program, as on the held-out
     plants), RL and PRL. Chosen on seeds 0-4 (rounds E1, E2) and never run on these seeds
-    before: this is its confirmation, beside ``confirm``'s independent tuned rows."""
+    before: this is its confirmation, beside ``confirm``'s independent tuned rows.
+    ``population=False``: the same without the population step (tuned + an evaluation
+    every episode, independent seeds), on the same seeds."""
     from prl_jax.config import Config
     from prl_jax.execution import run
     out_path = HERE / "recommended.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
-    done = {(r["plant"], r["actor"], r["seeds"][0]) for r in rows}
+    done = {(r["plant"], r["actor"], r["seeds"][0], r["population_every"]) for r in rows}
+    chosen = RECOMMENDED if population else dict(RECOMMENDED, population_every=0)
     for plant in plants:
         cstar, zero = c_star(plant), zero_cost(plant)
-        for actor in ("prl", "rl"):
-            for seeds in (CONFIRM_SEEDS[:5], CONFIRM_SEEDS[5:]):
-                if (plant, actor, seeds[0]) in done:
+        for actor in actors:
+            for pop in [list(seeds)[i:i + 5] for i in range(0, len(seeds), 5)]:
+                if (plant, actor, pop[0], chosen["population_every"]) in done:
                     continue
-                config = Config(plant=plant, actor=actor, episodes=PLANTS[plant], **RECOMMENDED).with_options("tuned")
+                config = Config(plant=plant, actor=actor, episodes=PLANTS[plant]).with_options("tuned", **chosen)
                 t0 = time.perf_counter()
-                result = run(config, seeds=seeds)
+                result = run(config, seeds=pop)
                 gap = lambda c: ((np.asarray(c, float) - cstar) / cstar).tolist()
-                row = {"plant": plant, "actor": actor, "options": config.option_set, **RECOMMENDED, "seeds": seeds,
+                row = {"plant": plant, "actor": actor, "options": config.option_set,
+                       "population_every": config.population_every, "eval_every": config.eval_every, "seeds": pop,
                        "episodes": config.episodes, "c_star": cstar, "zero_cost": zero,
                        "final_gap": gap(result.final_cost), "best_gap": gap(result.best_cost),
                        "diverged": int(result.diverged.sum()), "compile_s": result.compile_s,
@@ -274,7 +320,8 @@ def recommended(plants=tuple(PLANTS)) -> None:
                 rows.append(row)
                 out_path.write_text(json.dumps(rows, indent=1))
                 med = lambda v: 100 * float(np.median(v))
-                print(f"recommended {plant} {actor} seeds {seeds[0]}-{seeds[-1]}: kept-best {med(row['best_gap']):.2f} % "
+                print(f"recommended {plant} {actor} pbt{config.population_every} seeds {pop[0]}-{pop[-1]}: "
+                      f"kept-best {med(row['best_gap']):.2f} % "
                       f"/ {100 * max(row['best_gap']):.2f} %, final {med(row['final_gap']):.2f} % / "
                       f"{100 * max(row['final_gap']):.2f} %, run {row['run_s']:.0f} s", flush=True)
 
@@ -303,23 +350,30 @@ def table() -> None:
         lines.append("")
     rec_path = HERE / "recommended.json"
     if rec_path.is_file():
-        lines += ["## The recommended set, confirmed: seeds 100-109 as two populations of 5 (100-104 | 105-109)", "",
-                  "tuned + `population_every=50` + `eval_every=1`; kept-best: the actor of each run's lowest "
-                  "deterministic evaluation from x0 (model-free). Cells: median / worst seed over the 10 seeds, "
-                  "then per population.", "",
-                  "| plant | actor | kept-best: 10 seeds | kept-best: 100-104 \\| 105-109 | final: 10 seeds "
-                  "| every seed below u = 0 | run time (two programs) |", "|---|---|---|---|---|---|---|"]
+        lines += ["## The recommended set, confirmed on fresh seeds, as populations of 5", "",
+                  "*recommended*: tuned + `population_every=50` + `eval_every=1`; *without population*: tuned + "
+                  "`eval_every=1`, independent seeds, the same seeds. Kept-best: the actor of each run's lowest "
+                  "deterministic evaluation from x0 (model-free). Cells: median / worst seed over all seeds, then "
+                  "per population (of two). Rows recorded before 2026-12-24 as recommended ran without a "
+                  "population (`corrected` in recommended.json).", "",
+                  "| plant | actor | set | seeds | kept-best: all seeds | kept-best: per population | kept-best above 5 % "
+                  "| final: all seeds | every seed below u = 0 | run time (all programs) |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         both = lambda v: f"{pct(float(np.median(v)))} / {pct(max(v))}"
         groups: dict = {}
         for r in json.loads(rec_path.read_text()):
-            groups.setdefault((r["plant"], r["actor"]), []).append(r)
-        for (plant, actor), rs in groups.items():
+            block = (r["seeds"][0] // 100) * 100
+            groups.setdefault((r["plant"], r["actor"], r["population_every"], block), []).append(r)
+        for (plant, actor, every, _), rs in sorted(groups.items(), key=lambda kv: (list(PLANTS).index(kv[0][0]),
+                                                                                kv[0][1], kv[0][3], -kv[0][2])):
             rs = sorted(rs, key=lambda r: r["seeds"][0])
             best = [g for r in rs for g in r["best_gap"]]
             final = [g for r in rs for g in r["final_gap"]]
             below = all(r["c_star"] * (1 + g) < r["zero_cost"] for r in rs for g in r["best_gap"])
-            lines.append(f"| {plant.split(':')[0].rsplit('.', 1)[-1]} | {actor.upper()} | {both(best)} | "
-                         + " \\| ".join(both(r["best_gap"]) for r in rs) + f" | {both(final)} | "
+            per = " \\| ".join(both(r["best_gap"]) for r in rs) if len(rs) <= 2 else f"{len(rs)} populations"
+            lines.append(f"| {plant.split(':')[0].rsplit('.', 1)[-1]} | {actor.upper()} | "
+                         f"{'recommended' if every else 'without population'} | {rs[0]['seeds'][0]}-{rs[-1]['seeds'][-1]} | "
+                         f"{both(best)} | {per} | {sum(g > 0.05 for g in best)} of {len(best)} | {both(final)} | "
                          f"{'yes' if below else 'no'} | {sum(r['run_s'] for r in rs):.0f} s |")
         lines.append("")
     converge_path = HERE / "converge.json"
@@ -367,9 +421,12 @@ def table() -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "recommended", "table"))
-    p.add_argument("--seeds", default="0-4", help="screen, budget: first-last seed (0-4 to choose, 100-104 fresh)")
+    p.add_argument("--seeds", default=None, help="screen, budget, recommended: first-last seed (default: 0-4 to "
+                                                 "choose; recommended: the fresh 100-109)")
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
+    p.add_argument("--actors", default="prl,rl", help="recommended: comma-separated")
+    p.add_argument("--no-population", action="store_true", help="recommended: without its population step")
     p.add_argument("--no-refine", action="store_true")
     p.add_argument("--episodes", type=int, default=4000, help="budget: the run's episodes")
     p.add_argument("--eval-every", type=int, default=10, help="budget: 1 for the recommended set")
@@ -378,17 +435,18 @@ def main():
     from prl_jax.devices import use_host_devices
     use_host_devices()
     plants = tuple(args.plants.split(",")) if args.plants else None
-    first, last = (int(x) for x in args.seeds.split("-"))
+    default = CONFIRM_SEEDS if args.stage == "recommended" else SCREEN_SEEDS
+    seeds = default if args.seeds is None else (lambda a, b: tuple(range(int(a), int(b) + 1)))(*args.seeds.split("-"))
     if args.stage == "screen":
-        screen(args.round, plants, range(first, last + 1))
+        screen(args.round, plants, seeds)
     elif args.stage == "confirm":
         confirm(plants or tuple(PLANTS), refine=not args.no_refine)
     elif args.stage == "converge":
         converge(plants or ("mr", "fo"))
     elif args.stage == "recommended":
-        recommended(plants or tuple(PLANTS))
+        recommended(plants or tuple(PLANTS), seeds, tuple(args.actors.split(",")), population=not args.no_population)
     elif args.stage == "budget":
-        budget((plants or ("spring",))[0], episodes=args.episodes, seeds=tuple(range(first, last + 1)),
+        budget((plants or ("spring",))[0], episodes=args.episodes, seeds=tuple(seeds),
                eval_every=args.eval_every, population_every=args.population_every)
     table()
 
