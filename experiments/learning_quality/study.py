@@ -110,7 +110,8 @@ ROUNDS = {
                                              ("recommended+explore", dict(_T, sigma=0.2, sigma_decay=1.0))]),
     # ... on the other tuning plants' choosing seeds 0-4 (one population each): it must not
     # cost them (kept-best median at most 0.3 points higher on mr and ice, 10 on spring);
-    # then P3, fresh seeds 400-409 of every tuning plant (--seeds 400-409, two populations)
+    # then P3, fresh seeds 400-409 of every tuning plant (--seeds 400-409, two populations).
+    # Neither ran: P's rule stopped the exploration variant
     "P2": (("mr", "spring", "experiments.learning_quality.ice:plant"), dict(_N, **RECOMMENDED),
            [("recommended", _T), ("recommended+explore", dict(_T, sigma=0.2, sigma_decay=1.0))]),
     "P3": (ALL, dict(_N, **RECOMMENDED), [("recommended", _T),
