@@ -45,7 +45,9 @@ def seconds(code: str, path: str | None) -> float:
 
 
 def version(path: str | None) -> str:
-    env = dict(os.environ, **({"PYTHONPATH": path} if path else {}))
+    env = dict(os.environ)
+    if path:
+        env["PYTHONPATH"] = os.pathsep.join([path, *filter(None, [env.get("PYTHONPATH")])])
     return subprocess.run([sys.executable, "-c", "import ml_dtypes; print(ml_dtypes.__version__)"], env=env,
                           capture_output=True, text=True).stdout.strip()
 

@@ -5,7 +5,7 @@ process with its own empty cache, interleaved ``--repeat`` times. Prints each gr
 compile and run time (from its group record), the process's wall time, and the
 recommended / paper ratios of the medians (issue 17: at most 1.5x, or the trade-off).
 
-    python benchmarks/option_sets_time.py              # ~4 min on 2 CPU cores
+    python benchmarks/option_sets_time.py              # ~3 min on 2 CPU cores
 """
 
 from __future__ import annotations

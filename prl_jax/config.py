@@ -246,7 +246,7 @@ class Config:
         change options through ``overrides`` (or ``.replace`` after), e.g.
         ``Config().with_options("tuned", n_step=5)``; an option changed *before* that the
         set would replace is refused with its name (``Config(sigma=0.2).with_options("tuned")``)."""
-        return options.apply(self, name, keep=frozenset(overrides)).replace(**overrides)
+        return options.apply(self, name, overrides)
 
     @property
     def option_set(self) -> str:

@@ -68,20 +68,24 @@ def changes(config: Config) -> tuple[str, dict]:
     return best, diff
 
 
-def apply(config: Config, name: str, keep: frozenset = frozenset()) -> Config:
-    """``config`` with every option field set to the named set's value. An option that
-    ``config`` changed from its own set (``Config(population_every=50)`` is ``paper +
-    population_every=50``) and that the set would replace is refused, naming it, unless it
-    is in ``keep`` (the fields the caller sets again afterwards): silently training
-    without it is the mistake this catches."""
+def apply(config: Config, name: str, overrides: dict | None = None) -> Config:
+    """``config`` with every option field set to the named set's value, then ``overrides``
+    (one replace, so only the result is checked). An option that ``config`` changed from
+    its own set (``Config(population_every=50)`` is ``paper + population_every=50``) and
+    that the set would replace is refused, naming it, unless ``overrides`` gives it again:
+    silently training without it is the mistake this catches. A config records no history,
+    so a value that its closest set gives counts as that set's (``Config(n_step=10)`` is
+    ``paper + n_step=10``, but five of tuned's values given by hand are ``tuned`` minus the
+    rest, and another set replaces them without a word)."""
+    overrides = overrides or {}
     new = values(name, type(config))
     _, diff = changes(config)
-    lost = {k: v for k, v in diff.items() if k not in keep and new[k] != v}
+    lost = {k: v for k, v in diff.items() if k not in overrides and new[k] != v}
     if lost:
         given = ", ".join(f"{k}={v!r}" for k, v in sorted(lost.items()))
         raise ValueError(f"option set {name!r} would replace {given}, which the config set before it; pass "
                          f"{'it' if len(lost) == 1 else 'them'} after the set: with_options({name!r}, {given})")
-    return config.replace(**new)
+    return config.replace(**{**new, **overrides})
 
 
 def describe(config: Config) -> str:

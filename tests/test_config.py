@@ -116,6 +116,14 @@ def test_option_sets():
         tuned.replace(sigma=0.1, x0_noise=0.3).with_options("paper")
     assert Config(population_every=50).with_options("tuned", population_every=50).population_every == 50
     assert scaled.with_options("tuned") == tuned and Config(n_step=10).with_options("tuned") == Config().with_options("tuned")
+    # the set and the overrides are one replace: only the result is checked (tuned's 4
+    # rollouts alone would not fit a 2-transition buffer)
+    assert Config(buffer_size=2, batch_size=2).with_options("tuned", n_envs=1).n_envs == 1
+    with pytest.raises(ValueError, match=r"n_envs: must not exceed buffer_size=2"):
+        Config(buffer_size=2, batch_size=2).with_options("tuned")
+    # without a history, values that the closest set gives count as that set's (documented)
+    by_hand = Config(**{k: v for k, v in options.OPTION_SETS["tuned"].items() if k != "sat_guard"})
+    assert by_hand.option_set == "tuned + sat_guard=0.0" and by_hand.with_options("paper") == Config()
 
 
 def test_cli_options_flag_and_config_table_axes():

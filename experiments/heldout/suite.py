@@ -3,7 +3,7 @@
     python experiments/heldout/suite.py            # optima, training, table.md (resumes)
     python experiments/heldout/suite.py optima     # C* and its second opinion only
     python experiments/heldout/suite.py table      # table.md from optima.json, results.json
-    python experiments/heldout/suite.py train --variants tuned+pbt50+eval1 --actors prl --seeds 400-424 --populations-of 5
+    python experiments/heldout/suite.py train --variants tuned+pbt50+eval1 --seeds 400-424 --populations-of 5
 
 The plants (``plants.py``) were written before any option was measured on them, and no
 option was chosen on them: options are chosen on the tuning plants (fo, mr, spring, ice;
@@ -188,21 +188,23 @@ def table() -> None:
         order = {v: i for i, v in enumerate(VARIANTS)}
         # seed sets trained as several programs (--populations-of): one table over all of them
         blocks: dict = {}
-        for r in rows:
-            if r["seeds"][0] >= 400:
-                blocks.setdefault((r["plant"], r["actor"], r["variant"]), []).append(r)
+        for r in sorted(rows, key=lambda r: r["seeds"][0]):
+            if r["seeds"][0] >= 400:  # per program size; a row whose seeds an earlier row has is left out
+                group = blocks.setdefault((r["plant"], r["actor"], r["variant"], len(r["seeds"])), [])
+                if not set(r["seeds"]) & {s for other in group for s in other["seeds"]}:
+                    group.append(r)
         if blocks:
-            lines += ["", "## Training, seeds from 400 on, as programs (populations) of 5", "",
-                      "| plant | actor | variant | seeds | programs | gap median | gap worst | kept-best median "
+            lines += ["", "## Training, seeds from 400 on, as several programs (for a population variant, a "
+                      "population each)", "",
+                      "| plant | actor | variant | seeds | programs of | gap median | gap worst | kept-best median "
                       "| kept-best worst | kept-best above 6 % | programs with a kept-best median above 3 % | run time |",
                       "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-            for (plant, actor, variant), rs in sorted(blocks.items(), key=lambda kv: (
-                    list(PLANTS).index(kv[0][0]), kv[0][1] != "prl", order.get(kv[0][2], 99))):
-                rs = sorted(rs, key=lambda r: r["seeds"][0])
+            for (plant, actor, variant, size), rs in sorted(blocks.items(), key=lambda kv: (
+                    list(PLANTS).index(kv[0][0]), kv[0][1] != "prl", order.get(kv[0][2], 99), kv[0][3])):
                 gaps = [(c - r["c_star"]) / r["c_star"] for r in rs for c in r["costs"]]
                 best = [(c - r["c_star"]) / r["c_star"] for r in rs for c in r["best_costs"]]
                 lines.append(f"| {plant} | {actor.upper()} | {variant} | {rs[0]['seeds'][0]}-{rs[-1]['seeds'][-1]} | "
-                             f"{len(rs)} | {pct(float(np.median(gaps)))} | {pct(max(gaps))} | "
+                             f"{len(rs)} x {size} | {pct(float(np.median(gaps)))} | {pct(max(gaps))} | "
                              f"{pct(float(np.median(best)))} | {pct(max(best))} | {sum(b > 0.06 for b in best)} of "
                              f"{len(best)} | {sum(r['best_gap_median'] > 0.03 for r in rs)} of {len(rs)} | "
                              f"{sum(r['run_s'] for r in rs):.0f} s |")

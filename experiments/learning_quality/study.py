@@ -300,13 +300,13 @@ def recommended(plants=tuple(PLANTS), seeds=tuple(CONFIRM_SEEDS), actors=("prl",
     from prl_jax.execution import run
     out_path = HERE / "recommended.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
-    done = {(r["plant"], r["actor"], r["seeds"][0], r["population_every"]) for r in rows}
+    done = {(r["plant"], r["actor"], tuple(r["seeds"]), r["population_every"]) for r in rows}
     chosen = RECOMMENDED if population else dict(RECOMMENDED, population_every=0)
     for plant in plants:
         cstar, zero = c_star(plant), zero_cost(plant)
         for actor in actors:
             for pop in [list(seeds)[i:i + 5] for i in range(0, len(seeds), 5)]:
-                if (plant, actor, pop[0], chosen["population_every"]) in done:
+                if (plant, actor, tuple(pop), chosen["population_every"]) in done:
                     continue
                 config = Config(plant=plant, actor=actor, episodes=PLANTS[plant]).with_options("tuned", **chosen)
                 t0 = time.perf_counter()
@@ -422,8 +422,8 @@ def table() -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "recommended", "table"))
-    p.add_argument("--seeds", default=None, help="screen, budget, recommended: first-last seed (default: 0-4 to "
-                                                 "choose; recommended: the fresh 100-109)")
+    p.add_argument("--seeds", default=None, help="screen, budget, recommended: first-last or a comma-separated list "
+                                                 "(default: 0-4 to choose; recommended: the fresh 100-109)")
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
     p.add_argument("--actors", default="prl,rl", help="recommended: comma-separated")
@@ -437,7 +437,15 @@ def main():
     use_host_devices()
     plants = tuple(args.plants.split(",")) if args.plants else None
     default = CONFIRM_SEEDS if args.stage == "recommended" else SCREEN_SEEDS
-    seeds = default if args.seeds is None else (lambda a, b: tuple(range(int(a), int(b) + 1)))(*args.seeds.split("-"))
+    try:
+        seeds = tuple(default) if args.seeds is None else (
+            tuple(range(int(args.seeds.split("-")[0]), int(args.seeds.split("-")[1]) + 1)) if "-" in args.seeds
+            else tuple(int(v) for v in args.seeds.split(",")))
+    except (ValueError, IndexError):
+        p.error(f"--seeds {args.seeds}: give first-last (100-109) or a comma-separated list")
+    if args.stage == "recommended" and set(seeds) & set(range(45)):
+        p.error(f"--seeds {args.seeds}: the recommended set's confirmation takes fresh seeds, none of 0-44 "
+                f"(the seeds its options were chosen on)")
     if args.stage == "screen":
         screen(args.round, plants, seeds)
     elif args.stage == "confirm":
