@@ -32,11 +32,17 @@ _TIMED = ("import time; _t = time.perf_counter()\n{body}\n"
           "print(time.perf_counter() - _t)")
 
 
-def seconds(code: str, path: str | None) -> float:
-    """Seconds ``code`` takes in a fresh interpreter (its own figure, where it prints one)."""
+def _env(path: str | None) -> dict:
+    """This process's environment, with ``path`` first on PYTHONPATH when given."""
     env = dict(os.environ)
     if path:
         env["PYTHONPATH"] = os.pathsep.join([path, *filter(None, [env.get("PYTHONPATH")])])
+    return env
+
+
+def seconds(code: str, path: str | None) -> float:
+    """Seconds ``code`` takes in a fresh interpreter (its own figure, where it prints one)."""
+    env = _env(path)
     body = code if "perf_counter" in code else _TIMED.format(body=code)
     done = subprocess.run([sys.executable, "-c", body], env=env, capture_output=True, text=True)
     if done.returncode:
@@ -45,10 +51,7 @@ def seconds(code: str, path: str | None) -> float:
 
 
 def version(path: str | None) -> str:
-    env = dict(os.environ)
-    if path:
-        env["PYTHONPATH"] = os.pathsep.join([path, *filter(None, [env.get("PYTHONPATH")])])
-    return subprocess.run([sys.executable, "-c", "import ml_dtypes; print(ml_dtypes.__version__)"], env=env,
+    return subprocess.run([sys.executable, "-c", "import ml_dtypes; print(ml_dtypes.__version__)"], env=_env(path),
                           capture_output=True, text=True).stdout.strip()
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -31,7 +32,7 @@ def one(flags: list[str], tmp: Path) -> dict:
     """One fresh process of the quick sweep (no reference solve: the same for both sets)."""
     out, cache = tmp / "out", tmp / "cache"
     for p in (out, cache):
-        subprocess.run(["rm", "-rf", str(p)], check=True)
+        shutil.rmtree(p, ignore_errors=True)
     env = {**os.environ, "PRL_JAX_CACHE": str(cache)}
     t0 = time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "prl_jax.sweep", "--no-reference", "--no-figures", "--quiet",

@@ -34,7 +34,6 @@ from .results import atomic_write
 FORMAT = 1
 
 
-
 class Unusable(ValueError):
     """A checkpoint that cannot be read, or that another run wrote (other configuration,
     code, packages, seeds, chunking, devices or carry shapes)."""

@@ -31,6 +31,7 @@ sys.path.insert(0, str(HERE.parents[1]))  # the plants are experiments.heldout.p
 
 from experiments.heldout import second_opinion  # noqa: E402
 from experiments.heldout.plants import PLANTS  # noqa: E402
+from experiments.seeds import populations, seed_list  # noqa: E402
 
 SEEDS = list(range(100, 105))
 EPISODES = 400
@@ -110,8 +111,8 @@ def train(names, variants, actors, seeds=SEEDS, populations_of: int | None = Non
     as one program (a row, and for a population variant one population) per consecutive
     ``populations_of`` seeds."""
     if populations_of:
-        for i in range(0, len(seeds), populations_of):
-            train(names, variants, actors, seeds[i:i + populations_of])
+        for pop in populations(seeds, populations_of):
+            train(names, variants, actors, pop)
         return
     from prl_jax.config import Config
     from prl_jax.execution import run
@@ -235,11 +236,10 @@ def main():
     p.add_argument("--populations-of", type=int, default=None,
                    help="train the seeds as programs of this many (a population each, for a population variant)")
     args = p.parse_args()
-    if "-" in args.seeds:
-        first, last = (int(v) for v in args.seeds.split("-"))
-        seeds = list(range(first, last + 1))
-    else:
-        seeds = [int(v) for v in args.seeds.split(",") if v]
+    try:
+        seeds = seed_list(args.seeds)
+    except ValueError as e:
+        p.error(f"--seeds {e}")
     if not seeds or set(seeds) & set(range(5)):
         p.error(f"--seeds {args.seeds}: give fresh seeds, none of 0-4 (the tuning plants' seeds)")
     from prl_jax.devices import use_host_devices

@@ -31,6 +31,8 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))  # the ice plant is experiments.learning_quality.ice
+from experiments.seeds import populations, seed_list  # noqa: E402
+
 PLANTS = {"fo": 500, "mr": 300, "spring": 500, "experiments.learning_quality.ice:plant": 300}
 SCREEN_SEEDS, CONFIRM_SEEDS = list(range(5)), list(range(100, 110))
 #: the README's recommended model-free set: tuned + a population step every 50 episodes over
@@ -177,10 +179,9 @@ def screen(round_name: str, plants=None, seeds=tuple(SCREEN_SEEDS)) -> None:
         configs = [base.replace(**changes) for _, changes in variants]
         t0 = time.perf_counter()
         if static.get("population_every"):
-            populations = [seeds[i:i + 5] for i in range(0, len(seeds), 5)]
             summaries = []
             for config in configs:
-                results = [run(config, seeds=pop) for pop in populations]
+                results = [run(config, seeds=pop) for pop in populations(seeds)]
                 summaries.append(summarise(results[0], (), cstar, results[1:]))
         else:
             result = run(base, seeds=seeds, grid=stack_hparams(configs))
@@ -305,7 +306,7 @@ def recommended(plants=tuple(PLANTS), seeds=tuple(CONFIRM_SEEDS), actors=("prl",
     for plant in plants:
         cstar, zero = c_star(plant), zero_cost(plant)
         for actor in actors:
-            for pop in [list(seeds)[i:i + 5] for i in range(0, len(seeds), 5)]:
+            for pop in populations(seeds):
                 if (plant, actor, tuple(pop), chosen["population_every"]) in done:
                     continue
                 config = Config(plant=plant, actor=actor, episodes=PLANTS[plant]).with_options("tuned", **chosen)
@@ -438,11 +439,9 @@ def main():
     plants = tuple(args.plants.split(",")) if args.plants else None
     default = CONFIRM_SEEDS if args.stage == "recommended" else SCREEN_SEEDS
     try:
-        seeds = tuple(default) if args.seeds is None else (
-            tuple(range(int(args.seeds.split("-")[0]), int(args.seeds.split("-")[1]) + 1)) if "-" in args.seeds
-            else tuple(int(v) for v in args.seeds.split(",")))
-    except (ValueError, IndexError):
-        p.error(f"--seeds {args.seeds}: give first-last (100-109) or a comma-separated list")
+        seeds = tuple(default if args.seeds is None else seed_list(args.seeds))
+    except ValueError as e:
+        p.error(f"--seeds {e}")
     if args.stage == "recommended" and set(seeds) & set(range(45)):
         p.error(f"--seeds {args.seeds}: the recommended set's confirmation takes fresh seeds, none of 0-44 "
                 f"(the seeds its options were chosen on)")
