@@ -152,7 +152,8 @@ class Config:
     selector_balance: float = traced(0.0, "weight of the PRL selector load-balancing loss", ge0)
     patience: float = traced(0.0, "stop a run's learning once this many episodes pass without a new best "
                              "deterministic cost at the evaluations (0: never); the run ends when all of "
-                             "its runs have stopped", ge0)
+                             "its runs have stopped. With a population: every member stops at once, "
+                             "when the population's best cost has gone this long without a new best", ge0)
     patience_tol: float = traced(0.001, "a new best must lower the best deterministic cost by this "
                                  "fraction to reset the patience", unit)
     population_every: int = static(0, int, "population-based training over the run axis (prl_jax.population): "
@@ -193,13 +194,14 @@ class Config:
         need(self.population_every % self.eval_every == 0, "population_every",
              f"must be a multiple of eval_every={self.eval_every} (a population step ranks evaluations)")
         if self.population_every:
-            need(self.patience == 0, "patience", "must be 0 with population_every > 0 (a population "
-                 "member that stopped learning would still be copied and ranked)")
             for name in self.population_fields.split(","):
                 try:
                     field_bounds(type(self), name.strip())
                 except ValueError as e:
                     raise ValueError(f"Config.population_fields: {e}") from None
+                if name.strip() in ("patience", "patience_tol"):
+                    raise ValueError(f"Config.population_fields: {name.strip()!r} is the population's own "
+                                     f"convergence rule, one value for every member; it cannot be explored")
         from . import systems
         need(":" in self.plant or self.plant in systems.names(), "plant",
              f"unknown plant; known plants: {', '.join(systems.names())} "

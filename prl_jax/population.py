@@ -12,8 +12,12 @@ model-free signal kept-best already uses, nothing of the optimum -- and
   inverse (a fair coin per field), clipped to the field's declared range.
 
 A member keeps its own replay buffer, random key and kept-best record, so its best
-policy is one it evaluated itself. Everything here is a pure function of arrays with the
-population axis first; ``population_blocks`` puts them between the trainer's blocks.
+policy is one it evaluated itself. The convergence rule (``Config.patience``) is the
+population's: every member stops learning at once when the lowest kept-best cost of any
+member has gone ``patience`` episodes without falling by ``patience_tol`` (``converge``),
+so no stopped member is ever ranked or copied. Everything here is a pure function of
+arrays with the population axis first; ``population_blocks`` puts them between the
+trainer's blocks.
 """
 
 from __future__ import annotations
@@ -82,6 +86,30 @@ def copy_members(state, source: jax.Array):
     return state._replace(learner=take(state.learner), average=take(state.average))
 
 
+def best_of(best_cost: jax.Array, n_members: int) -> jax.Array:
+    """The population's best cost: the lowest finite kept-best cost of the first
+    ``n_members`` (the rest are padding); +inf while none is finite."""
+    c = best_cost[:n_members]
+    return jnp.min(jnp.where(jnp.isfinite(c), c, jnp.inf))
+
+
+def converge(state, best_before: jax.Array, since_before: jax.Array, patience: jax.Array, tol: jax.Array,
+             episode: jax.Array, per_block: int, n_members: int):
+    """The convergence rule over a whole population after a block that ended at ``episode``,
+    from the population's record before it (its best cost and the episodes since that
+    last fell): the count restarts when the population's best cost fell below
+    ``best_before`` by a fraction ``tol`` (the first finite one always counts) and
+    otherwise grows by ``per_block``; every member holds it as ``since_best`` (replacing
+    the member's own count). Once it reaches ``patience`` (> 0) every member that has not
+    stopped stops there (``stopped_at = episode``)."""
+    after = best_of(state.best_cost, n_members)
+    gained = jnp.isfinite(after) & (~jnp.isfinite(best_before) | (after < best_before - tol * jnp.abs(best_before)))
+    since = jnp.where(gained, 0.0, since_before + per_block)
+    stop = (patience > 0) & (since >= patience)
+    stopped_at = jnp.where((state.stopped_at < 0) & stop, episode, state.stopped_at).astype(state.stopped_at.dtype)
+    return state._replace(since_best=jnp.full_like(state.since_best, since), stopped_at=stopped_at)
+
+
 def settings(config: Config) -> dict[str, Any]:
     """The population step's static settings from ``config``."""
     fields = tuple(f.strip() for f in config.population_fields.split(",") if f.strip())
@@ -94,16 +122,24 @@ def population_blocks(trainer, n_members: int):
     over a whole population: each block trains every member (``vmap`` of the trainer's
     block), then at every ``population_every`` episodes but the last a population step
     runs. ``steps`` holds per member and block the ``source`` it copied (-1: none, or no
-    step) and the value of every explored field after the block."""
+    step) and the value of every explored field after the block. The members' own
+    convergence rule is off; ``converge`` applies the population's (every member carries
+    the same ``patience``, checked at launch), and no step runs once it stopped them."""
     config = trainer.config
     s = settings(config)
     every_blocks = config.population_every // config.eval_every
+    per_block = config.eval_every
     one_block = jax.vmap(lambda st, h, b: trainer.blocks(st, h, b, 1), (0, 0, None))
 
     def step(carry, b):
         states, hp, key = carry
-        states, (metrics, ev) = one_block(states, hp, b)
-        due = ((b + 1) % every_blocks == 0) & (b + 1 < trainer.n_blocks)
+        before = best_of(states.best_cost, n_members), states.since_best[0]
+        states, (metrics, ev) = one_block(states, {**hp, "patience": jnp.zeros_like(hp["patience"])}, b)
+        states = converge(states, *before, hp["patience"][0], hp["patience_tol"][0], (b + 1) * per_block,
+                          per_block, n_members)
+        stopped = states.stopped_at >= 0
+        ev = {**ev, "stopped": stopped[:, None]}
+        due = ((b + 1) % every_blocks == 0) & (b + 1 < trainer.n_blocks) & ~jnp.any(stopped)
         ex = exploit_explore(jax.random.fold_in(key, b), ev["C"][:, 0], hp, n_members,
                              s["fraction"], s["fields"], s["perturb"], s["bounds"])
         states = jax.lax.cond(due, lambda st: copy_members(st, ex.source), lambda st: st, states)

@@ -1,7 +1,9 @@
-"""Shared test fixtures: the single-region linear-quadratic plant, a small config, and a
-sweep's records read back without their timings."""
+"""Shared test fixtures: the single-region linear-quadratic plant, a small config, a
+sweep's records read back without their timings, and the convergence rule by hand."""
 
 import json
+
+import numpy as np
 
 from prl_jax import systems as S
 
@@ -68,3 +70,15 @@ def write_user_config(directory) -> str:
     """Write ``USER_CONFIG`` as ``my_config.py`` in ``directory``; returns its module name."""
     (directory / "my_config.py").write_text(USER_CONFIG)
     return "my_config"
+
+
+def stops_by_hand(eval_C, patience, tol, per_block):
+    """The convergence rule by hand: the episode at which a run stops learning, -1 if never."""
+    best, since = np.inf, 0.0
+    for b, c in enumerate(eval_C):
+        gained = np.isfinite(c) and c < best and (not np.isfinite(best) or c < best - tol * abs(best))
+        best = min(best, c) if np.isfinite(c) else best
+        since = 0.0 if gained else since + per_block
+        if patience > 0 and since >= patience:
+            return (b + 1) * per_block
+    return -1

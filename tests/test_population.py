@@ -2,12 +2,14 @@
 and a population run against its own records and against independent runs."""
 
 import math
+from typing import NamedTuple
 
 import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import stops_by_hand
 
 from prl_jax import population
 from prl_jax.config import Config
@@ -100,7 +102,7 @@ def test_copy_members_moves_the_learner_and_average_only():
 @pytest.mark.parametrize("changes, match", [
     (dict(population_every=15), "population_every: must be a multiple of eval_every=10"),
     (dict(population_every=10, population_fields="actor_lr,n_envs"), "population_fields: .*'n_envs' is not a traced"),
-    (dict(population_every=10, patience=50.0), "patience: must be 0 with population_every > 0"),
+    (dict(population_every=10, population_fields="actor_lr,patience"), "'patience' is the population's own"),
     (dict(population_every=10, population_fraction=0.6), r"population_fraction: must be in \(0, 0.5\]"),
     (dict(population_every=10, population_perturb=1.0), "population_perturb: must be > 1"),
 ])
@@ -118,7 +120,8 @@ def runs():
     return {"pop": run(base.replace(population_every=10), seeds=4),
             "again": run(base.replace(population_every=10), seeds=4),
             "plain": run(base, seeds=4),
-            "no_step": run(base.replace(population_every=40), seeds=4)}
+            "no_step": run(base.replace(population_every=40), seeds=4),
+            "pop_rule": run(base.replace(population_every=10, patience=20.0, patience_tol=0.5), seeds=4)}
 
 
 @pytest.mark.slow
@@ -153,15 +156,87 @@ def test_population_is_deterministic_and_a_population_without_steps_is_independe
     assert runs["plain"].population is None
 
 
-def test_a_population_needs_two_runs_and_no_convergence_rule():
+def test_a_population_needs_two_runs_and_one_convergence_rule():
     config = Config(**SMALL, population_every=10)
     with pytest.raises(ValueError, match="needs at least 2 runs"):
         run(config, seeds=1)
     from prl_jax.config import stack_hparams
     grid = stack_hparams([config, config.replace(patience=0.0)])
     grid["patience"] = np.asarray([0.0, 20.0], grid["patience"].dtype)
-    with pytest.raises(ValueError, match="cannot use the convergence rule"):
+    with pytest.raises(ValueError, match="share one convergence rule, but the grid gives patience = 0, 20"):
         run(config, seeds=2, grid=grid)
+
+
+class _Record(NamedTuple):  # the fields of a RunnerState the convergence rule reads and writes
+    best_cost: jax.Array
+    since_best: jax.Array
+    stopped_at: jax.Array
+
+
+def test_converge_counts_from_the_populations_best_and_stops_every_member_at_once():
+    def step(best_cost, since, best_before, patience=20.0, tol=0.1, stopped=(-1, -1, -1, -1)):
+        # since_best after the block is each member's own count, which the rule replaces
+        state = _Record(jnp.asarray(best_cost), jnp.array([0.0, 40.0, 10.0, 0.0]), jnp.asarray(stopped, jnp.int32))
+        return population.converge(state, jnp.float32(best_before), jnp.float32(since), jnp.float32(patience),
+                                   jnp.float32(tol), jnp.int32(50), 10, 3)
+    # the best of the three members (padding, 0.1, left out) fell from 2.0 to 1.7: by more
+    # than 10 %, so the count restarts, for every member
+    out = step([3.0, 1.7, jnp.nan, 0.1], 10.0, 2.0)
+    np.testing.assert_array_equal(out.since_best, 0.0)
+    np.testing.assert_array_equal(out.stopped_at, -1)
+    # 2.0 -> 1.9 is under 10 %: one block (10 episodes) more; at 20 every member stops
+    np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 0.0, 2.0).since_best, 10.0)
+    out = step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0)
+    np.testing.assert_array_equal(out.since_best, 20.0)
+    np.testing.assert_array_equal(out.stopped_at, 50)
+    # a member's own new best that is not the population's does not restart the count
+    np.testing.assert_array_equal(step([1.0, 1.5, 5.0, 9.0], 10.0, 1.0).stopped_at, 50)
+    # the first finite best always counts; none finite is no gain; patience 0 never stops;
+    # an earlier stop is kept
+    np.testing.assert_array_equal(step([jnp.inf, 4.0, jnp.nan, 0.0], 10.0, jnp.inf).since_best, 0.0)
+    np.testing.assert_array_equal(step([jnp.inf, jnp.nan, jnp.inf, 0.0], 10.0, jnp.inf).since_best, 20.0)
+    np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0, patience=0.0).stopped_at, -1)
+    np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0, stopped=(30,) * 4).stopped_at, 30)
+
+
+@pytest.mark.slow
+def test_a_population_with_the_convergence_rule_stops_as_one(runs):
+    """patience = two blocks with a 50 % tolerance: every member stops where the rule by hand
+    says from the population's best evaluation per block (kept-best of the population is
+    the running minimum over members and blocks); until then it is the population without
+    the rule, bit for bit; after it no member is copied and the run ends a block later."""
+    r, plain = runs["pop_rule"], runs["pop"]
+    per = SMALL["eval_every"]
+    want = stops_by_hand(np.where(np.isfinite(r.eval_C), r.eval_C, np.inf).min(axis=0)[1:], 20.0, 0.5, per)
+    assert 0 < want < SMALL["episodes"], want  # the case tested: a stop before the last block
+    np.testing.assert_array_equal(r.stopped_at, want)
+    assert r.episodes_run == want + per
+    k = want // per
+    np.testing.assert_array_equal(r.eval_C[:, :k + 1], plain.eval_C[:, :k + 1])
+    np.testing.assert_array_equal(r.population["source"][:, :k - 1], plain.population["source"][:, :k - 1])
+    assert np.all(r.population["source"][:, k - 1:] == -1)
+    np.testing.assert_allclose(r.final_cost, np.min(r.eval_C[:, 1:k + 1], axis=1), rtol=1e-6)  # kept-best
+    # so the rule can be read off a run without it, as experiments/stopping.py does for a
+    # choice of patience: the same stop, and each member's kept-best cost there
+    import importlib.util
+    from pathlib import Path
+    spec = importlib.util.spec_from_file_location("stopping", Path(__file__).parents[1] / "experiments" / "stopping.py")
+    stopping = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(stopping)
+    read = stopping.stopped(stopping.kept_best_steps(plain.eval_C, plain.eval_episodes), SMALL["episodes"], per,
+                            20.0, 0.5, run_s=1.0)
+    assert read["stopped_at"] == want and read["episodes_run"] == r.episodes_run
+    np.testing.assert_array_equal(np.asarray(read["best_costs"], np.float32), r.best_cost)
+
+
+def test_the_sweep_refuses_a_population_whose_members_differ_in_their_convergence_rule(tmp_path, capsys):
+    from prl_jax import sweep
+    with pytest.raises(SystemExit) as e:  # patience is traced: the two values would share a group
+        sweep.main(["--plant", "fo", "--actor", "rl", "--episodes", "20", "--eval-every", "10", "--seeds", "2",
+                    "--population-every", "10", "--patience", "10,20", "--quiet", "--out", str(tmp_path / "p")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and "--patience: group" in err[-1] and "share one convergence rule; got 10, 20" in err[-1]
+    assert not (tmp_path / "p").exists()
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import SMALL, lq_plant
+from helpers import SMALL, lq_plant, stops_by_hand
 
 from prl_jax import buffer as replay
 from prl_jax import systems
@@ -476,18 +476,6 @@ def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     np.testing.assert_array_equal(busy[-1].result().final_cost, quick.final_cost)  # same program, same runs
 
 
-def _stops(eval_C, patience, tol, per_block):
-    """The convergence rule by hand: the episode at which a run stops learning, -1 if never."""
-    best, since = np.inf, 0.0
-    for b, c in enumerate(eval_C):
-        gained = np.isfinite(c) and c < best and (not np.isfinite(best) or c < best - tol * abs(best))
-        best = min(best, c) if np.isfinite(c) else best
-        since = 0.0 if gained else since + per_block
-        if patience > 0 and since >= patience:
-            return (b + 1) * per_block
-    return -1
-
-
 @pytest.mark.slow
 def test_convergence_rule_stops_learning_and_the_run():
     """patience = 20 episodes with a 50 % improvement tolerance: each seed stops where the
@@ -499,7 +487,7 @@ def test_convergence_rule_stops_learning_and_the_run():
     rule = base.replace(patience=20.0, patience_tol=0.5)
     r, plain = run(rule, seeds=3), run(base, seeds=3, chunks=8)  # chunks as the rule's: one program
     per = base.eval_every
-    want = [_stops(r.eval_C[s, 1:], 20.0, 0.5, per) for s in range(3)]
+    want = [stops_by_hand(r.eval_C[s, 1:], 20.0, 0.5, per) for s in range(3)]
     np.testing.assert_array_equal(r.stopped_at, want)
     assert all(w > 0 for w in want), want  # the case tested: every seed stops
     assert r.episodes_run == min(80, max(want) + per) < 80
@@ -515,7 +503,7 @@ def test_convergence_rule_stops_learning_and_the_run():
     # the first evaluation is a new best (the best before it is +inf): no run stops at it,
     # even with a patience of one block and no tolerance (the same program: both traced)
     eager = run(base.replace(patience=float(per), patience_tol=0.0), seeds=3)
-    np.testing.assert_array_equal(eager.stopped_at, [_stops(eager.eval_C[s, 1:], per, 0.0, per) for s in range(3)])
+    np.testing.assert_array_equal(eager.stopped_at, [stops_by_hand(eager.eval_C[s, 1:], per, 0.0, per) for s in range(3)])
     assert (eager.stopped_at != per).all() and eager.programs_from == "memory"
 
 

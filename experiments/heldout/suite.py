@@ -46,6 +46,10 @@ VARIANTS = {
     # same training as without, kept-best over 10x as many policies
     "tuned+eval1": ("tuned", {"eval_every": 1}, EPISODES),
     "tuned+pbt50+eval1": ("tuned", {"population_every": 50, "eval_every": 1}, EPISODES),
+    # the same at the budget spring's target needed (learning_quality `study.py budget`), with
+    # the population's convergence rule chosen on the tuning plants (`study.py stopping`)
+    "tuned+pbt50+eval1+ep4000+stop1000": ("tuned", {"population_every": 50, "eval_every": 1, "patience": 1000.0,
+                                                    "patience_tol": 0.01}, 4000),
     # exploration noise from 0.2 falling to 0 (learning_quality rounds R-R3: fewer fo seeds
     # at its non-crossing local optimum); reported here, chosen on the tuning plants
     "tuned+explore": ("tuned", {"sigma": 0.2, "sigma_decay": 1.0}, EPISODES),
@@ -198,8 +202,9 @@ def table() -> None:
             lines += ["", "## Training, seeds from 400 on, as several programs (for a population variant, a "
                       "population each)", "",
                       "| plant | actor | variant | seeds | programs of | gap median | gap worst | kept-best median "
-                      "| kept-best worst | kept-best above 6 % | programs with a kept-best median above 3 % | run time |",
-                      "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+                      "| kept-best worst | kept-best above 6 % | programs with a kept-best median above 3 % "
+                      "| episodes run, per program | run time |",
+                      "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
             for (plant, actor, variant, size), rs in sorted(blocks.items(), key=lambda kv: (
                     list(PLANTS).index(kv[0][0]), kv[0][1] != "prl", order.get(kv[0][2], 99), kv[0][3])):
                 gaps = [(c - r["c_star"]) / r["c_star"] for r in rs for c in r["costs"]]
@@ -208,7 +213,9 @@ def table() -> None:
                              f"{len(rs)} x {size} | {pct(float(np.median(gaps)))} | {pct(max(gaps))} | "
                              f"{pct(float(np.median(best)))} | {pct(max(best))} | {sum(b > 0.06 for b in best)} of "
                              f"{len(best)} | {sum(r['best_gap_median'] > 0.03 for r in rs)} of {len(rs)} | "
-                             f"{sum(r['run_s'] for r in rs):.0f} s |")
+                             + (f"{', '.join(str(r['episodes_run']) for r in rs)} of {rs[0]['episodes_max']}"
+                                if any(r["episodes_run"] < r["episodes_max"] for r in rs) else f"{rs[0]['episodes_max']}")
+                             + f" | {sum(r['run_s'] for r in rs):.0f} s |")
         for seeds in sorted({tuple(r["seeds"]) for r in rows if r["seeds"][0] < 400}):
             lines += ["", f"## Training, seeds {seeds[0]}-{seeds[-1]}", "",
                       "| plant | actor | variant | gap median | gap worst | kept-best median | kept-best worst "

@@ -32,12 +32,23 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))  # the ice plant is experiments.learning_quality.ice
 from experiments.seeds import populations, seed_list  # noqa: E402
+from experiments.stopping import kept_best_steps, stopped  # noqa: E402
 
 PLANTS = {"fo": 500, "mr": 300, "spring": 500, "experiments.learning_quality.ice:plant": 300}
 SCREEN_SEEDS, CONFIRM_SEEDS = list(range(5)), list(range(100, 110))
 #: the README's recommended model-free set: tuned + a population step every 50 episodes over
 #: the 5 runs of a program + an evaluation after every episode, answered by the kept-best actor
 RECOMMENDED = dict(population_every=50, eval_every=1)
+#: the population's convergence rule (``Config.patience``, ``patience_tol``) at the generous
+#: budget: the candidates, read off the recommended set's 4000-episode runs on seeds 0-4
+#: (``stopping``). Fixed before those runs: the rule chosen is the one that runs the fewest
+#: episodes over the four tuning plants while every plant still meets its issue-17 target
+#: at the stop (fo, mr, ice: PRL kept-best median <= 2 %, worst <= 5 %; spring: median
+#: <= 25 %, every seed below u = 0).
+STOPPING = [(p, t) for t in (0.001, 0.01) for p in (100.0, 250.0, 500.0, 1000.0)]
+#: the recommended set with a generous budget and the rule chosen from STOPPING
+GENEROUS = dict(RECOMMENDED, patience=1000.0, patience_tol=0.01)
+GENEROUS_EPISODES = 4000
 
 # the screening rounds, in the order they ran (screen.jsonl holds what they measured;
 # rounds 0 and A-C ran on an earlier revision of the trainer, the same algorithm):
@@ -281,41 +292,87 @@ def budget(plant="spring", episodes=4000, seeds=tuple(SCREEN_SEEDS), marks=(500,
            "marks": {str(m): {"gap": gap(eval_C[:, m // every]), "kept_best_gap": gap(eval_C[:, 1:m // every + 1].min(1))}
                      for m in marks if m <= episodes},
            "compile_s": result.compile_s, "run_s": result.run_s, "wall_s": time.perf_counter() - t0}
-    rows.append(row)
+    key = lambda r: (r["plant"], r["episodes"], tuple(r["seeds"]), r.get("eval_every", 10), r.get("population_every", 0))
+    old = next((r for r in rows if key(r) == key(row)), None)
+    if old is not None:  # the same run again (to record its kept-best steps): it must reproduce the row
+        row["reproduced"] = old["best_gap"] == row["best_gap"] and old["final_gap"] == row["final_gap"]
+        rows[rows.index(old)] = row
+    else:
+        rows.append(row)
     out_path.write_text(json.dumps(rows, indent=1))
+    if population_every:  # each member's kept-best steps, for the population's convergence rule
+        steps_path = HERE / "budget_steps.jsonl"
+        kept = [line for line in (steps_path.read_text().splitlines() if steps_path.is_file() else [])
+                if tuple(json.loads(line)["key"]) != key(row)]
+        kept.append(json.dumps({"key": list(key(row)), "run_s": result.run_s, "c_star": cstar, "zero_cost": zero,
+                                "steps": kept_best_steps(result.eval_C, result.eval_episodes)}))
+        steps_path.write_text("\n".join(kept) + "\n")
     med = lambda v: 100 * float(np.median(v))
-    print(f"budget {plant} {episodes} episodes, eval_every {every}, population_every {population_every}, "
+    print(("" if old is None else f"(reproduces the earlier row: {row['reproduced']}) ") +
+          f"budget {plant} {episodes} episodes, eval_every {every}, population_every {population_every}, "
           f"seeds {seeds[0]}-{seeds[-1]}: final {med(row['final_gap']):.1f} % / "
           f"{100 * max(row['final_gap']):.1f} %, kept-best {med(row['best_gap']):.1f} % / "
           f"{100 * max(row['best_gap']):.1f} %, run {row['run_s']:.0f} s", flush=True)
 
 
-def recommended(plants=tuple(PLANTS), seeds=tuple(CONFIRM_SEEDS), actors=("prl", "rl"), population=True) -> None:
+def stopping(rules=tuple(STOPPING)) -> list[dict]:
+    """The population's convergence rule on the recorded 4000-episode runs of the
+    recommended set (``budget_steps.jsonl``): per candidate (patience, tol) and plant,
+    where the population would have stopped and its kept-best gaps there (exact: until it
+    stops the run is the run without the rule), and the chosen rule (``STOPPING``)."""
+    path = HERE / "budget_steps.jsonl"
+    runs = [json.loads(line) for line in path.read_text().splitlines()] if path.is_file() else []
+    rows = []
+    for patience, tol in rules:
+        per_plant = []
+        for r in runs:
+            plant, episodes, seeds, every, _ = r["key"]
+            out = stopped(r["steps"], episodes, every, patience, tol, r["run_s"])
+            gaps = [(c - r["c_star"]) / r["c_star"] for c in out["best_costs"]]
+            target = (np.median(gaps) <= 0.25 and all(c < r["zero_cost"] for c in out["best_costs"])
+                      if plant == "spring" else np.median(gaps) <= 0.02 and max(gaps) <= 0.05)
+            per_plant.append({"plant": plant, "seeds": seeds, "episodes": episodes, **out, "gaps": gaps,
+                              "meets_target": bool(target), "run_s": r["run_s"]})
+        rows.append({"patience": patience, "tol": tol, "plants": per_plant,
+                     "episodes_run": sum(p["episodes_run"] for p in per_plant),
+                     "all_met": all(p["meets_target"] for p in per_plant)})
+    met = [r for r in rows if r["all_met"] and len(r["plants"]) == 4]
+    chosen = min(met, key=lambda r: r["episodes_run"]) if met else None
+    for r in rows:
+        r["chosen"] = r is chosen
+    return rows
+
+
+def recommended(plants=tuple(PLANTS), seeds=tuple(CONFIRM_SEEDS), actors=("prl", "rl"), population=True,
+                generous=False) -> None:
     """The recommended set on the tuning plants' fresh seeds (100-109), as populations of 5
     (100-104, 105-109: a population is the 5 runs of one program, as on the held-out
     plants), RL and PRL. Chosen on seeds 0-4 (rounds E1, E2) and never run on these seeds
     before: this is its confirmation, beside ``confirm``'s independent tuned rows.
     ``population=False``: the same without the population step (tuned + an evaluation
-    every episode, independent seeds), on the same seeds."""
+    every episode, independent seeds), on the same seeds. ``generous``: the set with
+    ``GENEROUS_EPISODES`` and the population's convergence rule (``GENEROUS``)."""
     from prl_jax.config import Config
     from prl_jax.execution import run
     out_path = HERE / "recommended.json"
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
-    done = {(r["plant"], r["actor"], tuple(r["seeds"]), r["population_every"]) for r in rows}
-    chosen = RECOMMENDED if population else dict(RECOMMENDED, population_every=0)
+    done = {(r["plant"], r["actor"], tuple(r["seeds"]), r["population_every"], r.get("patience", 0.0)) for r in rows}
+    chosen = GENEROUS if generous else RECOMMENDED if population else dict(RECOMMENDED, population_every=0)
     for plant in plants:
         cstar, zero = c_star(plant), zero_cost(plant)
         for actor in actors:
             for pop in populations(seeds):
-                if (plant, actor, tuple(pop), chosen["population_every"]) in done:
+                if (plant, actor, tuple(pop), chosen["population_every"], chosen.get("patience", 0.0)) in done:
                     continue
-                config = Config(plant=plant, actor=actor, episodes=PLANTS[plant]).with_options("tuned", **chosen)
+                episodes = GENEROUS_EPISODES if generous else PLANTS[plant]
+                config = Config(plant=plant, actor=actor, episodes=episodes).with_options("tuned", **chosen)
                 t0 = time.perf_counter()
                 result = run(config, seeds=pop)
                 gap = lambda c: ((np.asarray(c, float) - cstar) / cstar).tolist()
                 row = {"plant": plant, "actor": actor, "options": config.option_set,
                        "population_every": config.population_every, "eval_every": config.eval_every, "seeds": pop,
-                       "episodes": config.episodes, "c_star": cstar, "zero_cost": zero,
+                       "episodes": config.episodes, "patience": config.patience, "patience_tol": config.patience_tol,
+                       "episodes_run": result.episodes_run, "c_star": cstar, "zero_cost": zero,
                        "final_gap": gap(result.final_cost), "best_gap": gap(result.best_cost),
                        "diverged": int(result.diverged.sum()), "compile_s": result.compile_s,
                        "run_s": result.run_s, "wall_s": time.perf_counter() - t0}
@@ -365,16 +422,20 @@ def table() -> None:
         groups: dict = {}
         for r in json.loads(rec_path.read_text()):
             block = (r["seeds"][0] // 100) * 100
-            groups.setdefault((r["plant"], r["actor"], r["population_every"], block), []).append(r)
-        for (plant, actor, every, _), rs in sorted(groups.items(), key=lambda kv: (list(PLANTS).index(kv[0][0]),
-                                                                                kv[0][1], kv[0][3], -kv[0][2])):
+            groups.setdefault((r["plant"], r["actor"], r["population_every"], block, r.get("patience", 0.0)),
+                              []).append(r)
+        for (plant, actor, every, _, patience), rs in sorted(groups.items(), key=lambda kv: (
+                list(PLANTS).index(kv[0][0]), kv[0][1], kv[0][3], -kv[0][2], kv[0][4])):
             rs = sorted(rs, key=lambda r: r["seeds"][0])
             best = [g for r in rs for g in r["best_gap"]]
             final = [g for r in rs for g in r["final_gap"]]
             below = all(r["c_star"] * (1 + g) < r["zero_cost"] for r in rs for g in r["best_gap"])
             per = " \\| ".join(both(r["best_gap"]) for r in rs) if len(rs) <= 2 else f"{len(rs)} populations"
+            label = (f"recommended, {rs[0]['episodes']} episodes, stops after {patience:g} without a "
+                     f"{rs[0]['patience_tol']:g} gain (ran {', '.join(str(r['episodes_run']) for r in rs)})"
+                     if patience else "recommended" if every else "without population")
             lines.append(f"| {plant.split(':')[0].rsplit('.', 1)[-1]} | {actor.upper()} | "
-                         f"{'recommended' if every else 'without population'} | {rs[0]['seeds'][0]}-{rs[-1]['seeds'][-1]} | "
+                         f"{label} | {rs[0]['seeds'][0]}-{rs[-1]['seeds'][-1]} | "
                          f"{both(best)} | {per} | {sum(g > 0.05 for g in best)} of {len(best)} | {both(final)} | "
                          f"{'yes' if below else 'no'} | {sum(r['run_s'] for r in rs):.0f} s |")
         lines.append("")
@@ -404,6 +465,29 @@ def table() -> None:
                          f"| {both(r['final_gap'])} "
                          f"| {both(r['best_gap'])} | {'yes' if below else 'no'} | {r['run_s']:.0f} s |")
         lines += ["", "(cells: median / worst seed)", ""]
+    rules = stopping()
+    if rules and rules[0]["plants"]:
+        lines += ["## The population's convergence rule on the recommended set's 4000-episode runs "
+                  "(seeds 0-4, one population; `stopping`)", "",
+                  "Read off the runs' kept-best steps (`budget_steps.jsonl`): until the rule stops the population "
+                  "the run is the run without it, so where it stops and what each member keeps are exact; the "
+                  "run time is pro rata of the episodes. The rule chosen (**bold**) runs the fewest episodes with "
+                  "every plant at its target (`STOPPING`).", "",
+                  "| patience | tol | " + " | ".join(p["plant"].split(":")[0].rsplit(".", 1)[-1] + ": stopped at, "
+                                                     "kept-best" for p in rules[0]["plants"])
+                  + " | episodes run (of) | run time, pro rata (of) | all targets met |",
+                  "|---|---|" + "---|" * len(rules[0]["plants"]) + "---|---|---|"]
+        for r in rules:
+            cells = [f"{p['stopped_at'] if p['stopped_at'] > 0 else 'never'}, {pct(float(np.median(p['gaps'])))} / "
+                     f"{pct(max(p['gaps']))}"
+                     + ("" if p["meets_target"] else " (missed)") for p in r["plants"]]
+            patience = f"**{r['patience']:g}**" if r["chosen"] else f"{r['patience']:g}"
+            lines.append(f"| {patience} | {r['tol']:g} | {' | '.join(cells)} | "
+                         f"{r['episodes_run']} ({sum(p['episodes'] for p in r['plants'])}) | "
+                         f"{sum(p['run_s_pro_rata'] for p in r['plants']):.0f} s "
+                         f"({sum(p['run_s'] for p in r['plants']):.0f} s) | "
+                         f"{'yes' if r['all_met'] else 'no'} |")
+        lines.append("")
     screen_path = HERE / "screen.jsonl"
     if screen_path.is_file():
         lines += ["## Screening: seeds 0-4 (round 0: 0-9), PRL, final deterministic policy", "",
@@ -422,13 +506,15 @@ def table() -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "recommended", "table"))
+    p.add_argument("stage", choices=("screen", "confirm", "converge", "budget", "recommended", "stopping", "table"))
     p.add_argument("--seeds", default=None, help="screen, budget, recommended: first-last or a comma-separated list "
                                                  "(default: 0-4 to choose; recommended: the fresh 100-109)")
     p.add_argument("--round", choices=tuple(ROUNDS), default="K")
     p.add_argument("--plants", default=None, help="comma-separated (default: the stage's)")
     p.add_argument("--actors", default="prl,rl", help="recommended: comma-separated")
     p.add_argument("--no-population", action="store_true", help="recommended: without its population step")
+    p.add_argument("--generous", action="store_true",
+                   help="recommended: 4000 episodes and the population's convergence rule (GENEROUS)")
     p.add_argument("--no-refine", action="store_true")
     p.add_argument("--episodes", type=int, default=4000, help="budget: the run's episodes")
     p.add_argument("--eval-every", type=int, default=10, help="budget: 1 for the recommended set")
@@ -452,7 +538,8 @@ def main():
     elif args.stage == "converge":
         converge(plants or ("mr", "fo"))
     elif args.stage == "recommended":
-        recommended(plants or tuple(PLANTS), seeds, tuple(args.actors.split(",")), population=not args.no_population)
+        recommended(plants or tuple(PLANTS), seeds, tuple(args.actors.split(",")), population=not args.no_population,
+                    generous=args.generous)
     elif args.stage == "budget":
         budget((plants or ("spring",))[0], episodes=args.episodes, seeds=tuple(seeds),
                eval_every=args.eval_every, population_every=args.population_every)
