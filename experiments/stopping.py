@@ -37,9 +37,9 @@ def population_stop(steps, episodes: int, per_block: int, patience: float, tol: 
     """The episode at which the rule stops the population (every member at once), -1 if
     never: its best cost (the lowest of its members' kept-best) has not fallen by a
     fraction ``tol`` for ``patience`` episodes."""
-    best, since = np.inf, 0.0
+    best, since, tol = np.float32(np.inf), 0.0, np.float32(tol)  # in the trainer's float32
     for episode in range(per_block, episodes + 1, per_block):
-        after = min(kept_best_at(points, episode) for points in steps)
+        after = np.float32(min(kept_best_at(points, episode) for points in steps))
         gained = np.isfinite(after) and (not np.isfinite(best) or after < best - tol * abs(best))
         best = min(best, after)
         since = 0.0 if gained else since + per_block
@@ -48,12 +48,14 @@ def population_stop(steps, episodes: int, per_block: int, patience: float, tol: 
     return -1
 
 
-def stopped(steps, episodes: int, per_block: int, patience: float, tol: float, run_s: float) -> dict:
+def stopped(steps, episodes: int, per_block: int, patience: float, tol: float, chunk_episodes: int,
+            run_s: float) -> dict:
     """The rule applied to one program's runs: where it stops, the episodes it would run
-    (one block past the stop: chunks go out one ahead), each run's kept-best cost there,
-    and the run time pro rata of the episodes (an estimate: the time is not measured)."""
+    (to the end of the chunk after the stop's: chunks of ``chunk_episodes`` go out one
+    ahead, ``prl_jax.execution.converging_chunks``), each run's kept-best cost there, and
+    the run time pro rata of the episodes (an estimate: the time is not measured)."""
     stop = population_stop(steps, episodes, per_block, patience, tol)
-    ran = episodes if stop < 0 else min(episodes, stop + per_block)
+    ran = episodes if stop < 0 else min(episodes, ((stop - 1) // chunk_episodes + 2) * chunk_episodes)
     return {"patience": patience, "tol": tol, "stopped_at": stop, "episodes_run": ran,
             "best_costs": [kept_best_at(points, stop if stop > 0 else episodes) for points in steps],
             "run_s_pro_rata": run_s * ran / episodes}

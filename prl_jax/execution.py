@@ -201,6 +201,22 @@ def checkpoint_key(trainer: Trainer, seeds: list, hp, chunks: int, n_devices: in
                                    systems.fingerprint(trainer.system, trainer.params), program_cache.environment())
 
 
+#: with a convergence rule a chunk covers at least this many episodes (one evaluation block
+#: where that is longer): a stop is noticed within a few episodes, without a host round trip
+#: for every one (with ``eval_every = 1`` that cost 4-15 % of the run, benchmarks/stop_check.py)
+STOP_CHECK_EPISODES = 10
+
+
+def converging_chunks(n_blocks: int, eval_every: int) -> int:
+    """The chunks of a run with a convergence rule: the most whose length is a whole
+    number of evaluation blocks covering at least ``STOP_CHECK_EPISODES`` episodes. A stop
+    inside a chunk takes effect there (learning stops in the program); the run ends after
+    the chunk that follows it (chunks go out one ahead)."""
+    need = -(-STOP_CHECK_EPISODES // eval_every)
+    per = next((d for d in range(need, n_blocks + 1) if n_blocks % d == 0), n_blocks)
+    return n_blocks // per
+
+
 def run_sharding(n_runs: int, devices=None):
     """A 1-D mesh over ``devices`` (default: all of ``jax.devices()``) for the run axis,
     and the padded run count (a multiple of the device count)."""
@@ -510,8 +526,8 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
         if n_grid * len(seed_list) < 2:
             raise ValueError(f"run: a population (Config.population_every={config.population_every}) needs "
                              f"at least 2 runs (grid x seeds), got {n_grid * len(seed_list)}")
-    if chunks is None:  # with a convergence rule: a chance to stop after every evaluation
-        chunks = n_blocks if converging else 1
+    if chunks is None:  # with a convergence rule: a chance to stop every few episodes
+        chunks = converging_chunks(n_blocks, config.eval_every) if converging else 1
     if not (isinstance(chunks, int) and not isinstance(chunks, bool) and 1 <= chunks <= n_blocks
             and n_blocks % chunks == 0):
         raise ValueError(f"run: chunks={chunks!r} must divide the {n_blocks} evaluation blocks")
@@ -590,8 +606,8 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
     results identical) and calls ``progress(episodes_done, metrics)`` after each
     (``Launched.chunk_metrics``: the evaluation that ended the chunk and the last block's
     mean episode metrics, per run, with ``"episodes"`` the run's total); the default is 1,
-    or one chunk per evaluation block when a convergence rule (``Config.patience``) may
-    end the run early. Programs are compiled once per static
+    or ``converging_chunks`` (chunks of at least ``STOP_CHECK_EPISODES`` episodes) when a
+    convergence rule (``Config.patience``) may end the run early. Programs are compiled once per static
     configuration and reused (``cached_trainer``).
 
     ``checkpoint`` (a file path) keeps the run's carry there after every

@@ -87,10 +87,10 @@ def copy_members(state, source: jax.Array):
 
 
 def best_of(best_cost: jax.Array, n_members: int) -> jax.Array:
-    """The population's best cost: the lowest finite kept-best cost of the first
-    ``n_members`` (the rest are padding); +inf while none is finite."""
-    c = best_cost[:n_members]
-    return jnp.min(jnp.where(jnp.isfinite(c), c, jnp.inf))
+    """The population's best cost: the lowest kept-best cost of the first ``n_members``
+    (the rest are padding); +inf until one evaluated finite (a kept-best cost is +inf or
+    finite: only finite evaluations enter it)."""
+    return jnp.min(best_cost[:n_members])
 
 
 def converge(state, best_before: jax.Array, since_before: jax.Array, patience: jax.Array, tol: jax.Array,
@@ -102,9 +102,8 @@ def converge(state, best_before: jax.Array, since_before: jax.Array, patience: j
     otherwise grows by ``per_block``; every member holds it as ``since_best`` (replacing
     the member's own count). Once it reaches ``patience`` (> 0) every member that has not
     stopped stops there (``stopped_at = episode``)."""
-    after = best_of(state.best_cost, n_members)
-    gained = jnp.isfinite(after) & (~jnp.isfinite(best_before) | (after < best_before - tol * jnp.abs(best_before)))
-    since = jnp.where(gained, 0.0, since_before + per_block)
+    from .train import patience_count
+    since = patience_count(best_of(state.best_cost, n_members), best_before, since_before, tol, per_block)
     stop = (patience > 0) & (since >= patience)
     stopped_at = jnp.where((state.stopped_at < 0) & stop, episode, state.stopped_at).astype(state.stopped_at.dtype)
     return state._replace(since_best=jnp.full_like(state.since_best, since), stopped_at=stopped_at)
@@ -123,8 +122,9 @@ def population_blocks(trainer, n_members: int):
     block), then at every ``population_every`` episodes but the last a population step
     runs. ``steps`` holds per member and block the ``source`` it copied (-1: none, or no
     step) and the value of every explored field after the block. The members' own
-    convergence rule is off; ``converge`` applies the population's (every member carries
-    the same ``patience``, checked at launch), and no step runs once it stopped them."""
+    convergence rule is off; ``converge`` applies the population's with member 0's
+    ``patience`` (``run`` refuses members that differ), and no step runs once it stopped
+    them."""
     config = trainer.config
     s = settings(config)
     every_blocks = config.population_every // config.eval_every

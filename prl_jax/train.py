@@ -259,12 +259,8 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
             raise ValueError(f"metrics {', '.join(n for n, _ in user_metrics)}: key(s) {clash} are also "
                              f"metrics of rule {config.rule!r}; rename them")
         better = jnp.isfinite(ev["C"]) & (ev["C"] < state.best_cost)
-        # the convergence rule: episodes since the best cost last fell by a fraction
-        # patience_tol (the first finite evaluation falls from +inf); past `patience` of
-        # them the run stops learning
-        gained = better & (~jnp.isfinite(state.best_cost)
-                           | (ev["C"] < state.best_cost - hp["patience_tol"] * jnp.abs(state.best_cost)))
-        since_best = jnp.where(gained, 0.0, state.since_best + per_block)
+        # the convergence rule: past `patience` episodes without a gain the run stops learning
+        since_best = patience_count(ev["C"], state.best_cost, state.since_best, hp["patience_tol"], per_block)
         stop = (state.stopped_at < 0) & (hp["patience"] > 0) & (since_best >= hp["patience"])
         stopped_at = jnp.where(stop, (b + 1) * per_block, state.stopped_at).astype(jnp.int32)
         pick = lambda new, old: jax.tree.map(lambda a, o: jnp.where(better, a, o), new, old)
@@ -284,6 +280,15 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
 
     return Trainer(start, blocks, finish, evaluated, evaluate, trajectory, policy, q_value, learning,
                    episodes // per_block, system, params, actor, critic, config)
+
+
+def patience_count(cost, best, since, tol, per_block: int):
+    """The convergence rule's count (``Config.patience``) after an evaluation block of
+    ``per_block`` episodes that evaluated ``cost``, from the ``best`` cost before it: 0 when
+    ``cost`` is finite and below ``best`` by a fraction ``tol`` of it (the first finite cost
+    always counts: it falls from +inf), else ``since + per_block``."""
+    gained = jnp.isfinite(cost) & (cost < best) & (~jnp.isfinite(best) | (cost < best - tol * jnp.abs(best)))
+    return jnp.where(gained, 0.0, since + per_block)
 
 
 def join_blocks(parts: list, eval0) -> tuple[dict, dict]:

@@ -121,7 +121,8 @@ def runs():
             "again": run(base.replace(population_every=10), seeds=4),
             "plain": run(base, seeds=4),
             "no_step": run(base.replace(population_every=40), seeds=4),
-            "pop_rule": run(base.replace(population_every=10, patience=20.0, patience_tol=0.5), seeds=4)}
+            "pop60": run(base.replace(episodes=60, population_every=10), seeds=4),
+            "pop_rule": run(base.replace(episodes=60, population_every=10, patience=20.0, patience_tol=0.5), seeds=4)}
 
 
 @pytest.mark.slow
@@ -179,11 +180,14 @@ def test_converge_counts_from_the_populations_best_and_stops_every_member_at_onc
         state = _Record(jnp.asarray(best_cost), jnp.array([0.0, 40.0, 10.0, 0.0]), jnp.asarray(stopped, jnp.int32))
         return population.converge(state, jnp.float32(best_before), jnp.float32(since), jnp.float32(patience),
                                    jnp.float32(tol), jnp.int32(50), 10, 3)
-    # the best of the three members (padding, 0.1, left out) fell from 2.0 to 1.7: by more
-    # than 10 %, so the count restarts, for every member
-    out = step([3.0, 1.7, jnp.nan, 0.1], 10.0, 2.0)
+    # the best of the three members (padding, 0.1, left out; +inf: none finite yet) fell
+    # from 2.0 to 1.7: by more than 10 %, so the count restarts, for every member
+    out = step([3.0, 1.7, jnp.inf, 0.1], 10.0, 2.0)
     np.testing.assert_array_equal(out.since_best, 0.0)
     np.testing.assert_array_equal(out.stopped_at, -1)
+    # the 10 % is of the best before: 1.79 is a gain, 1.81 is not (though 10 % above it is 1.99)
+    np.testing.assert_array_equal(step([3.0, 1.79, 5.0, 0.1], 10.0, 2.0).since_best, 0.0)
+    np.testing.assert_array_equal(step([3.0, 1.81, 5.0, 0.1], 0.0, 2.0).since_best, 10.0)
     # 2.0 -> 1.9 is under 10 %: one block (10 episodes) more; at 20 every member stops
     np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 0.0, 2.0).since_best, 10.0)
     out = step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0)
@@ -193,8 +197,8 @@ def test_converge_counts_from_the_populations_best_and_stops_every_member_at_onc
     np.testing.assert_array_equal(step([1.0, 1.5, 5.0, 9.0], 10.0, 1.0).stopped_at, 50)
     # the first finite best always counts; none finite is no gain; patience 0 never stops;
     # an earlier stop is kept
-    np.testing.assert_array_equal(step([jnp.inf, 4.0, jnp.nan, 0.0], 10.0, jnp.inf).since_best, 0.0)
-    np.testing.assert_array_equal(step([jnp.inf, jnp.nan, jnp.inf, 0.0], 10.0, jnp.inf).since_best, 20.0)
+    np.testing.assert_array_equal(step([jnp.inf, 4.0, jnp.inf, 0.0], 10.0, jnp.inf).since_best, 0.0)
+    np.testing.assert_array_equal(step([jnp.inf, jnp.inf, jnp.inf, 0.0], 10.0, jnp.inf).since_best, 20.0)
     np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0, patience=0.0).stopped_at, -1)
     np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0, stopped=(30,) * 4).stopped_at, 30)
 
@@ -205,12 +209,12 @@ def test_a_population_with_the_convergence_rule_stops_as_one(runs):
     says from the population's best evaluation per block (kept-best of the population is
     the running minimum over members and blocks); until then it is the population without
     the rule, bit for bit; after it no member is copied and the run ends a block later."""
-    r, plain = runs["pop_rule"], runs["pop"]
+    r, plain = runs["pop_rule"], runs["pop60"]
     per = SMALL["eval_every"]
     want = stops_by_hand(np.where(np.isfinite(r.eval_C), r.eval_C, np.inf).min(axis=0)[1:], 20.0, 0.5, per)
-    assert 0 < want < SMALL["episodes"], want  # the case tested: a stop before the last block
+    assert 0 < want <= 60 - 2 * per, want  # the case tested: the run ends before its budget
     np.testing.assert_array_equal(r.stopped_at, want)
-    assert r.episodes_run == want + per
+    assert r.episodes_run == want + per < 60
     k = want // per
     np.testing.assert_array_equal(r.eval_C[:, :k + 1], plain.eval_C[:, :k + 1])
     np.testing.assert_array_equal(r.population["source"][:, :k - 1], plain.population["source"][:, :k - 1])
@@ -223,8 +227,8 @@ def test_a_population_with_the_convergence_rule_stops_as_one(runs):
     spec = importlib.util.spec_from_file_location("stopping", Path(__file__).parents[1] / "experiments" / "stopping.py")
     stopping = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(stopping)
-    read = stopping.stopped(stopping.kept_best_steps(plain.eval_C, plain.eval_episodes), SMALL["episodes"], per,
-                            20.0, 0.5, run_s=1.0)
+    read = stopping.stopped(stopping.kept_best_steps(plain.eval_C, plain.eval_episodes), 60, per, 20.0, 0.5,
+                            chunk_episodes=per, run_s=1.0)
     assert read["stopped_at"] == want and read["episodes_run"] == r.episodes_run
     np.testing.assert_array_equal(np.asarray(read["best_costs"], np.float32), r.best_cost)
 

@@ -319,7 +319,9 @@ def stopping(rules=tuple(STOPPING)) -> list[dict]:
     """The population's convergence rule on the recorded 4000-episode runs of the
     recommended set (``budget_steps.jsonl``): per candidate (patience, tol) and plant,
     where the population would have stopped and its kept-best gaps there (exact: until it
-    stops the run is the run without the rule), and the chosen rule (``STOPPING``)."""
+    stops the run is the run without the rule); ``chosen`` marks the one the criterion
+    beside ``STOPPING`` (the candidates) picks."""
+    from prl_jax.execution import converging_chunks
     path = HERE / "budget_steps.jsonl"
     runs = [json.loads(line) for line in path.read_text().splitlines()] if path.is_file() else []
     rows = []
@@ -327,7 +329,8 @@ def stopping(rules=tuple(STOPPING)) -> list[dict]:
         per_plant = []
         for r in runs:
             plant, episodes, seeds, every, _ = r["key"]
-            out = stopped(r["steps"], episodes, every, patience, tol, r["run_s"])
+            chunk = episodes // converging_chunks(episodes // every, every)
+            out = stopped(r["steps"], episodes, every, patience, tol, chunk, r["run_s"])
             gaps = [(c - r["c_star"]) / r["c_star"] for c in out["best_costs"]]
             target = (np.median(gaps) <= 0.25 and all(c < r["zero_cost"] for c in out["best_costs"])
                       if plant == "spring" else np.median(gaps) <= 0.02 and max(gaps) <= 0.05)
@@ -336,7 +339,7 @@ def stopping(rules=tuple(STOPPING)) -> list[dict]:
         rows.append({"patience": patience, "tol": tol, "plants": per_plant,
                      "episodes_run": sum(p["episodes_run"] for p in per_plant),
                      "all_met": all(p["meets_target"] for p in per_plant)})
-    met = [r for r in rows if r["all_met"] and len(r["plants"]) == 4]
+    met = [r for r in rows if r["all_met"] and len(r["plants"]) == len(PLANTS)]
     chosen = min(met, key=lambda r: r["episodes_run"]) if met else None
     for r in rows:
         r["chosen"] = r is chosen
