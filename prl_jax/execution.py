@@ -522,7 +522,8 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
             values = np.unique(np.asarray(hp[name]))
             if values.size > 1:
                 raise ValueError(f"run: a population's members share one convergence rule, but the grid "
-                                 f"gives {name} = {', '.join(f'{v:g}' for v in values)}")
+                                 f"gives {name} = {', '.join(f'{v:g}' for v in values)}; give every run "
+                                 f"the same value")
         if n_grid * len(seed_list) < 2:
             raise ValueError(f"run: a population (Config.population_every={config.population_every}) needs "
                              f"at least 2 runs (grid x seeds), got {n_grid * len(seed_list)}")

@@ -361,6 +361,10 @@ def recommended(plants=tuple(PLANTS), seeds=tuple(CONFIRM_SEEDS), actors=("prl",
     rows = json.loads(out_path.read_text()) if out_path.is_file() else []
     done = {(r["plant"], r["actor"], tuple(r["seeds"]), r["population_every"], r.get("patience", 0.0)) for r in rows}
     chosen = GENEROUS if generous else RECOMMENDED if population else dict(RECOMMENDED, population_every=0)
+    picked = next((r for r in stopping() if r["chosen"]), None) if generous else None
+    if picked is not None and (picked["patience"], picked["tol"]) != (GENEROUS["patience"], GENEROUS["patience_tol"]):
+        raise SystemExit(f"GENEROUS gives patience {GENEROUS['patience']:g}, tol {GENEROUS['patience_tol']:g}, but "
+                         f"`stopping` chose {picked['patience']:g}, {picked['tol']:g}: update GENEROUS")
     for plant in plants:
         cstar, zero = c_star(plant), zero_cost(plant)
         for actor in actors:
