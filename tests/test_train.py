@@ -476,6 +476,16 @@ def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     np.testing.assert_array_equal(busy[-1].result().final_cost, quick.final_cost)  # same program, same runs
 
 
+def test_a_run_with_a_convergence_rule_goes_out_in_chunks_of_at_least_ten_episodes():
+    from prl_jax.execution import converging_chunks
+    assert converging_chunks(4000, 1) == 400   # 10 blocks of one episode a chunk
+    assert converging_chunks(8, 10) == 8       # a block is already 10 episodes
+    assert converging_chunks(30, 5) == 15      # 2 blocks of 5
+    assert converging_chunks(20, 3) == 5       # 4 blocks of 3 (12 episodes): 4 is the first divisor >= 4
+    assert converging_chunks(15, 1) == 1       # no divisor from 10 below 15 but 15 itself: one chunk
+    assert converging_chunks(7, 1) == 1        # fewer episodes than 10: one chunk
+
+
 @pytest.mark.slow
 def test_convergence_rule_stops_learning_and_the_run():
     """patience = 20 episodes with a 50 % improvement tolerance: each seed stops where the
