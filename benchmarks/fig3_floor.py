@@ -84,7 +84,7 @@ def figure(machines: list, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), gridspec_kw={"width_ratios": [1, 1.6]})
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red"]
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:gray"]
     for i, (_, floors, _, wall) in enumerate(machines):
         y = len(machines) - 1 - i
         ax0.barh(y + 0.25, floors["shapes_min"], 0.22, color=colors[i], alpha=0.45,
@@ -92,7 +92,8 @@ def figure(machines: list, path: Path) -> None:
         ax0.barh(y, floors["peak_min"], 0.22, color=colors[i], alpha=0.25, hatch="//",
                  label="training floor at the matmul peak" if i == 0 else None)
         if wall:
-            ax0.barh(y - 0.25, wall, 0.22, color=colors[i], label="measured, cold" if i == 0 else None)
+            ax0.barh(y - 0.25, wall, 0.22, color=colors[i],
+                     label="measured (cold unless the label says warm)" if i == 0 else None)
             ax0.text(wall, y - 0.25, f" {wall:.1f}", va="center")
         else:
             ax0.text(0.3, y - 0.25, "measured: not finished", va="center", fontsize=8)

@@ -382,16 +382,20 @@ def prl_layout(q):
     from prl_layouts import StackedPiecewiseActor
     n = 100 if q else 300
     out = {}
-    for plant, hid, runs in (("fo", 64, 5), ("fo", 128, 10), ("mr", 128, 10)):
-        cfg = Config(plant=plant, actor="prl", a_l=2, a_hid=hid, c_l=2, c_hid=hid, batch_size=hid)
+    # the 2026-12-16 shapes (paper set), then the tuned set's one-layer Fig. 3 groups (2026-12-24)
+    for plant, a_l, hid, runs, opts in (("fo", 2, 64, 5, "paper"), ("fo", 2, 128, 10, "paper"),
+                                        ("mr", 2, 128, 10, "paper"), ("fo", 1, 64, 10, "tuned"),
+                                        ("mr", 1, 64, 10, "tuned"), ("spring", 1, 64, 10, "tuned")):
+        cfg = Config(plant=plant, actor="prl", a_l=a_l, a_hid=hid, c_l=2, c_hid=hid, batch_size=hid).with_options(opts)
         base = make_trainer(cfg)
         a = base.actor
         stacked = make_trainer(cfg, actor=StackedPiecewiseActor(n_u=a.n_u, n_d=a.n_d, a_l=a.a_l, a_hid=a.a_hid,
                                                                  head_scale=a.head_scale))
         hp, bs, obs_dim = cfg.hparams(), cfg.batch_size, base.system.obs_dim
         kb = jax.random.split(jax.random.PRNGKey(9), 3)
+        n_u = base.system.n_u
         batch = nstep.NStepBatch(jax.random.normal(kb[0], (bs, obs_dim)),
-                                 jax.random.uniform(kb[1], (bs, 1), minval=-1, maxval=1), -jnp.ones((bs, 1)),
+                                 jax.random.uniform(kb[1], (bs, n_u), minval=-1, maxval=1), -jnp.ones((bs, 1)),
                                  jax.random.normal(kb[2], (bs, obs_dim)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
         keys = jax.random.split(jax.random.PRNGKey(0), runs)
         row_ = {}
@@ -405,8 +409,8 @@ def prl_layout(q):
             row_[f"u_{name}"] = np.asarray(u)
         same = bool(np.allclose(row_.pop("u_separate"), row_.pop("u_stacked"), rtol=1e-5, atol=1e-6))
         row_["same_outputs"] = same
-        out[f"{plant} (2, {hid}) x{runs}"] = row_
-        print(f"{plant} PRL (2, {hid}, {hid}), {runs} runs vmapped: one update {row_['separate']:.0f} us per run "
+        out[f"{plant} ({a_l}, {hid}) x{runs} {opts}"] = row_
+        print(f"{plant} PRL ({a_l}, {hid}, {hid}) {opts}, {runs} runs vmapped: one update {row_['separate']:.0f} us per run "
               f"(separate MLPs), {row_['stacked']:.0f} us (stacked); same outputs: {same}", flush=True)
     return out
 
