@@ -45,19 +45,25 @@ def run_layout(layout: str, out: Path, cache: Path, episodes: int) -> float:
         for core in sorted(os.sched_getaffinity(0)):
             procs.append(subprocess.Popen(sweep_args(out, episodes), env={**env, "PRL_JAX_HOST_DEVICES": "1"},
                                           preexec_fn=lambda c=core: os.sched_setaffinity(0, {c})))
-            time.sleep(2.0)  # the first claims --out before the second plans
+            time.sleep(2.0)  # the first claims --out before the second plans (in the wall time)
         if any(p.wait() for p in procs):
             sys.exit(f"process_layout: a sweep process failed in {out}")
     return time.perf_counter() - t0
 
 
+TIMINGS = ("run_s", "compile_s", "programs_from")  # what may differ between layouts
+
+
 def records(out: Path) -> dict:
-    """label -> (run seconds, the runs' learned numbers) of every group record in ``out``."""
+    """label -> (run seconds, the runs' records without their timings) of every group in
+    ``out``; all of ``SETTINGS`` must be there."""
     rows = {}
     for f in sorted((out / "groups").glob("*.json")):
         g = json.loads(f.read_text())
-        rows[g["label"].split(" T=")[0]] = (g["run_s"], [(r["final_cost"], r["best_cost"], r["train_J"])
+        rows[g["label"].split(" T=")[0]] = (g["run_s"], [{k: v for k, v in r.items() if k not in TIMINGS}
                                                          for r in g["runs"]])
+    if len(rows) != len(SETTINGS):
+        sys.exit(f"process_layout: {out} holds {len(rows)} group records, not {len(SETTINGS)}")
     return rows
 
 

@@ -393,10 +393,11 @@ def prl_layout(q):
                                                                  head_scale=a.head_scale))
         hp, bs, obs_dim = cfg.hparams(), cfg.batch_size, base.system.obs_dim
         kb = jax.random.split(jax.random.PRNGKey(9), 3)
-        n_u = base.system.n_u
+        n_u, window = base.system.n_u, cfg.n_step  # an n-step window for the tuned rows
         batch = nstep.NStepBatch(jax.random.normal(kb[0], (bs, obs_dim)),
-                                 jax.random.uniform(kb[1], (bs, n_u), minval=-1, maxval=1), -jnp.ones((bs, 1)),
-                                 jax.random.normal(kb[2], (bs, obs_dim)), jnp.ones((bs, 1), bool), jnp.zeros(bs))
+                                 jax.random.uniform(kb[1], (bs, n_u), minval=-1, maxval=1), -jnp.ones((bs, window)),
+                                 jax.random.normal(kb[2], (bs, obs_dim)), jnp.ones((bs, window), bool),
+                                 jnp.zeros(bs))
         keys = jax.random.split(jax.random.PRNGKey(0), runs)
         row_ = {}
         for name, tr in (("separate", base), ("stacked", stacked)):

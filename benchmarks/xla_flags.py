@@ -70,7 +70,8 @@ def main():
             proc = subprocess.run([sys.executable, "-c", CHILD, plant, actor, a_l, hid, runs, str(args.episodes)],
                                   env=env, capture_output=True, text=True)
             if proc.returncode:
-                print(f"  {name:<34} failed: {proc.stderr.strip().splitlines()[-1][:120]}", flush=True)
+                last = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
+                print(f"  {name:<34} failed: {last[:120]}", flush=True)
                 continue
             compile_s, ms, digest = proc.stdout.split()[-3:]
             best.setdefault(name, []).append(float(ms))

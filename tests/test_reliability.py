@@ -485,7 +485,10 @@ def _interrupt_after(seconds, args):
 @pytest.mark.slow
 @pytest.mark.parametrize("seconds", [0.3, 6.0])  # during the imports; during checks/compilation
 def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, seconds):
-    code, err = _interrupt_after(seconds, ["--plant", "fo", "--out", str(tmp_path / "i")] + TINY)
+    # 5000 episodes (the last --episodes wins): a sweep that cannot finish before the signal
+    # (TINY's 10 did, on a fast machine, within 6 s)
+    code, err = _interrupt_after(seconds, ["--plant", "fo", "--out", str(tmp_path / "i")] + TINY
+                                 + ["--episodes", "5000"])
     assert code == 130 and "Traceback" not in err and "interrupted" in err, err[-2000:]
 
 
