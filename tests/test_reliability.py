@@ -472,9 +472,17 @@ def test_optimal_cli_rejects_bad_input_before_solving(args, message, capsys, mon
     assert e.value.code == 2 and len(err) == 1 and message in err[0], err
 
 
+# Ctrl-C's default disposition in the sweep's process, as a command started from a terminal
+# has: a child inherits an ignored SIGINT (a test runner's worker can leave it ignored, a
+# shell does for its background jobs), and the sweep keeps that choice, so it would run on.
+# (A preexec_fn would fork this multithreaded process; this execs instead.)
+_DEFAULT_SIGINT = ("import os, signal, sys; signal.signal(signal.SIGINT, signal.SIG_DFL); "
+                   "os.execv(sys.executable, [sys.executable, '-m', 'prl_jax.sweep', *sys.argv[1:]])")
+
+
 def _interrupt_after(seconds, args):
     env = {**os.environ, "PRL_JAX_CACHE": "off"}
-    proc = subprocess.Popen([sys.executable, "-m", "prl_jax.sweep"] + args, stderr=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-c", _DEFAULT_SIGINT] + args, stderr=subprocess.PIPE,
                             stdout=subprocess.PIPE, text=True, env=env)
     time.sleep(seconds)
     proc.send_signal(signal.SIGINT)
@@ -485,8 +493,7 @@ def _interrupt_after(seconds, args):
 @pytest.mark.slow
 @pytest.mark.parametrize("seconds", [0.3, 6.0])  # during the imports; during checks/compilation
 def test_ctrl_c_at_any_moment_exits_130_with_one_line(tmp_path, seconds):
-    # 5000 episodes (the last --episodes wins): a sweep that cannot finish before the signal
-    # (TINY's 10 did, on a fast machine, within 6 s)
+    # 5000 episodes (the last --episodes wins): a sweep that cannot end before the signal
     code, err = _interrupt_after(seconds, ["--plant", "fo", "--out", str(tmp_path / "i")] + TINY
                                  + ["--episodes", "5000"])
     assert code == 130 and "Traceback" not in err and "interrupted" in err, err[-2000:]
