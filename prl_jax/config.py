@@ -194,12 +194,13 @@ class Config:
         need(self.population_every % self.eval_every == 0, "population_every",
              f"must be a multiple of eval_every={self.eval_every} (a population step ranks evaluations)")
         if self.population_every:
+            from .population import RULE_FIELDS
             for name in self.population_fields.split(","):
                 try:
                     field_bounds(type(self), name.strip())
                 except ValueError as e:
                     raise ValueError(f"Config.population_fields: {e}") from None
-                if name.strip() in ("patience", "patience_tol"):
+                if name.strip() in RULE_FIELDS:
                     raise ValueError(f"Config.population_fields: {name.strip()!r} is the population's own "
                                      f"convergence rule, one value for every member; it cannot be explored")
         from . import systems

@@ -518,12 +518,13 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     converging = bool(np.any(np.asarray(hp["patience"]) > 0))
     n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
     if config.population_every:
-        for name in ("patience", "patience_tol"):  # the rule is the population's: one value for all
-            values = np.unique(np.asarray(hp[name]))
-            if values.size > 1:
-                raise ValueError(f"run: a population's members share one convergence rule, but the grid "
-                                 f"gives {name} = {', '.join(f'{v:g}' for v in values)}; give every run "
-                                 f"the same value")
+        from .population import RULE_FIELDS, unshared_rule
+        unshared = unshared_rule({name: np.asarray(hp[name]).ravel() for name in RULE_FIELDS})
+        if unshared:  # the rule is the population's: one value for all
+            name, values = unshared
+            raise ValueError(f"run: a population's members share one convergence rule, but the grid "
+                             f"gives {name} = {', '.join(f'{v:g}' for v in values)}; give every run "
+                             f"the same value")
         if n_grid * len(seed_list) < 2:
             raise ValueError(f"run: a population (Config.population_every={config.population_every}) needs "
                              f"at least 2 runs (grid x seeds), got {n_grid * len(seed_list)}")

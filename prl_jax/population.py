@@ -23,6 +23,7 @@ trainer's blocks.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from typing import Any, NamedTuple
 
 import jax
@@ -84,6 +85,21 @@ def copy_members(state, source: jax.Array):
     kept-best records stay the member's own."""
     take = lambda tree: jax.tree.map(lambda a: a[source], tree)
     return state._replace(learner=take(state.learner), average=take(state.average))
+
+
+#: the convergence rule's fields: a population has one rule (``converge``), so its members
+#: share their values, and ``population_fields`` cannot explore them
+RULE_FIELDS = ("patience", "patience_tol")
+
+
+def unshared_rule(values: Mapping[str, Iterable[float]]) -> tuple[str, list[float]] | None:
+    """The first of ``RULE_FIELDS`` whose members' ``values`` differ, with its distinct
+    values in order; None when the members share one convergence rule."""
+    for name in RULE_FIELDS:
+        distinct = sorted({float(v) for v in values[name]})
+        if len(distinct) > 1:
+            return name, distinct
+    return None
 
 
 def best_of(best_cost: jax.Array, n_members: int) -> jax.Array:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import evaluation, presets, results, systems, trackers
+from .. import evaluation, population, presets, results, systems, trackers
 from .. import options as option_sets
 from ..attributes import load_attribute
 from ..config import Config
@@ -422,11 +422,12 @@ def plan(argv: list[str] | None = None) -> Plan:
         if g.configs[0].population_every and len(g.configs) * len(g.seeds) < 2:
             parser.error(f"--population-every: group {g.label()} has a single run; a population needs at "
                          f"least 2 (more --seeds, or a grid of traced values)")
-        for name in ("patience", "patience_tol") if g.configs[0].population_every else ():
-            values = sorted({getattr(c, name) for c in g.configs})
-            if len(values) > 1:  # a group is one population: one convergence rule for its members
-                parser.error(f"--{name.replace('_', '-')}: group {g.label()} is one population, whose members "
-                             f"share one convergence rule; got {', '.join(f'{v:g}' for v in values)}")
+        unshared = g.configs[0].population_every and population.unshared_rule(
+            {name: [getattr(c, name) for c in g.configs] for name in population.RULE_FIELDS})
+        if unshared:  # a group is one population: one convergence rule for its members
+            name, values = unshared
+            parser.error(f"--{name.replace('_', '-')}: group {g.label()} is one population, whose members "
+                         f"share one convergence rule; got {', '.join(f'{v:g}' for v in values)}")
     for g in groups:
         need = runner.estimate_bytes(g, dt_system(g.configs[0]))
         if need > 0.8 * available:
