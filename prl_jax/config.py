@@ -25,6 +25,9 @@ import numpy as np
 from . import options
 
 HParams = dict  # {traced field name: scalar array}; a pytree, so it vmaps and stacks
+#: the convergence rule's fields: a population has one rule (``population.converge``), so its
+#: members share their values, and ``population_fields`` cannot explore them
+CONVERGENCE_FIELDS = ("patience", "patience_tol")
 
 
 def _float_dtype():
@@ -194,13 +197,12 @@ class Config:
         need(self.population_every % self.eval_every == 0, "population_every",
              f"must be a multiple of eval_every={self.eval_every} (a population step ranks evaluations)")
         if self.population_every:
-            from .population import RULE_FIELDS
             for name in self.population_fields.split(","):
                 try:
                     field_bounds(type(self), name.strip())
                 except ValueError as e:
                     raise ValueError(f"Config.population_fields: {e}") from None
-                if name.strip() in RULE_FIELDS:
+                if name.strip() in CONVERGENCE_FIELDS:
                     raise ValueError(f"Config.population_fields: {name.strip()!r} is the population's own "
                                      f"convergence rule, one value for every member; it cannot be explored")
         from . import systems

@@ -26,7 +26,7 @@ import numpy as np
 
 from . import program_cache, systems
 from .compilation_cache import use_compilation_cache
-from .config import Config, HParams, field_problem
+from .config import CONVERGENCE_FIELDS, Config, HParams, field_problem
 from .devices import use_host_devices
 from .metrics import selector_report
 from .networks import actor_info
@@ -518,8 +518,8 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     converging = bool(np.any(np.asarray(hp["patience"]) > 0))
     n_grid = 1 if grid is None else int(np.shape(next(iter(grid.values())))[0])
     if config.population_every:
-        from .population import RULE_FIELDS, unshared_rule
-        unshared = unshared_rule({name: np.asarray(hp[name]).ravel() for name in RULE_FIELDS})
+        from .population import unshared_rule
+        unshared = unshared_rule({name: np.asarray(hp[name]).ravel() for name in CONVERGENCE_FIELDS})
         if unshared:  # the rule is the population's: one value for all
             name, values = unshared
             raise ValueError(f"run: a population's members share one convergence rule, but the grid "

@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import Config, HParams, field_bounds
+from .config import CONVERGENCE_FIELDS, Config, HParams, field_bounds
 
 
 class Exploit(NamedTuple):
@@ -87,15 +87,11 @@ def copy_members(state, source: jax.Array):
     return state._replace(learner=take(state.learner), average=take(state.average))
 
 
-#: the convergence rule's fields: a population has one rule (``converge``), so its members
-#: share their values, and ``population_fields`` cannot explore them
-RULE_FIELDS = ("patience", "patience_tol")
-
-
 def unshared_rule(values: Mapping[str, Iterable[float]]) -> tuple[str, list[float]] | None:
-    """The first of ``RULE_FIELDS`` whose members' ``values`` differ, with its distinct
-    values in order; None when the members share one convergence rule."""
-    for name in RULE_FIELDS:
+    """The first of ``CONVERGENCE_FIELDS`` whose members' ``values`` differ, with its
+    distinct values in order; None when the members share one convergence rule (a
+    population has one, ``converge``)."""
+    for name in CONVERGENCE_FIELDS:
         distinct = sorted({float(v) for v in values[name]})
         if len(distinct) > 1:
             return name, distinct

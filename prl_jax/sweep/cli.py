@@ -21,7 +21,7 @@ import numpy as np
 from .. import evaluation, population, presets, results, systems, trackers
 from .. import options as option_sets
 from ..attributes import load_attribute
-from ..config import Config
+from ..config import CONVERGENCE_FIELDS, Config
 from ..devices import fmt_bytes as _gb
 from ..devices import memory_available
 from ..errors import first_line, said
@@ -423,7 +423,7 @@ def plan(argv: list[str] | None = None) -> Plan:
             parser.error(f"--population-every: group {g.label()} has a single run; a population needs at "
                          f"least 2 (more --seeds, or a grid of traced values)")
         unshared = g.configs[0].population_every and population.unshared_rule(
-            {name: [getattr(c, name) for c in g.configs] for name in population.RULE_FIELDS})
+            {name: [getattr(c, name) for c in g.configs] for name in CONVERGENCE_FIELDS})
         if unshared:  # a group is one population: one convergence rule for its members
             name, values = unshared
             parser.error(f"--{name.replace('_', '-')}: group {g.label()} is one population, whose members "
