@@ -27,15 +27,76 @@ from typing import ClassVar, NamedTuple
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from jax.custom_derivatives import SymbolicZero
 
 from . import registry
 from .attributes import call_user
 
 
+@jax.custom_jvp
+def dense(x, kernel, bias):
+    """``x @ kernel + bias``, whose weight gradient XLA:CPU runs in YNNPACK (``Dense``)."""
+    return x @ kernel + bias
+
+
+def _dense_jvp(primals, tangents):
+    """The product rule, with ``x @ dkernel`` written as ``(x^T)^T @ dkernel`` over a
+    row-major copy of x^T (flattened to (fan-in, rows)): its transpose, the weight gradient,
+    is then the canonical ``x^T @ g``. Autodiff's own ``einsum("bi,bo->io", x, g)`` has a
+    column-major operand, which XLA:CPU leaves to its slower dot emitter; the optimisation
+    barrier keeps it from folding the copy back into the dot. Tangents that are symbolic
+    zeros (the inputs' in a critic step, the critic's weights' in an actor step) add no
+    term, so the copy is made only where a weight gradient is asked for."""
+    x, kernel, bias = primals
+    dx, dkernel, dbias = tangents
+    y = x @ kernel + bias
+    terms = []
+    if not isinstance(dx, SymbolicZero):
+        terms.append(dx @ kernel)
+    if not isinstance(dkernel, SymbolicZero):
+        xt = jax.lax.optimization_barrier(x.reshape(-1, x.shape[-1]).T)
+        terms.append((xt.T @ dkernel).reshape(y.shape))
+    if not isinstance(dbias, SymbolicZero):
+        terms.append(jnp.broadcast_to(dbias, y.shape))
+    return y, functools.reduce(jnp.add, terms).astype(y.dtype) if terms else jnp.zeros_like(y)
+
+
+dense.defjvp(_dense_jvp, symbolic_zeros=True)
+
+
+#: ``Dense`` takes ``dense``'s weight gradient for layers at most this wide (fan-in and
+#: outputs): measured faster at the Fig. 3 networks' 64 units, and not at their 128
+#: (``benchmarks/dense_gradient.py``)
+COPY_WIDTH = 64
+
+
+class Dense(nn.Dense):
+    """``nn.Dense`` (its parameters, names and initialisers) whose weight gradient XLA:CPU
+    runs in YNNPACK rather than in its own dot emitter (``dense``): a block of training of
+    the tuned Fig. 3 groups of 64-unit networks 4-10 % faster on this project's 2-core
+    CPU (``benchmarks/dense_gradient.py``). The same function and derivatives of every order
+    (grad, jacfwd, hessian); only the weight gradient's rounding differs. Used for a
+    batch of inputs, more than one output, layers at most ``COPY_WIDTH`` wide and
+    nn.Dense's default arithmetic; otherwise (one output, whose gradient is a vector and
+    faster as emitted; one input; wider layers; a dtype, precision or dot_general of the
+    caller's; no bias) it is ``nn.Dense`` itself."""
+
+    @nn.compact
+    def __call__(self, x):
+        default = self.use_bias and self.dtype is None and self.precision is None and (
+            self.dot_general is None and self.dot_general_cls is None)
+        if not default or not 1 < self.features <= COPY_WIDTH or jnp.ndim(x) < 2 or jnp.shape(x)[-1] > COPY_WIDTH:
+            return super().__call__(x)
+        kernel = self.param("kernel", self.kernel_init, (jnp.shape(x)[-1], self.features), self.param_dtype)
+        bias = self.param("bias", self.bias_init, (self.features,), self.param_dtype)
+        x, kernel, bias = self.promote_dtype(x, kernel, bias, dtype=None)
+        return dense(x, kernel, bias)
+
+
 class MLP(nn.Module):
-    """ReLU hidden layers and a linear output layer; parameters in JAX's default float
-    (float32, or float64 under ``jax.enable_x64``). ``out_scale`` scales the output
-    layer's (LeCun-normal) initial weights: 1 is Flax's default."""
+    """ReLU hidden layers and a linear output layer (``Dense``); parameters in JAX's
+    default float (float32, or float64 under ``jax.enable_x64``). ``out_scale`` scales the
+    output layer's (LeCun-normal) initial weights: 1 is Flax's default."""
 
     hidden: Sequence[int]
     out: int
@@ -45,9 +106,9 @@ class MLP(nn.Module):
     def __call__(self, x):
         dtype = jax.dtypes.canonicalize_dtype(jnp.float64)
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width, param_dtype=dtype)(x))
+            x = nn.relu(Dense(width, param_dtype=dtype)(x))
         init = nn.initializers.variance_scaling(self.out_scale ** 2, "fan_in", "truncated_normal")
-        return nn.Dense(self.out, param_dtype=dtype, kernel_init=init)(x)
+        return Dense(self.out, param_dtype=dtype, kernel_init=init)(x)
 
 
 def gumbel_softmax_st(logits: jax.Array, key: jax.Array, temperature) -> jax.Array:

@@ -116,6 +116,8 @@ SMALL = dict(plant="fo", actor="rl", episodes=40, eval_every=10, a_l=1, a_hid=8,
 
 @pytest.fixture(scope="module")
 def runs():
+    """Six small runs the slow tests read; the tests that use it share one worker (their
+    xdist group), so the runs are trained once a session, not once per worker."""
     base = Config(**SMALL)
     return {"pop": run(base.replace(population_every=10), seeds=4),
             "again": run(base.replace(population_every=10), seeds=4),
@@ -125,6 +127,10 @@ def runs():
             "pop_rule": run(base.replace(episodes=60, population_every=10, patience=20.0, patience_tol=0.5), seeds=4)}
 
 
+RUNS = pytest.mark.xdist_group("population_runs")
+
+
+@RUNS
 @pytest.mark.slow
 def test_population_steps_follow_the_ranking_of_the_evaluations(runs):
     r = runs["pop"]
@@ -144,6 +150,7 @@ def test_population_steps_follow_the_ranking_of_the_evaluations(runs):
         np.testing.assert_array_equal(lr[keep, b], before[keep])
 
 
+@RUNS
 @pytest.mark.slow
 def test_population_is_deterministic_and_a_population_without_steps_is_independent_runs(runs):
     chex.assert_trees_all_equal(runs["pop"].eval_C, runs["again"].eval_C)
@@ -203,6 +210,7 @@ def test_converge_counts_from_the_populations_best_and_stops_every_member_at_onc
     np.testing.assert_array_equal(step([3.0, 1.9, 5.0, 0.1], 10.0, 2.0, stopped=(30,) * 4).stopped_at, 30)
 
 
+@RUNS
 @pytest.mark.slow
 def test_a_population_with_the_convergence_rule_stops_as_one(runs):
     """patience = two blocks with a 50 % tolerance: every member stops where the rule by hand

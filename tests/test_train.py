@@ -466,10 +466,10 @@ def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     short = Config(actor="rl", **SMALL)
     # compiled once per device: the launches below only dispatch
     alone = {device: run(short, seeds=2, devices=[device]) for device in d[:2]}
-    # device 0 kept busy by 50 runs queued one behind the other (the same program: a long
-    # run of its own would compile one more), long enough that a loaded machine cannot
-    # finish them first
-    busy = [launch(short, seeds=2, devices=d[:1]) for _ in range(50)]
+    # device 0 kept busy by 25 runs queued one behind the other (the same program: a long
+    # run of its own would compile one more), 25 times as long as the run on device 1:
+    # long enough that a loaded machine cannot finish them first
+    busy = [launch(short, seeds=2, devices=d[:1]) for _ in range(25)]
     quick = launch(short, seeds=2, devices=d[1:2]).result()
     assert busy[-1].chunks_done() < len(busy[-1].parts), "the run on device 1 waited for device 0"
     np.testing.assert_array_equal(quick.final_cost, alone[d[1]].final_cost)

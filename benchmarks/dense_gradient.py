@@ -1,0 +1,149 @@
+"""Fig. 3 groups' training with ``networks.Dense``'s weight gradient against autodiff's.
+
+    python benchmarks/dense_gradient.py                  # six tuned groups (~6 min)
+    python benchmarks/dense_gradient.py --group mr,prl,1,64,64,10 --rounds 20
+    python benchmarks/dense_gradient.py --sweep          # mr's 64-unit PRL groups through the CLI (~6 min)
+
+``prl_jax.networks.Dense`` computes a layer's weight gradient over a row-major copy of
+x^T, which XLA:CPU runs in YNNPACK; autodiff's ``x^T g`` (``flax.linen.Dense``, the same
+parameters) runs in XLA's own dot emitter (``weight_gradient_layout.py`` times the
+products alone). Per group, in one process pinned to one core (a sweep's device), this
+compiles a block of training (``Trainer.blocks``: acting, buffer, sampling, updates, one
+evaluation) each way from the same state, then calls the two in turn, ``--rounds``
+times: the machine's drift, up to 1.3x within an hour here, falls on both alike. Prints
+the fastest and the median call of each way and their ratios.
+
+``--sweep``: the same two ways on a sweep, as users run it (both host devices, the two
+groups side by side): mr's PRL groups at (2, 64, 64) and (1, 64, 64), tuned, 5 seeds x
+100 episodes, 2 temperatures, each way with a program cache of its own (the two ways'
+programs share prl_jax's code fingerprint), cold once each and then warm twice each in
+turn; prints each sweep's groups' run times.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+#: tuned Fig. 3 groups: the three one-layer PRL ones, a two-layer PRL, a one-layer RL and
+#: a 128-wide PRL (the longest groups of the sweep)
+GROUPS = ["fo,prl,1,64,64,10", "mr,prl,1,64,64,10", "spring,prl,1,64,64,10", "spring,prl,2,64,64,10",
+          "mr,rl,1,64,64,5", "mr,prl,2,128,128,10"]
+WAYS = ("autodiff", "dense")
+
+
+def blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int):
+    """A compiled block of training of the group each way, the state to call them on (a
+    filled buffer) and the block's steps."""
+    import flax.linen as nn
+    import jax
+
+    from prl_jax import networks
+    from prl_jax.config import Config
+    from prl_jax.train import make_trainer
+
+    config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * episodes,
+                    eval_every=episodes).with_options("tuned")
+    keys = jax.random.split(jax.random.PRNGKey(0), runs)
+    ours, out = networks.Dense, {}
+    try:
+        for way in WAYS:
+            networks.Dense = nn.Dense if way == "autodiff" else ours  # MLP reads the name when traced
+            trainer, hp = make_trainer(config), config.hparams()
+            state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
+            out[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+    finally:
+        networks.Dense = ours
+    state = out["autodiff"](state)[0]  # the same filled buffer and networks for both
+    return out, state, episodes * trainer.system.n_steps
+
+
+SWEEP = ["--plant", "mr", "--actor", "prl", "--setting", "2,64,64", "--setting", "1,64,64", "--temperature", "0.01,0.001",
+         "--seeds", "5", "--episodes", "100", "--options", "tuned", "--no-reference", "--no-figures", "--quiet"]
+
+
+def use(way: str) -> None:
+    """Train with the weight gradient ``way`` in this process (before any tracing)."""
+    if way == "autodiff":
+        import flax.linen as nn
+
+        from prl_jax import networks
+        networks.Dense = nn.Dense
+
+
+def sweeps() -> None:
+    """Each way's sweep cold, then both warm in turn, twice; each group's run time."""
+    with tempfile.TemporaryDirectory() as d:
+        for i, way in enumerate(("autodiff", "dense", "dense", "autodiff", "autodiff", "dense")):
+            out = f"{d}/out_{i}"
+            env = {**os.environ, "PRL_JAX_CACHE": f"{d}/cache_{way}"}
+            code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import dense_gradient; "
+                    f"dense_gradient.use({way!r}); from prl_jax.sweep.cli import main; "
+                    f"sys.exit(main({SWEEP + ['--out', out]!r}))")
+            done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+            if done.returncode:
+                sys.exit(f"dense_gradient: the {way} sweep failed:\n{done.stderr[-2000:]}")
+            groups = sorted((json.loads(f.read_text()) for f in Path(out, "groups").glob("*.json")), key=lambda g: g["label"])
+            print(f"  {'cold' if i < 2 else 'warm'} {way:<8} " + ", ".join(
+                f"{g['label'].split(' T=')[0]}: compile {g['compile_s']:.1f} s, run {g['run_s']:.2f} s" for g in groups),
+                  flush=True)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default six "
+                                                     "tuned Fig. 3 groups)")
+    p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
+    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
+    p.add_argument("--sweep", action="store_true", help="time the two ways on a sweep of mr's 64-unit PRL groups")
+    args = p.parse_args()
+    if args.sweep:
+        from group_profile import cpu_name
+        print(f"machine: {cpu_name()}, both host devices; python -m prl_jax.sweep {' '.join(SWEEP)}", flush=True)
+        return sweeps()
+    try:
+        groups = [(a, b, int(c), int(d), int(e), int(f)) for a, b, c, d, e, f in
+                  (g.split(",") for g in (args.group or GROUPS))]
+    except ValueError:
+        sys.exit("dense_gradient: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,1,64,64,10")
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
+    from prl_jax.devices import use_host_devices
+    from prl_jax.threefry import use_unrolled_threefry
+    use_host_devices()
+    use_unrolled_threefry()
+    import jax
+    from group_profile import cpu_name
+    print(f"machine: {cpu_name()}, one core, jax {jax.__version__}; tuned option set, blocks of {args.episodes} "
+          f"episodes, the two ways called in turn {args.rounds} times; ms per step", flush=True)
+    print(f"  {'group':<28} {'autodiff best':>13} {'dense best':>10} {'ratio':>6}   {'autodiff median':>15} "
+          f"{'dense median':>12} {'ratio':>6}", flush=True)
+    for g in groups:
+        progs, state, steps = blocks(*g, args.episodes)
+        for w in WAYS:
+            jax.block_until_ready(progs[w](state))  # warm
+        times = {w: [] for w in WAYS}
+        for r in range(args.rounds):
+            for w in (WAYS if r % 2 == 0 else WAYS[::-1]):
+                t0 = time.perf_counter()
+                jax.block_until_ready(progs[w](state))
+                times[w].append((time.perf_counter() - t0) / steps * 1e3)
+        best = {w: min(t) for w, t in times.items()}
+        med = {w: statistics.median(t) for w, t in times.items()}
+        label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
+        print(f"  {label:<28} {best['autodiff']:13.3f} {best['dense']:10.3f} {best['dense'] / best['autodiff']:5.3f}x"
+              f"   {med['autodiff']:15.3f} {med['dense']:12.3f} {med['dense'] / med['autodiff']:5.3f}x", flush=True)
+
+
+if __name__ == "__main__":
+    main()
