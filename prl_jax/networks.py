@@ -73,8 +73,8 @@ COPY_WIDTH = 64
 class Dense(nn.Dense):
     """``nn.Dense`` (its parameters, names and initialisers) whose weight gradient XLA:CPU
     runs in YNNPACK rather than in its own dot emitter (``dense``): a block of training of
-    the tuned Fig. 3 groups of 64-unit networks 4-10 % faster on this project's 2-core
-    CPU (``benchmarks/dense_gradient.py``). The same function and derivatives of every order
+    the tuned Fig. 3 groups of 64-unit networks takes 0.91-0.96x as long on this
+    project's 2-core CPU (``benchmarks/dense_gradient.py``). The same function and derivatives of every order
     (grad, jacfwd, hessian); only the weight gradient's rounding differs. Used for a
     batch of inputs, more than one output, layers at most ``COPY_WIDTH`` wide and
     nn.Dense's default arithmetic; otherwise (one output, whose gradient is a vector and
