@@ -23,6 +23,7 @@ turn; prints each sweep's groups' run times.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -44,25 +45,20 @@ WAYS = ("autodiff", "dense")
 def blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int):
     """A compiled block of training of the group each way, the state to call them on (a
     filled buffer) and the block's steps."""
-    import flax.linen as nn
     import jax
 
-    from prl_jax import networks
     from prl_jax.config import Config
     from prl_jax.train import make_trainer
 
     config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * episodes,
                     eval_every=episodes).with_options("tuned")
     keys = jax.random.split(jax.random.PRNGKey(0), runs)
-    ours, out = networks.Dense, {}
-    try:
-        for way in WAYS:
-            networks.Dense = nn.Dense if way == "autodiff" else ours  # MLP reads the name when traced
+    out = {}
+    for way in WAYS:
+        with using(way):
             trainer, hp = make_trainer(config), config.hparams()
             state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
             out[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
-    finally:
-        networks.Dense = ours
     state = out["autodiff"](state)[0]  # the same filled buffer and networks for both
     return out, state, episodes * trainer.system.n_steps
 
@@ -71,13 +67,19 @@ SWEEP = ["--plant", "mr", "--actor", "prl", "--setting", "2,64,64", "--setting",
          "--seeds", "5", "--episodes", "100", "--options", "tuned", "--no-reference", "--no-figures", "--quiet"]
 
 
-def use(way: str) -> None:
-    """Train with the weight gradient ``way`` in this process (before any tracing)."""
-    if way == "autodiff":
-        import flax.linen as nn
+@contextlib.contextmanager
+def using(way: str):
+    """Programs traced inside train with the weight gradient ``way``: for autodiff's,
+    ``networks.Dense`` is ``flax.linen.Dense`` (MLP reads the name when traced)."""
+    import flax.linen as nn
 
-        from prl_jax import networks
-        networks.Dense = nn.Dense
+    from prl_jax import networks
+    ours = networks.Dense
+    networks.Dense = nn.Dense if way == "autodiff" else ours
+    try:
+        yield
+    finally:
+        networks.Dense = ours
 
 
 def sweeps() -> None:
@@ -86,9 +88,9 @@ def sweeps() -> None:
         for i, way in enumerate(("autodiff", "dense", "dense", "autodiff", "autodiff", "dense")):
             out = f"{d}/out_{i}"
             env = {**os.environ, "PRL_JAX_CACHE": f"{d}/cache_{way}"}
-            code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import dense_gradient; "
-                    f"dense_gradient.use({way!r}); from prl_jax.sweep.cli import main; "
-                    f"sys.exit(main({SWEEP + ['--out', out]!r}))")
+            code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import dense_gradient\n"
+                    f"from prl_jax.sweep.cli import main\n"
+                    f"with dense_gradient.using({way!r}):\n    rc = main({SWEEP + ['--out', out]!r})\nsys.exit(rc)")
             done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
             if done.returncode:
                 sys.exit(f"dense_gradient: the {way} sweep failed:\n{done.stderr[-2000:]}")
@@ -106,24 +108,13 @@ def main():
     p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
     p.add_argument("--sweep", action="store_true", help="time the two ways on a sweep of mr's 64-unit PRL groups")
     args = p.parse_args()
+    from group_profile import cpu_name, one_core, parse_groups
     if args.sweep:
-        from group_profile import cpu_name
         print(f"machine: {cpu_name()}, both host devices; python -m prl_jax.sweep {' '.join(SWEEP)}", flush=True)
         return sweeps()
-    try:
-        groups = [(a, b, int(c), int(d), int(e), int(f)) for a, b, c, d, e, f in
-                  (g.split(",") for g in (args.group or GROUPS))]
-    except ValueError:
-        sys.exit("dense_gradient: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,1,64,64,10")
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-    os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
-    from prl_jax.devices import use_host_devices
-    from prl_jax.threefry import use_unrolled_threefry
-    use_host_devices()
-    use_unrolled_threefry()
+    groups = parse_groups(args.group or GROUPS, "dense_gradient")
+    one_core()
     import jax
-    from group_profile import cpu_name
     print(f"machine: {cpu_name()}, one core, jax {jax.__version__}; tuned option set, blocks of {args.episodes} "
           f"episodes, the two ways called in turn {args.rounds} times; ms per step", flush=True)
     print(f"  {'group':<28} {'autodiff best':>13} {'dense best':>10} {'ratio':>6}   {'autodiff median':>15} "

@@ -210,6 +210,32 @@ def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int,
     return row
 
 
+def parse_groups(texts: list[str], prog: str) -> list[tuple]:
+    """``--group`` values, plant,actor,a_l,a_hid,batch,runs, as profile()'s arguments."""
+    try:
+        return [(a, b, int(c), int(d), int(e), int(f)) for a, b, c, d, e, f in (g.split(",") for g in texts)]
+    except ValueError:
+        sys.exit(f"{prog}: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,2,128,128,10")
+
+
+def one_core() -> str:
+    """Pin this process to one core and start JAX on it as a sweep runs a group (one host
+    device, threefry unrolled; ``PRL_JAX_THREEFRY=rolled``: JAX's loop); before JAX is
+    imported. Says where it runs."""
+    if hasattr(os, "sched_setaffinity"):       # one group, one core: as a sweep runs it here
+        core = min(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
+        where = f"pinned to core {core} of {os.cpu_count()}"
+    else:
+        where = f"not pinned (this OS has no sched_setaffinity), {os.cpu_count()} cores"
+    os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
+    from prl_jax.devices import use_host_devices
+    from prl_jax.threefry import use_unrolled_threefry
+    use_host_devices()
+    use_unrolled_threefry()
+    return where
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default "
@@ -219,24 +245,11 @@ def main():
     p.add_argument("--kernels", action="store_true", help="also time one block's kernels by kind (a profiler trace)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     args = p.parse_args()
-    groups = GROUPS
-    if args.group:
-        try:
-            groups = [(a, b, int(c), int(d), int(e), int(f)) for a, b, c, d, e, f in (g.split(",") for g in args.group)]
-        except ValueError:
-            sys.exit("group_profile: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,2,128,128,10")
-    if hasattr(os, "sched_setaffinity"):       # one group, one core: as a sweep runs it here
-        core = min(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {core})
-        where = f"pinned to core {core} of {os.cpu_count()}"
-    else:
-        where = f"not pinned (this OS has no sched_setaffinity), {os.cpu_count()} cores"
-    os.environ.setdefault("PRL_JAX_HOST_DEVICES", "1")
-    from prl_jax.devices import use_host_devices
-    from prl_jax.threefry import lowering, use_unrolled_threefry
-    use_host_devices()
-    use_unrolled_threefry()  # as a run gets it (PRL_JAX_THREEFRY=rolled: JAX's loop)
+    groups = parse_groups(args.group, "group_profile") if args.group else GROUPS
+    where = one_core()
     import jax
+
+    from prl_jax.threefry import lowering
     print(f"machine: {cpu_name()}, {where}, "
           f"jax {jax.__version__}, threefry {lowering()}; tuned option set, blocks of {args.episodes} episodes", flush=True)
     rows = []

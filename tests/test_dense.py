@@ -62,21 +62,24 @@ def test_dense_derivatives_in_every_mode_equal_autodiffs():
     close(vmapped, jax.vmap(jax.grad(ref, 1), (0, 0, None))(xs, ws, b))
 
 
+def copies(fn, *args) -> int:
+    """The copies of x^T (their optimisation barriers) in ``fn``'s lowered program."""
+    return jax.jit(fn).lower(*args).as_text().count("optimization_barrier")
+
+
 def test_the_copy_of_x_is_made_only_for_a_weight_gradient():
     """A symbolic-zero tangent adds no term: the gradient w.r.t. the inputs alone (an actor
     step through the critic) makes no copy of x^T; the weight gradient makes one."""
     x, w, b = jnp.ones((8, 3)), jnp.ones((3, 4)), jnp.ones(4)
     f = lambda x, w, b: jnp.sum(dense(x, w, b) ** 2)
-    copies = lambda argnums: jax.jit(jax.grad(f, argnums)).lower(x, w, b).as_text().count("optimization_barrier")
-    assert copies(0) == 0 and copies(2) == 0
-    assert copies(1) == 1 and copies((0, 1, 2)) == 1
+    assert copies(jax.grad(f, 0), x, w, b) == 0 and copies(jax.grad(f, 2), x, w, b) == 0
+    assert copies(jax.grad(f, 1), x, w, b) == 1 and copies(jax.grad(f, (0, 1, 2)), x, w, b) == 1
 
 
 def copies_in_weight_gradient(features: int, fan_in: int) -> int:
     x = jnp.ones((8, fan_in))
     layer = Dense(features)
-    p = layer.init(jax.random.PRNGKey(0), x)
-    return jax.jit(jax.grad(lambda p: jnp.sum(layer.apply(p, x) ** 2))).lower(p).as_text().count("optimization_barrier")
+    return copies(jax.grad(lambda p: jnp.sum(layer.apply(p, x) ** 2)), layer.init(jax.random.PRNGKey(0), x))
 
 
 def test_dense_is_what_mlp_uses_and_takes_its_gradient_only_where_it_was_measured_faster():
