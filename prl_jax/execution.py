@@ -157,9 +157,12 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
     ``chunk(states, hp, first_block, key) -> (states, hp, outputs)``: the traced values
     come back because a population (``Config.population_every``, over the ``n_members``
     real runs) changes them; ``key`` draws its steps. ``donate``: the chunk reuses its
-    input carry's buffers (off for a checkpointed run, whose carry is read meanwhile)."""
+    input carry's buffers (off for a checkpointed run, whose carry is read meanwhile).
+    Only a population's programs depend on ``n_members``; any other run's are shared by
+    every run count that pads to the same run axis (1 or 2 seeds on two devices)."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
-    parts = (per_chunk, n_members, donate, str(shape_of(keys)), str(shape_of(hp)))
+    members = n_members if trainer.config.population_every else 0
+    parts = (per_chunk, members, donate, str(shape_of(keys)), str(shape_of(hp)))
     key = (id(trainer), tuple(d.id for d in sharding.mesh.devices.flat), *parts)
     if key in _PROGRAMS:
         return (*_remember(_PROGRAMS, key, None)[:3], "memory")

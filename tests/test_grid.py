@@ -117,16 +117,17 @@ def test_summary_and_curves_group_by_the_declared_axes(tmp_path):
 
 @pytest.mark.slow
 def test_a_grid_of_a_static_and_a_traced_axis_runs_in_one_command(tmp_path):
-    # rule is static (a program each), tau traced (stacked in it): two groups of four runs
-    # (the grouping of n_step, tau and rule together is checked above without training)
+    # rule is static (a program each), tau traced (stacked in it): two groups of two runs
+    # (the grouping of n_step, tau and rule together is checked above without training);
+    # the DDPG group's programs are those of test_sweep's RL group (its shapes and config)
     out = tmp_path / "out"
-    small = ["--episodes", "10", "--eval-every", "5", "--setting", "1,8,16", "--c-hid", "16", "--c-l", "1",
-             "--buffer-size", "2000", "--seeds", "2", "--no-reference", "--no-figures", "--quiet"]
+    small = ["--episodes", "10", "--eval-every", "5", "--setting", "1,8,16", "--c-hid", "16",
+             "--buffer-size", "2000", "--seeds", "1", "--no-reference", "--no-figures", "--quiet"]
     axes = ["--actor", "rl", "--tau", "0.005,0.01", "--rule", "ddpg,td3"]
     assert sweep.main(axes + small + ["--out", str(out)]) == 0
     assert len(list((out / "groups").glob("*.json"))) == 2
     runs = json.loads((out / "results.json").read_text())["runs"]
-    assert len(runs) == 8
+    assert len(runs) == 4
     points = [(r["axes"]["tau"], r["axes"]["rule"]) for r in runs]
     assert sorted(set(points)) == [(t, r) for t in (0.005, 0.01) for r in ("ddpg", "td3")]
     assert all(r["config"]["tau"] == r["axes"]["tau"] and r["rule"] == r["axes"]["rule"] for r in runs)
@@ -134,7 +135,7 @@ def test_a_grid_of_a_static_and_a_traced_axis_runs_in_one_command(tmp_path):
     assert {"tau", "rule"} <= set(rows[0])
     # the curves' axis cells are each run's own values
     by_run = {int(r["run"]): (float(r["tau"]), r["rule"]) for r in rows}
-    assert [by_run[i] for i in range(8)] == points
+    assert [by_run[i] for i in range(4)] == points
     summary = (out / "summary.md").read_text()
     assert "| actor | (a_l, a_hid, bs) | tau | rule | seeds |" in summary
     assert sum(line.startswith("| RL") for line in summary.splitlines()) == 4

@@ -111,20 +111,20 @@ def test_bad_population_settings_name_the_field(changes, match):
         Config(episodes=40, **changes)
 
 
-SMALL = dict(plant="fo", actor="rl", episodes=40, eval_every=10, a_l=1, a_hid=8, c_l=1, c_hid=8, batch_size=16)
+SMALL = dict(plant="fo", actor="rl", episodes=60, eval_every=10, a_l=1, a_hid=8, c_l=1, c_hid=8, batch_size=16)
 
 
 @pytest.fixture(scope="module")
 def runs():
-    """Six small runs the slow tests read; the tests that use it share one worker (their
-    xdist group), so the runs are trained once a session, not once per worker."""
+    """Five small runs (four program sets) the slow tests read; the tests that use it share
+    one worker (their xdist group), so the runs are trained once a session, not once per
+    worker."""
     base = Config(**SMALL)
     return {"pop": run(base.replace(population_every=10), seeds=4),
             "again": run(base.replace(population_every=10), seeds=4),
             "plain": run(base, seeds=4),
-            "no_step": run(base.replace(population_every=40), seeds=4),
-            "pop60": run(base.replace(episodes=60, population_every=10), seeds=4),
-            "pop_rule": run(base.replace(episodes=60, population_every=10, patience=20.0, patience_tol=0.5), seeds=4)}
+            "no_step": run(base.replace(population_every=60), seeds=4),
+            "pop_rule": run(base.replace(population_every=10, patience=20.0, patience_tol=0.5), seeds=4)}
 
 
 RUNS = pytest.mark.xdist_group("population_runs")
@@ -135,10 +135,10 @@ RUNS = pytest.mark.xdist_group("population_runs")
 def test_population_steps_follow_the_ranking_of_the_evaluations(runs):
     r = runs["pop"]
     src, lr, C = r.population["source"], r.population["actor_lr"], r.eval_C
-    chex.assert_shape([src, lr], (4, 4))          # (members, blocks)
+    chex.assert_shape([src, lr], (4, 6))          # (members, blocks)
     assert np.all(src[:, -1] == -1)                 # no step after the last block
     lr0 = Config().actor_lr
-    for b in range(3):                              # the steps after episodes 10, 20, 30
+    for b in range(5):                              # the steps after episodes 10, 20, ..., 50
         costs = C[:, b + 1]                         # the evaluation at the end of block b
         worst, best = int(np.argmax(costs)), int(np.argmin(costs))
         expected = np.full(4, -1)
@@ -217,7 +217,7 @@ def test_a_population_with_the_convergence_rule_stops_as_one(runs):
     says from the population's best evaluation per block (kept-best of the population is
     the running minimum over members and blocks); until then it is the population without
     the rule, bit for bit; after it no member is copied and the run ends a block later."""
-    r, plain = runs["pop_rule"], runs["pop60"]
+    r, plain = runs["pop_rule"], runs["pop"]
     per = SMALL["eval_every"]
     want = stops_by_hand(np.where(np.isfinite(r.eval_C), r.eval_C, np.inf).min(axis=0)[1:], 20.0, 0.5, per)
     assert 0 < want <= 60 - 2 * per, want  # the case tested: the run ends before its budget

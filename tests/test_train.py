@@ -228,7 +228,7 @@ def test_short_fo_training_lowers_cost():
 
 @pytest.mark.slow
 def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
-    # float64 on the LQ plant: the program of test_sharded_run_equals_single_device_run[4]
+    # float64 on the LQ plant: the program of test_sharded_run_equals_single_device_run
     with jax.enable_x64(True):
         base = Config(actor="rl", **SMALL)
         configs = [base, base.replace(sigma=0.2, actor_lr=3e-3)]
@@ -359,17 +359,19 @@ def test_unknown_actor_and_rule():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n_seeds", [4, 3])  # 3 seeds on 2 devices: padded run axis
-def test_sharded_run_equals_single_device_run(n_seeds):
+def test_sharded_run_equals_single_device_run():
+    """4 seeds on 2 devices, and 3 (a padded run axis: the same programs), against the 4
+    seeds on one device."""
     devices = jax.devices()
     assert len(devices) >= 2, "conftest asks for two host devices (PRL_JAX_HOST_DEVICES)"
     with jax.enable_x64(True):
         config = Config(actor="rl", **SMALL)
-        sharded = run(config, seeds=n_seeds, plant=lq_plant())
-        single = run(config, seeds=n_seeds, plant=lq_plant(), devices=devices[:1])
-    chex.assert_shape(sharded.train_J, (n_seeds, 20))
-    np.testing.assert_allclose(sharded.train_J, single.train_J, rtol=1e-4)
-    np.testing.assert_allclose(sharded.eval_C, single.eval_C, rtol=1e-4)
+        single = run(config, seeds=4, plant=lq_plant(), devices=devices[:1])
+        for n_seeds in (4, 3):
+            sharded = run(config, seeds=n_seeds, plant=lq_plant())
+            chex.assert_shape(sharded.train_J, (n_seeds, 20))
+            np.testing.assert_allclose(sharded.train_J, single.train_J[:n_seeds], rtol=1e-4)
+            np.testing.assert_allclose(sharded.eval_C, single.eval_C[:n_seeds], rtol=1e-4)
 
 
 @pytest.mark.slow
@@ -421,6 +423,12 @@ def test_a_second_identical_run_reuses_its_compiled_programs():
     np.testing.assert_array_equal(first.train_J, again.train_J)
     np.testing.assert_array_equal(first.eval_C, again.eval_C)
     assert not np.array_equal(first.train_J, other_hp.train_J)
+    # one seed pads to the two devices' run axis of two: the same programs, and its run
+    # is the first of the two-seed run's, bit for bit
+    one = run(config, seeds=[5])
+    assert one.programs_from == "memory"
+    np.testing.assert_array_equal(one.train_J[0], first.train_J[0])
+    np.testing.assert_array_equal(one.eval_C[0], first.eval_C[0])
     # static: a new program (traced here, or exported by another test of the session)
     assert run(config.replace(n_step=3), seeds=[5, 6]).programs_from in ("compiled", "disk")
 
