@@ -1,0 +1,109 @@
+"""Fig. 3 groups' training with Adam and the Polyak steps per parameter array (prl_jax's)
+against the same steps over one flattened vector of all of a network's parameters.
+
+    python benchmarks/flat_optimizer.py                  # three tuned groups (~3 min)
+    python benchmarks/flat_optimizer.py --group mr,prl,1,64,64,10 --rounds 20
+
+The one-layer PRL groups spend about a third of their kernel time in elementwise kernels
+(group_profile.py --kernels), many of them Adam's and the targets' per-array updates of
+the n_d + 1 small networks. ``optax.flatten`` runs Adam on one vector instead (a
+concatenation of the gradients in, a split of the updates out); ``flat_both`` also
+ravels the Polyak step. Per group, in one process pinned to one core (a sweep's device),
+this compiles a block of training (``Trainer.blocks``) each way, fills each way's
+buffer with one block, then calls the ways in turn ``--rounds`` times, and prints the
+fastest and the median call of each, and their ratios to prl_jax's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+GROUPS = ["mr,prl,1,64,64,10", "spring,prl,1,64,64,10", "mr,rl,1,64,64,5"]
+WAYS = ("per_array", "flat_adam", "flat_both")
+
+
+@contextlib.contextmanager
+def using(way: str):
+    """DDPG's rule built with Adam (and the Polyak step) ``way``."""
+    import optax
+    from jax.flatten_util import ravel_pytree
+
+    from prl_jax.rules import ddpg, optim
+
+    def flat_adam(hp, lr_name, n_updates):
+        return optax.flatten(optim.adam(hp, lr_name, n_updates))
+
+    def flat_polyak(target, online, tau):
+        t, unravel = ravel_pytree(target)
+        return unravel(optax.incremental_update(ravel_pytree(online)[0], t, tau))
+
+    ours = ddpg.adam, ddpg.polyak
+    ddpg.adam, ddpg.polyak = {"per_array": ours, "flat_adam": (flat_adam, optim.polyak),
+                              "flat_both": (flat_adam, flat_polyak)}[way]
+    try:
+        yield
+    finally:
+        ddpg.adam, ddpg.polyak = ours
+
+
+def blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int):
+    """Each way's compiled block of training of the group, its state after one block (a
+    filled buffer; the ways' optimiser states differ in layout, so each has its own) and
+    the block's steps."""
+    import jax
+
+    from prl_jax.config import Config
+    from prl_jax.train import make_trainer
+
+    config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * episodes,
+                    eval_every=episodes).with_options("tuned")
+    keys = jax.random.split(jax.random.PRNGKey(0), runs)
+    progs, states = {}, {}
+    for way in WAYS:
+        with using(way):
+            trainer, hp = make_trainer(config), config.hparams()
+            state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
+            progs[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+            states[way] = progs[way](state)[0]
+    return progs, states, episodes * trainer.system.n_steps
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default three "
+                                                     "tuned Fig. 3 groups)")
+    p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
+    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
+    args = p.parse_args()
+    from group_profile import cpu_name, one_core, parse_groups
+    groups = parse_groups(args.group or GROUPS, "flat_optimizer")
+    where = one_core()
+    import jax
+    print(f"machine: {cpu_name()}, {where}, jax {jax.__version__}; tuned option set, blocks of {args.episodes} "
+          f"episodes, the ways called in turn {args.rounds} times; ms per step, best / median (ratio to per_array)",
+          flush=True)
+    for g in groups:
+        progs, states, steps = blocks(*g, args.episodes)
+        times = {w: [] for w in WAYS}
+        for r in range(args.rounds):
+            for w in (WAYS if r % 2 == 0 else WAYS[::-1]):
+                t0 = time.perf_counter()
+                jax.block_until_ready(progs[w](states[w]))
+                times[w].append((time.perf_counter() - t0) / steps * 1e3)
+        best = {w: min(t) for w, t in times.items()}
+        med = {w: statistics.median(t) for w, t in times.items()}
+        label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
+        print(f"  {label:<28} " + "   ".join(
+            f"{w} {best[w]:.3f} ({best[w] / best['per_array']:.3f}x) / {med[w]:.3f} ({med[w] / med['per_array']:.3f}x)"
+            for w in WAYS), flush=True)
+
+
+if __name__ == "__main__":
+    main()
