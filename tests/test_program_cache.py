@@ -86,6 +86,22 @@ def test_the_key_follows_every_input_of_the_programs(monkeypatch, tmp_path):
     sys.modules.pop("my_rule_mod", None)
 
 
+def test_only_a_population_compiles_a_program_per_count_of_real_runs(monkeypatch):
+    """Runs of 3 and 4 seeds both pad to a run axis of 4 on two devices: one program set,
+    unless the runs are a population, whose steps select among the real members only."""
+    _fresh_process_memory(monkeypatch)
+    asked = []
+    monkeypatch.setattr(program_cache, "compile_cached",
+                        lambda key, *a: asked.append(key) or ((None, None, None), "compiled"))
+    sharding, _ = execution.run_sharding(4)
+    keys, hp = np.zeros((4, 2), np.uint32), {"tau": np.zeros(4, np.float32)}
+    for config, programs in ((Config(actor="rl", **SMALL), 1), (Config(actor="rl", **SMALL, population_every=10), 2)):
+        trainer, before = execution.cached_trainer(config), len(asked)
+        sources = [execution._programs(trainer, sharding, keys, hp, 1, n)[-1] for n in (3, 4)]
+        assert len(asked) - before == programs and len(set(asked[before:])) == programs
+        assert sources == (["compiled", "memory"] if programs == 1 else ["compiled", "compiled"])
+
+
 def test_no_key_where_the_cache_cannot_vouch_for_the_run(monkeypatch):
     class MyConfig(Config):  # methods of a user's class are code no key covers
         pass

@@ -369,6 +369,7 @@ def test_sharded_run_equals_single_device_run():
         single = run(config, seeds=4, plant=lq_plant(), devices=devices[:1])
         for n_seeds in (4, 3):
             sharded = run(config, seeds=n_seeds, plant=lq_plant())
+            assert n_seeds == 4 or sharded.programs_from == "memory"  # the 4 seeds' programs
             chex.assert_shape(sharded.train_J, (n_seeds, 20))
             np.testing.assert_allclose(sharded.train_J, single.train_J[:n_seeds], rtol=1e-4)
             np.testing.assert_allclose(sharded.eval_C, single.eval_C[:n_seeds], rtol=1e-4)
