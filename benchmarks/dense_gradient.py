@@ -30,7 +30,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -40,27 +39,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 GROUPS = ["fo,prl,1,64,64,10", "mr,prl,1,64,64,10", "spring,prl,1,64,64,10", "spring,prl,2,64,64,10",
           "mr,rl,1,64,64,5", "mr,prl,2,128,128,10"]
 WAYS = ("autodiff", "dense")
-
-
-def blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int):
-    """A compiled block of training of the group each way, the state to call them on (a
-    filled buffer) and the block's steps."""
-    import jax
-
-    from prl_jax.config import Config
-    from prl_jax.train import make_trainer
-
-    config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * episodes,
-                    eval_every=episodes).with_options("tuned")
-    keys = jax.random.split(jax.random.PRNGKey(0), runs)
-    out = {}
-    for way in WAYS:
-        with using(way):
-            trainer, hp = make_trainer(config), config.hparams()
-            state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
-            out[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
-    state = out["autodiff"](state)[0]  # the same filled buffer and networks for both
-    return out, state, episodes * trainer.system.n_steps
 
 
 SWEEP = ["--plant", "mr", "--actor", "prl", "--setting", "2,64,64", "--setting", "1,64,64", "--temperature", "0.01,0.001",
@@ -102,13 +80,11 @@ def sweeps() -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default six "
-                                                     "tuned Fig. 3 groups)")
+    from group_profile import cpu_name, group_arguments, in_turn, one_core, parse_groups, way_blocks
+    group_arguments(p, "six tuned Fig. 3 groups")
     p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
-    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
     p.add_argument("--sweep", action="store_true", help="time the two ways on a sweep of mr's 64-unit PRL groups")
     args = p.parse_args()
-    from group_profile import cpu_name, one_core, parse_groups
     if args.sweep:
         print(f"machine: {cpu_name()}, both host devices; python -m prl_jax.sweep {' '.join(SWEEP)}", flush=True)
         return sweeps()
@@ -120,15 +96,9 @@ def main():
     print(f"  {'group':<28} {'autodiff best':>13} {'dense best':>10} {'ratio':>6}   {'autodiff median':>15} "
           f"{'dense median':>12} {'ratio':>6}", flush=True)
     for g in groups:
-        progs, state, steps = blocks(*g, args.episodes)
-        for w in WAYS:
-            jax.block_until_ready(progs[w](state))  # warm
-        times = {w: [] for w in WAYS}
-        for r in range(args.rounds):
-            for w in (WAYS if r % 2 == 0 else WAYS[::-1]):
-                t0 = time.perf_counter()
-                jax.block_until_ready(progs[w](state))
-                times[w].append((time.perf_counter() - t0) / steps * 1e3)
+        progs, starts, steps = way_blocks(*g, args.episodes, WAYS, using)
+        state = progs["autodiff"](starts["autodiff"])[0]  # the same filled buffer and networks for both
+        times = in_turn({w: (lambda w=w: progs[w](state)) for w in WAYS}, args.rounds, steps)
         best = {w: min(t) for w, t in times.items()}
         med = {w: statistics.median(t) for w, t in times.items()}
         label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"

@@ -20,7 +20,6 @@ import argparse
 import contextlib
 import statistics
 import sys
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -53,36 +52,12 @@ def using(way: str):
         ddpg.adam, ddpg.polyak = ours
 
 
-def blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int):
-    """Each way's compiled block of training of the group, its state after one block (a
-    filled buffer; the ways' optimiser states differ in layout, so each has its own) and
-    the block's steps."""
-    import jax
-
-    from prl_jax.config import Config
-    from prl_jax.train import make_trainer
-
-    config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * episodes,
-                    eval_every=episodes).with_options("tuned")
-    keys = jax.random.split(jax.random.PRNGKey(0), runs)
-    progs, states = {}, {}
-    for way in WAYS:
-        with using(way):
-            trainer, hp = make_trainer(config), config.hparams()
-            state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
-            progs[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
-            states[way] = progs[way](state)[0]
-    return progs, states, episodes * trainer.system.n_steps
-
-
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default three "
-                                                     "tuned Fig. 3 groups)")
+    from group_profile import cpu_name, group_arguments, in_turn, one_core, parse_groups, way_blocks
+    group_arguments(p, "three tuned Fig. 3 groups")
     p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
-    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
     args = p.parse_args()
-    from group_profile import cpu_name, one_core, parse_groups
     groups = parse_groups(args.group or GROUPS, "flat_optimizer")
     where = one_core()
     import jax
@@ -90,13 +65,10 @@ def main():
           f"episodes, the ways called in turn {args.rounds} times; ms per step, best / median (ratio to per_array)",
           flush=True)
     for g in groups:
-        progs, states, steps = blocks(*g, args.episodes)
-        times = {w: [] for w in WAYS}
-        for r in range(args.rounds):
-            for w in (WAYS if r % 2 == 0 else WAYS[::-1]):
-                t0 = time.perf_counter()
-                jax.block_until_ready(progs[w](states[w]))
-                times[w].append((time.perf_counter() - t0) / steps * 1e3)
+        progs, starts, steps = way_blocks(*g, args.episodes, WAYS, using)
+        # a filled buffer each: the ways' optimiser states differ in layout
+        states = {w: progs[w](starts[w])[0] for w in WAYS}
+        times = in_turn({w: (lambda w=w: progs[w](states[w])) for w in WAYS}, args.rounds, steps)
         best = {w: min(t) for w, t in times.items()}
         med = {w: statistics.median(t) for w, t in times.items()}
         label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"

@@ -218,6 +218,53 @@ def parse_groups(texts: list[str], prog: str) -> list[tuple]:
         sys.exit(f"{prog}: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,2,128,128,10")
 
 
+def group_arguments(p: argparse.ArgumentParser, default: str) -> None:
+    """The ``--group`` and ``--episodes`` flags of the scripts that time groups' blocks;
+    ``default`` names the groups taken without ``--group``."""
+    p.add_argument("--group", action="append", help=f"plant,actor,a_l,a_hid,batch,runs (repeatable; default "
+                                                     f"{default})")
+    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
+
+
+def way_blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int, ways,
+               using) -> tuple[dict, dict, int]:
+    """For each of ``ways`` (traced inside the context manager ``using(way)``): a compiled
+    block of training of the tuned group (``Trainer.blocks``, one block of ``episodes``)
+    and its start state (fresh networks, an empty buffer); and the block's steps."""
+    import jax
+
+    from prl_jax.config import Config
+    from prl_jax.train import make_trainer
+
+    config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * episodes,
+                    eval_every=episodes).with_options("tuned")
+    keys = jax.random.split(jax.random.PRNGKey(0), runs)
+    progs, starts = {}, {}
+    for way in ways:
+        with using(way):
+            trainer, hp = make_trainer(config), config.hparams()
+            starts[way], _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
+            progs[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)) \
+                .lower(starts[way]).compile()
+    return progs, starts, episodes * trainer.system.n_steps
+
+
+def in_turn(calls: dict, rounds: int, steps: int) -> dict[str, list[float]]:
+    """Each of ``calls`` (way -> a call of a compiled block) ``rounds`` times, the ways in
+    turn (reversed every other round), so that the machine's drift falls on all alike;
+    the ms per step of every call, by way. The calls are warmed first."""
+    import jax
+    for call in calls.values():
+        jax.block_until_ready(call())
+    ways, times = list(calls), {w: [] for w in calls}
+    for r in range(rounds):
+        for w in (ways if r % 2 == 0 else ways[::-1]):
+            t0 = time.perf_counter()
+            jax.block_until_ready(calls[w]())
+            times[w].append((time.perf_counter() - t0) / steps * 1e3)
+    return times
+
+
 def one_core() -> str:
     """Pin this process to one core and start JAX on it as a sweep runs a group (one host
     device, threefry unrolled; ``PRL_JAX_THREEFRY=rolled``: JAX's loop); before JAX is
@@ -238,9 +285,7 @@ def one_core() -> str:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--group", action="append", help="plant,actor,a_l,a_hid,batch,runs (repeatable; default "
-                                                     "four tuned Fig. 3 groups)")
-    p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
+    group_arguments(p, "four tuned Fig. 3 groups")
     p.add_argument("--reps", type=int, default=2, help="timed calls of each program, best kept (default 2)")
     p.add_argument("--kernels", action="store_true", help="also time one block's kernels by kind (a profiler trace)")
     p.add_argument("--json", help="also write the figures to this JSON file")
