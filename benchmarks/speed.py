@@ -16,7 +16,8 @@ Sections:
              when torch is not installed) against prl_jax end to end, fresh process
   update_cost  one update and one acting step alone, RL against PRL
   compile    a run's three programs compiled in threads (as run does) vs one by one
-  prl_layout PRL's sub-policies as separate MLPs (prl_jax) vs one stacked network
+  prl_layout PRL's sub-policies as separate MLPs (prl_jax) vs one stacked network, and
+             for one-layer networks vs one wide first layer (benchmarks/prl_layouts.py)
   progress   the sweep's chunked execution (10 chunks + progress line) vs one call
   seeds      1, 5, 20, 100 seeds vmapped in one program: throughput and time per seed
   n_envs     parallel rollouts per seed
@@ -377,10 +378,12 @@ def compile_threads(q):
 
 def prl_layout(q):
     """One PRL update with the sub-policies as separate MLPs (prl_jax's layout) against
-    one stacked network (benchmarks/prl_layouts.py), same parameters and outputs."""
+    one stacked network and, for one-layer networks, one wide first layer over the same
+    parameters and over parameters kept wide (benchmarks/prl_layouts.py); the layouts'
+    calls in turn, the best of the rounds."""
     sys.path.insert(0, str(Path(__file__).parent))
-    from prl_layouts import StackedPiecewiseActor
-    n = 100 if q else 300
+    from prl_layouts import StackedPiecewiseActor, WideParamsPiecewiseActor, WidePiecewiseActor, loop_instructions
+    n, rounds = (100, 2) if q else (300, 5)
     out = {}
     # the 2026-12-16 shapes (paper set), then the tuned set's one-layer Fig. 3 groups (2026-12-24)
     for plant, a_l, hid, runs, opts in (("fo", 2, 64, 5, "paper"), ("fo", 2, 128, 10, "paper"),
@@ -389,8 +392,11 @@ def prl_layout(q):
         cfg = Config(plant=plant, actor="prl", a_l=a_l, a_hid=hid, c_l=2, c_hid=hid, batch_size=hid).with_options(opts)
         base = make_trainer(cfg)
         a = base.actor
-        stacked = make_trainer(cfg, actor=StackedPiecewiseActor(n_u=a.n_u, n_d=a.n_d, a_l=a.a_l, a_hid=a.a_hid,
-                                                                 head_scale=a.head_scale))
+        kw = dict(n_u=a.n_u, n_d=a.n_d, a_l=a.a_l, a_hid=a.a_hid, head_scale=a.head_scale)
+        layouts = {"separate": base, "stacked": make_trainer(cfg, actor=StackedPiecewiseActor(**kw))}
+        if a_l == 1:
+            layouts["wide"] = make_trainer(cfg, actor=WidePiecewiseActor(**kw))
+            layouts["wide_params"] = make_trainer(cfg, actor=WideParamsPiecewiseActor(**kw))
         hp, bs, obs_dim = cfg.hparams(), cfg.batch_size, base.system.obs_dim
         kb = jax.random.split(jax.random.PRNGKey(9), 3)
         n_u, window = base.system.n_u, cfg.n_step  # an n-step window for the tuned rows
@@ -399,20 +405,32 @@ def prl_layout(q):
                                  jax.random.normal(kb[2], (bs, obs_dim)), jnp.ones((bs, window), bool),
                                  jnp.zeros(bs))
         keys = jax.random.split(jax.random.PRNGKey(0), runs)
-        row_ = {}
-        for name, tr in (("separate", base), ("stacked", stacked)):
+        calls, outputs, instructions = {}, {}, {}
+        for name, tr in layouts.items():
             rule = tr.rule
             states = jax.vmap(lambda k, r=rule: r.init(k, hp))(keys)
-            step = seconds_per_step(update_scan(rule, batch, hp, n), states, keys, n, repeat=1 if q else 2)
-            row_[name] = step / runs * 1e6
-            u = jax.vmap(lambda s, r=rule, t=tr: t.actor.apply(r.actor_params(s), batch.obs, jax.random.PRNGKey(1),
-                                                                 0.01)[0])(states)
-            row_[f"u_{name}"] = np.asarray(u)
-        same = bool(np.allclose(row_.pop("u_separate"), row_.pop("u_stacked"), rtol=1e-5, atol=1e-6))
-        row_["same_outputs"] = same
+            f = jax.jit(jax.vmap(update_scan(rule, batch, hp, n))).lower(states, keys).compile()
+            instructions[name] = loop_instructions(f.as_text())
+            jax.block_until_ready(f(states, keys))
+            calls[name] = (f, states)
+            outputs[name] = np.asarray(jax.vmap(lambda s, r=rule, t=tr: t.actor.apply(
+                r.actor_params(s), batch.obs, jax.random.PRNGKey(1), 0.01)[0])(states))
+        best = dict.fromkeys(layouts, float("inf"))
+        for _ in range(rounds):
+            for name, (f, states) in calls.items():
+                t0 = time.perf_counter()
+                jax.block_until_ready(f(states, keys))
+                best[name] = min(best[name], (time.perf_counter() - t0) / n)
+        row_ = {name: best[name] / runs * 1e6 for name in layouts}
+        row_["loop_instructions"] = instructions
+        # the layouts that read prl_jax's parameter tree compute its function
+        row_["same_outputs"] = all(bool(np.allclose(outputs["separate"], outputs[name], rtol=1e-5, atol=1e-6))
+                                   for name in layouts if name != "wide_params")
         out[f"{plant} ({a_l}, {hid}) x{runs} {opts}"] = row_
-        print(f"{plant} PRL ({a_l}, {hid}, {hid}) {opts}, {runs} runs vmapped: one update {row_['separate']:.0f} us per run "
-              f"(separate MLPs), {row_['stacked']:.0f} us (stacked); same outputs: {same}", flush=True)
+        times = ", ".join(f"{row_[name]:.0f} us ({name}, {row_[name] / row_['separate']:.2f}x, {instructions[name]} instructions)"
+                          for name in layouts)
+        print(f"{plant} PRL ({a_l}, {hid}, {hid}) {opts}, {runs} runs vmapped: one update per run {times}; "
+              f"same outputs: {row_['same_outputs']}", flush=True)
     return out
 
 

@@ -152,8 +152,9 @@ class PiecewiseActor(nn.Module):
     loop over the static n_d unrolls at trace time. Stacking the networks computes the
     same function but is slower on XLA:CPU under the vmap over runs: one ``nn.vmap``-ed
     MLP made an update 1.4x as expensive, one stacked network with batched einsums
-    (``benchmarks/prl_layouts.py``) 1.1-2.2x, and 1.2-1.5x for one-layer networks
-    (``benchmarks/speed.py --only prl_layout``).
+    (``benchmarks/prl_layouts.py``) 1.1-2.2x, and 1.2-1.5x for one-layer networks, whose
+    n_d + 1 first layers as one wide matmul were 1.1-1.2x (``benchmarks/speed.py --only
+    prl_layout``).
     """
 
     n_u: int
