@@ -84,7 +84,7 @@ def figure(machines: list, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(13, 5.2), gridspec_kw={"width_ratios": [1, 1.6]})
-    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:gray"]
+    colors = [plt.get_cmap("tab10")(i % 10) for i in range(len(machines))]
     for i, (_, floors, _, wall) in enumerate(machines):
         y = len(machines) - 1 - i
         ax0.barh(y + 0.25, floors["shapes_min"], 0.22, color=colors[i], alpha=0.45,
@@ -105,7 +105,7 @@ def figure(machines: list, path: Path) -> None:
     ax0.set_yticks(range(len(machines)), [m[0] for m in machines][::-1])
     ax0.set_xlabel("minutes (compile, start-up and the rest not included in a floor)")
     ax0.set_title("--preset fig3 --options tuned: the sweep", fontsize=10)
-    ax0.legend(fontsize=8, loc="upper right")
+    ax0.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13))  # below: the bars fill the axes
 
     names = [r["group"] for r in machines[0][2]]
     width = 0.8 / len(machines)
@@ -118,12 +118,13 @@ def figure(machines: list, path: Path) -> None:
     ax1.axhline(TARGET_SHARE, color="k", ls="--", lw=1)
     ax1.text(-0.5, TARGET_SHARE + 0.02, f"target {TARGET_SHARE:.0%}", fontsize=8)
     ax1.set_xticks(range(len(names)), names, rotation=70, ha="right", fontsize=7)
-    ax1.set_ylim(0, top * 1.12)  # above 1: faster than the rate its shapes' matmuls were timed at
+    # above 1: faster than the rate its shapes' matmuls were timed at; headroom for the legend
+    ax1.set_ylim(0, top * (1.12 + 0.06 * ((len(machines) + 1) // 2)))
     ax1.set_ylabel("floor at its shapes' rate / run time")
     ax1.set_title("each group against its floor (no bar: not measured)", fontsize=10)
-    ax1.legend(fontsize=8)
+    ax1.legend(fontsize=8, ncol=2, loc="upper center")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
 
 
 def main(argv=None) -> None:
