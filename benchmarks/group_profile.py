@@ -154,7 +154,8 @@ def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int,
     keys = jax.random.split(jax.random.PRNGKey(0), runs)
     state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
     steps = per_block * trainer.system.n_steps  # updates in a block (one per step once the buffer holds a batch)
-    block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+    # as a sweep runs the tuned set, whose patience is 0 (Trainer.blocks)
+    block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1, stops=False))(s)).lower(state).compile()
     state = block(state)[0]                     # a filled buffer for the update scans
     t_block = best_of(block, (state,), reps)
     count = jnp.int32(steps * config.n_envs)
@@ -227,10 +228,12 @@ def group_arguments(p: argparse.ArgumentParser, default: str) -> None:
 
 
 def way_blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int, ways,
-               using) -> tuple[dict, dict, int]:
-    """For each of ``ways`` (traced inside the context manager ``using(way)``): a compiled
-    block of training of the tuned group (``Trainer.blocks``, one block of ``episodes``)
-    and its start state (fresh networks, an empty buffer); and the block's steps."""
+               using, blocks_kw=lambda way: {}) -> tuple[dict, dict, int]:
+    """For each of ``ways`` (traced inside the context manager ``using(way)``, with
+    ``Trainer.blocks``'s keyword arguments ``blocks_kw(way)``, by default the sweep's
+    ``stops=False`` of the tuned set): a compiled block of training
+    of the tuned group (one block of ``episodes``) and its start state (fresh networks, an
+    empty buffer); and the block's steps."""
     import jax
 
     from prl_jax.config import Config
@@ -244,7 +247,8 @@ def way_blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: i
         with using(way):
             trainer, hp = make_trainer(config), config.hparams()
             starts[way], _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
-            progs[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)) \
+            kw = {"stops": False, **blocks_kw(way)}  # as a sweep runs the tuned set (patience 0)
+            progs[way] = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1, **kw))(s)) \
                 .lower(starts[way]).compile()
     return progs, starts, episodes * trainer.system.n_steps
 

@@ -62,7 +62,7 @@ def measure(group: str, episodes: int, kernels: bool) -> dict:
     start = jax.jit(jax.vmap(trainer.start, (0, None))).lower(keys, hp).compile()
     t1 = time.perf_counter()
     state, _ = start(keys, hp)
-    block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+    block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1, stops=False))(s)).lower(state).compile()
     t2 = time.perf_counter()
     state = jax.block_until_ready(block(state)[0])
     steps = episodes * trainer.system.n_steps

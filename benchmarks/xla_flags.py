@@ -43,7 +43,7 @@ config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=hid, batch_size=hid, ep
 trainer, hp = make_trainer(config), config.hparams()
 state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(jax.random.split(jax.random.PRNGKey(0), runs), hp)
 t0 = time.perf_counter()
-block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1))(s)).lower(state).compile()
+block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1, stops=False))(s)).lower(state).compile()
 compile_s = time.perf_counter() - t0
 state = block(state)[0]
 best = float("inf")

@@ -143,7 +143,8 @@ def disk_key(trainer: Trainer, sharding, *parts) -> str | None:
 COMPILE_THREADS = 3
 
 
-def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int, donate: bool = True):
+def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: int, donate: bool = True,
+              stops: bool = True):
     """The compiled (start, chunk, finish) programs of ``trainer`` for these shapes and
     this device layout, and where they came from: ``"memory"`` (this process built them
     already), ``"disk"`` (``prl_jax.program_cache``: exported by an earlier process, so
@@ -159,10 +160,12 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
     real runs) changes them; ``key`` draws its steps. ``donate``: the chunk reuses its
     input carry's buffers (off for a checkpointed run, whose carry is read meanwhile).
     Only a population's programs depend on ``n_members``; any other run's are shared by
-    every run count that pads to the same run axis (1 or 2 seeds on two devices)."""
+    every run count that pads to the same run axis (1 or 2 seeds on two devices).
+    ``stops``: some run has a convergence rule (``Trainer.blocks``; False only where every
+    ``patience`` is 0)."""
     shape_of = lambda tree: jax.tree.map(lambda a: (a.shape, str(a.dtype)), tree)
     members = n_members if trainer.config.population_every else 0
-    parts = (per_chunk, members, donate, str(shape_of(keys)), str(shape_of(hp)))
+    parts = (per_chunk, members, donate, stops, str(shape_of(keys)), str(shape_of(hp)))
     key = (id(trainer), tuple(d.id for d in sharding.mesh.devices.flat), *parts)
     if key in _PROGRAMS:
         return (*_remember(_PROGRAMS, key, None)[:3], "memory")
@@ -176,10 +179,10 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
     def trace(exported):  # each program traced when its turn comes, the chunk and finish on start's result
         if trainer.config.population_every:
             from .population import population_blocks
-            pop_blocks = population_blocks(trainer, n_members)
+            pop_blocks = population_blocks(trainer, n_members, stops)
             chunk = lambda s, h, b, k: pop_blocks(s, h, b, per_chunk, k)
         else:
-            per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk), (0, 0, None))
+            per_run = jax.vmap(lambda s, h, b: trainer.blocks(s, h, b, per_chunk, stops), (0, 0, None))
             chunk = lambda s, h, b, k: (lambda st, out: (st, h, out))(*per_run(s, h, b))
         yield jax.vmap(trainer.start), (keys, hp)
         state_shapes = program_cache.out_shapes(exported[0])[0]
@@ -569,7 +572,7 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     t0 = time.perf_counter()
     # a checkpointed run keeps each chunk's carry readable while the next runs (no donation)
     start_c, chunk_c, finish_c, programs_from = _programs(trainer, sharding, keys, hp_flat, per_chunk, n_runs,
-                                                          donate=checkpoint is None)
+                                                          donate=checkpoint is None, stops=converging)
     compile_s = time.perf_counter() - t0
     t_launch = time.perf_counter()
     state, eval0 = start_c(keys, hp_flat)

@@ -128,7 +128,7 @@ def settings(config: Config) -> dict[str, Any]:
             "fields": fields, "bounds": {f: field_bounds(type(config), f) for f in fields}}
 
 
-def population_blocks(trainer, n_members: int):
+def population_blocks(trainer, n_members: int, stops: bool = True):
     """``(states, hp, first_block, n_blocks, key) -> (states, hp, (metrics, evals, steps))``
     over a whole population: each block trains every member (``vmap`` of the trainer's
     block), then at every ``population_every`` episodes but the last a population step
@@ -136,12 +136,12 @@ def population_blocks(trainer, n_members: int):
     step) and the value of every explored field after the block. The members' own
     convergence rule is off; ``converge`` applies the population's with member 0's
     ``patience`` (``run`` refuses members that differ), and no step runs once it stopped
-    them."""
+    them. ``stops=False``: the population's ``patience`` is 0 (``Trainer.blocks``)."""
     config = trainer.config
     s = settings(config)
     every_blocks = config.population_every // config.eval_every
     per_block = config.eval_every
-    one_block = jax.vmap(lambda st, h, b: trainer.blocks(st, h, b, 1), (0, 0, None))
+    one_block = jax.vmap(lambda st, h, b: trainer.blocks(st, h, b, 1, stops), (0, 0, None))
 
     def step(carry, b):
         states, hp, key = carry

@@ -80,7 +80,7 @@ class Trainer(NamedTuple):
     """The pieces of ``train``, for callers that run it in chunks (e.g. the sweep)."""
 
     start: Callable     # (key, hp) -> (RunnerState, evaluation metrics of the initial policy)
-    blocks: Callable    # (state, hp, first_block, n_blocks) -> (state, block metrics)
+    blocks: Callable    # (state, hp, first_block, n_blocks, stops=True) -> (state, block metrics)
     finish: Callable    # (state, hp) -> {"final", "best": trajectory dicts, "actor": evaluated params}
     evaluated: Callable  # (state, hp) -> the actor parameters that are evaluated and returned
     evaluate: Callable  # (actor_params) -> Trajectory of the deterministic policy
@@ -196,7 +196,7 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
                             jnp.int32(-1), a, jnp.zeros((), params.x0.dtype), jnp.int32(-1))
         return state, eval_metrics(state, hp)
 
-    def episode(hp, carry: RunnerState, ep):
+    def episode(hp, carry: RunnerState, ep, stops: bool):
         learner, average, buf, key = carry.learner, carry.average, carry.buffer, carry.key
         key, k_reset = jax.random.split(key)
         progress = ep / max(episodes - 1, 1)  # 0 at the first episode, 1 at the last
@@ -224,8 +224,16 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
             def wait(learner):
                 return learner, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
 
-            ready = (count + n_envs >= bs) & learning_on
-            learner, m = jax.lax.cond(ready, learn, wait, learner)
+            # the buffer's warm-up is the same for every run, so under the vmap over runs the cond
+            # stays one; a per-run condition would make it a select between both branches' whole
+            # learner states every step (Trainer.blocks)
+            learned, m = jax.lax.cond(count + n_envs >= bs, learn, wait, learner)
+            if stops:  # Config.patience: a stopped run keeps its learner; an exact choice, so a run
+                # with the rule is the run without it, bit for bit, until it stops
+                keep = lambda new, old: jnp.where(learning_on, new, old)
+                learned = jax.tree.map(keep, learned, learner)
+                m = jax.tree.map(lambda v: keep(v, jnp.zeros_like(v)), m)
+            learner, ready = learned, (count + n_envs >= bs) & learning_on
             rate = jnp.where(ready, hp["policy_average"], 0.0)
             average = optax.incremental_update(learning.actor_params(learner), average, rate)
             return (learner, average, buf, env_state, next_obs, noise, key), (r, m, ready)
@@ -244,8 +252,8 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         return carry._replace(learner=learner, average=average, buffer=buf, key=key,
                               diverged_at=diverged_at), metrics
 
-    def block(hp, state: RunnerState, b):
-        state, metrics = jax.lax.scan(lambda c, ep: episode(hp, c, ep), state,
+    def block(hp, state: RunnerState, b, stops: bool):
+        state, metrics = jax.lax.scan(lambda c, ep: episode(hp, c, ep, stops), state,
                                       b * per_block + jnp.arange(per_block))
         ev = eval_metrics(state, hp)
         clash = sorted(set(ev) & set(metrics))
@@ -270,8 +278,15 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
                                since_best=since_best.astype(state.since_best.dtype), stopped_at=stopped_at)
         return state, (metrics, {**ev, "stopped": stopped_at >= 0})
 
-    def blocks(state: RunnerState, hp: HParams, first_block, n_blocks: int):
-        return jax.lax.scan(lambda c, b: block(hp, c, b), state, first_block + jnp.arange(n_blocks))
+    def blocks(state: RunnerState, hp: HParams, first_block, n_blocks: int, stops: bool = True):
+        """``n_blocks`` evaluation blocks from ``first_block``. ``stops=False`` (static) promises
+        that no run's learning is stopped (``Config.patience`` 0 for every run, and no
+        population's rule), so the program leaves out the choice, per run and every step,
+        between the updated and the frozen learner: a select over the learner's whole state
+        (``execution.run`` passes it where every patience is 0; a block of a one-layer Fig. 3
+        group runs 0.90-0.96x as long, ``benchmarks/learn_cond.py``). Either way the same
+        numbers until a run stops."""
+        return jax.lax.scan(lambda c, b: block(hp, c, b, stops), state, first_block + jnp.arange(n_blocks))
 
     def finish(state: RunnerState, hp: HParams):
         actor_params = evaluated(state, hp)

@@ -102,6 +102,37 @@ def test_only_a_population_compiles_a_program_per_count_of_real_runs(monkeypatch
         assert sources == (["compiled", "memory"] if programs == 1 else ["compiled", "compiled"])
 
 
+def test_the_stopped_runs_choice_is_compiled_in_only_where_a_run_has_a_convergence_rule(monkeypatch):
+    """``run`` leaves out the per-run choice of a stopped run's frozen learner
+    (``Trainer.blocks(stops=False)``) where every run's patience is 0, and keeps it for a
+    convergence rule, also one that only a grid's second setting has; the two are separate
+    program sets (compiles nothing)."""
+    from prl_jax.config import stack_hparams
+    _fresh_process_memory(monkeypatch)
+    base, stopping = Config(actor="rl", **SMALL), Config(actor="rl", **SMALL, patience=20.0)
+    seen, real = [], execution._programs
+
+    class Asked(Exception):
+        pass
+
+    def asked(*a, stops, **kw):
+        seen.append(stops)
+        raise Asked
+    monkeypatch.setattr(execution, "_programs", asked)
+    for config, grid in ((base, None), (stopping, None), (base, stack_hparams([base, stopping])),
+                         (base, stack_hparams([base, base]))):
+        with pytest.raises(Asked):
+            run(config, seeds=2, grid=grid)
+    assert seen == [False, True, True, False]
+    keys = []
+    monkeypatch.setattr(program_cache, "compile_cached", lambda key, *a: keys.append(key) or ((None, None, None), "compiled"))
+    sharding, _ = execution.run_sharding(2)
+    trainer = execution.cached_trainer(base)
+    sources = [real(trainer, sharding, np.zeros((2, 2), np.uint32), {"tau": np.zeros(2, np.float32)}, 1, 2, stops=s)[-1]
+               for s in (False, True, False)]
+    assert sources == ["compiled", "compiled", "memory"] and len(set(keys)) == 2
+
+
 def test_no_key_where_the_cache_cannot_vouch_for_the_run(monkeypatch):
     class MyConfig(Config):  # methods of a user's class are code no key covers
         pass

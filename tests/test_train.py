@@ -504,7 +504,8 @@ def test_convergence_rule_stops_learning_and_the_run():
     after its last seed stopped."""
     base = Config(actor="rl", **{**SMALL, "episodes": 80})
     rule = base.replace(patience=20.0, patience_tol=0.5)
-    r, plain = run(rule, seeds=3), run(base, seeds=3, chunks=8)  # chunks as the rule's: one program
+    # chunks as the rule's; the plain run's program leaves out the stopped runs' choice (Trainer.blocks)
+    r, plain = run(rule, seeds=3), run(base, seeds=3, chunks=8)
     per = base.eval_every
     want = [stops_by_hand(r.eval_C[s, 1:], 20.0, 0.5, per) for s in range(3)]
     np.testing.assert_array_equal(r.stopped_at, want)
