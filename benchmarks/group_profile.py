@@ -31,6 +31,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -267,6 +268,25 @@ def in_turn(calls: dict, rounds: int, steps: int) -> dict[str, list[float]]:
             jax.block_until_ready(calls[w]())
             times[w].append((time.perf_counter() - t0) / steps * 1e3)
     return times
+
+
+def two_ways_in_turn(progs: dict, starts: dict, ways: tuple, rounds: int, steps: int):
+    """Two ways' compiled blocks (``way_blocks``) from one state, the first way's block
+    run once from its start (a filled buffer, so that every timed step updates), called in
+    turn: (whether their outputs are equal bit for bit, best and median ms per step by way)."""
+    import jax
+    import numpy as np
+    state = progs[ways[0]](starts[ways[0]])[0]
+    outs = [progs[w](state) for w in ways]
+    same = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+               for a, b in zip(jax.tree.leaves(outs[0]), jax.tree.leaves(outs[1])))
+    times = in_turn({w: (lambda w=w: progs[w](state)) for w in ways}, rounds, steps)
+    return same, {w: min(t) for w, t in times.items()}, {w: statistics.median(t) for w, t in times.items()}
+
+
+def group_label(g: tuple) -> str:
+    """'mr PRL (2, 128, 128) x10' of a ``parse_groups`` tuple."""
+    return f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
 
 
 def one_core() -> str:

@@ -35,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from group_profile import cpu_name, group_arguments, in_turn, one_core, parse_groups, way_blocks
+from group_profile import cpu_name, group_arguments, group_label, one_core, parse_groups, two_ways_in_turn, way_blocks
 
 GROUPS = ["fo,prl,1,64,64,10", "mr,rl,1,64,64,5", "spring,prl,2,64,64,10", "mr,prl,2,128,128,10"]
 WAYS = ("stops", "no_stops")
@@ -53,20 +53,11 @@ print(json.dumps({"run_s": r.run_s, "compile_s": r.compile_s, "final_cost": r.fi
 
 
 def in_process(groups, episodes: int, rounds: int) -> None:
-    import jax
-    import numpy as np
     for g in groups:
         progs, starts, steps = way_blocks(*g, episodes, WAYS, lambda way: contextlib.nullcontext(),
                                           lambda way: {"stops": way == "stops"})
-        # a filled buffer, so that every step of the timed blocks updates
-        state = progs["stops"](starts["stops"])[0]
-        outs = {w: progs[w](state) for w in WAYS}
-        same = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-                   for a, b in zip(jax.tree.leaves(outs["stops"]), jax.tree.leaves(outs["no_stops"])))
-        times = in_turn({w: (lambda w=w: progs[w](state)) for w in WAYS}, rounds, steps)
-        best = {w: min(t) for w, t in times.items()}
-        med = {w: statistics.median(t) for w, t in times.items()}
-        label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
+        same, best, med = two_ways_in_turn(progs, starts, WAYS, rounds, steps)
+        label = group_label(g)
         print(f"  {label:<28} stops=True {best['stops']:.3f} / {med['stops']:.3f}   stops=False "
               f"{best['no_stops']:.3f} / {med['no_stops']:.3f} ms per step (best / median): "
               f"{best['no_stops'] / best['stops']:.3f}x / {med['no_stops'] / med['stops']:.3f}x; "

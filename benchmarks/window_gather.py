@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import statistics
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from group_profile import cpu_name, group_arguments, in_turn, one_core, parse_groups, way_blocks
+from group_profile import cpu_name, group_arguments, group_label, one_core, parse_groups, two_ways_in_turn, way_blocks
 
 GROUPS = ["fo,prl,1,64,64,10", "mr,rl,1,64,64,5", "spring,prl,1,64,64,10", "mr,prl,2,128,128,10"]
 WAYS = ("every_step", "needed_steps")
@@ -71,20 +70,13 @@ def main() -> None:
     groups = parse_groups(args.group or GROUPS, "window_gather")
     where = one_core()
     import jax
-    import numpy as np
     print(f"machine: {cpu_name()}, {where}, jax {jax.__version__}; tuned option set (n_step 10)", flush=True)
     print(f"a block of {args.episodes} episodes from a filled buffer, the ways in turn {args.rounds} times:",
           flush=True)
     for g in groups:
         progs, starts, steps = way_blocks(*g, args.episodes, WAYS, sampling)
-        state = progs["every_step"](starts["every_step"])[0]   # a filled buffer: every step updates
-        outs = {w: progs[w](state) for w in WAYS}
-        same = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-                   for a, b in zip(jax.tree.leaves(outs[WAYS[0]]), jax.tree.leaves(outs[WAYS[1]])))
-        times = in_turn({w: (lambda w=w: progs[w](state)) for w in WAYS}, args.rounds, steps)
-        best = {w: min(t) for w, t in times.items()}
-        med = {w: statistics.median(t) for w, t in times.items()}
-        label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
+        same, best, med = two_ways_in_turn(progs, starts, WAYS, args.rounds, steps)
+        label = group_label(g)
         print(f"  {label:<28} every step {best['every_step']:.3f} / {med['every_step']:.3f}   needed steps "
               f"{best['needed_steps']:.3f} / {med['needed_steps']:.3f} ms per step (best / median): "
               f"{best['needed_steps'] / best['every_step']:.3f}x / {med['needed_steps'] / med['every_step']:.3f}x; "
