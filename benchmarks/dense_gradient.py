@@ -26,7 +26,6 @@ import argparse
 import contextlib
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -80,7 +79,7 @@ def sweeps() -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    from group_profile import cpu_name, group_arguments, in_turn, one_core, parse_groups, way_blocks
+    from group_profile import best_median, cpu_name, group_arguments, group_label, in_turn, one_core, parse_groups, way_blocks
     group_arguments(p, "six tuned Fig. 3 groups")
     p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
     p.add_argument("--sweep", action="store_true", help="time the two ways on a sweep of mr's 64-unit PRL groups")
@@ -99,9 +98,8 @@ def main():
         progs, starts, steps = way_blocks(*g, args.episodes, WAYS, using)
         state = progs["autodiff"](starts["autodiff"])[0]  # the same filled buffer and networks for both
         times = in_turn({w: (lambda w=w: progs[w](state)) for w in WAYS}, args.rounds, steps)
-        best = {w: min(t) for w, t in times.items()}
-        med = {w: statistics.median(t) for w, t in times.items()}
-        label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
+        best, med = best_median(times)
+        label = group_label(g)
         print(f"  {label:<28} {best['autodiff']:13.3f} {best['dense']:10.3f} {best['dense'] / best['autodiff']:5.3f}x"
               f"   {med['autodiff']:15.3f} {med['dense']:12.3f} {med['dense'] / med['autodiff']:5.3f}x", flush=True)
 

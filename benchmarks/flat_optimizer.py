@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import statistics
 import sys
 from pathlib import Path
 
@@ -54,7 +53,7 @@ def using(way: str):
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    from group_profile import cpu_name, group_arguments, in_turn, one_core, parse_groups, way_blocks
+    from group_profile import best_median, cpu_name, group_arguments, group_label, in_turn, one_core, parse_groups, way_blocks
     group_arguments(p, "three tuned Fig. 3 groups")
     p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
     args = p.parse_args()
@@ -69,9 +68,8 @@ def main():
         # a filled buffer each: the ways' optimiser states differ in layout
         states = {w: progs[w](starts[w])[0] for w in WAYS}
         times = in_turn({w: (lambda w=w: progs[w](states[w])) for w in WAYS}, args.rounds, steps)
-        best = {w: min(t) for w, t in times.items()}
-        med = {w: statistics.median(t) for w, t in times.items()}
-        label = f"{g[0]} {g[1].upper()} ({g[2]}, {g[3]}, {g[4]}) x{g[5]}"
+        best, med = best_median(times)
+        label = group_label(g)
         print(f"  {label:<28} " + "   ".join(
             f"{w} {best[w]:.3f} ({best[w] / best['per_array']:.3f}x) / {med[w]:.3f} ({med[w] / med['per_array']:.3f}x)"
             for w in WAYS), flush=True)

@@ -280,8 +280,12 @@ def two_ways_in_turn(progs: dict, starts: dict, ways: tuple, rounds: int, steps:
     outs = [progs[w](state) for w in ways]
     same = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
                for a, b in zip(jax.tree.leaves(outs[0]), jax.tree.leaves(outs[1])))
-    times = in_turn({w: (lambda w=w: progs[w](state)) for w in ways}, rounds, steps)
-    return same, {w: min(t) for w, t in times.items()}, {w: statistics.median(t) for w, t in times.items()}
+    return (same, *best_median(in_turn({w: (lambda w=w: progs[w](state)) for w in ways}, rounds, steps)))
+
+
+def best_median(times: dict[str, list[float]]) -> tuple[dict, dict]:
+    """``in_turn``'s times: the best and the median ms per step, by way."""
+    return {w: min(t) for w, t in times.items()}, {w: statistics.median(t) for w, t in times.items()}
 
 
 def group_label(g: tuple) -> str:

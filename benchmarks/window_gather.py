@@ -30,18 +30,12 @@ WAYS = ("every_step", "needed_steps")
 
 def needed_steps(buffer, key, count, batch_size, n, stride):
     """``nstep.sample``'s batch, each field read only at the steps the batch holds."""
-    import jax
     import jax.numpy as jnp
 
     from prl_jax import buffer as replay
     from prl_jax.rules import nstep
-    # the slots of buffer.sample_windows, drawn from the same key
-    cap = replay.capacity(buffer)
-    slot = jax.random.randint(key, (batch_size,), 0, jnp.maximum(replay.size(buffer, count), 1))
-    first = count - 1 - jnp.mod(count - 1 - slot, cap)
-    steps = first[:, None] + stride * jnp.arange(n)[None, :]
-    written = steps < count
-    slots = jnp.mod(jnp.where(written, steps, first[:, None]), cap)
+    # buffer.sample_windows' slots: its windows of a buffer that holds each slot's index
+    slots, written = replay.sample_windows(jnp.arange(replay.capacity(buffer)), key, count, batch_size, n, stride)
     live = nstep.window_mask(buffer.done[slots], written)
     at_last = jnp.take_along_axis(slots, (jnp.sum(live, axis=-1) - 1)[:, None], axis=1)[:, 0]
     return nstep.NStepBatch(obs=buffer.obs[slots[:, 0]], action=buffer.action[slots[:, 0]],

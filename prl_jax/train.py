@@ -227,13 +227,14 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
             # the buffer's warm-up is the same for every run, so under the vmap over runs the cond
             # stays one; a per-run condition would make it a select between both branches' whole
             # learner states every step (Trainer.blocks)
-            learned, m = jax.lax.cond(count + n_envs >= bs, learn, wait, learner)
+            warm = count + n_envs >= bs
+            learned, m = jax.lax.cond(warm, learn, wait, learner)
             if stops:  # Config.patience: a stopped run keeps its learner; an exact choice, so a run
                 # with the rule is the run without it, bit for bit, until it stops
                 keep = lambda new, old: jnp.where(learning_on, new, old)
                 learned = jax.tree.map(keep, learned, learner)
                 m = jax.tree.map(lambda v: keep(v, jnp.zeros_like(v)), m)
-            learner, ready = learned, (count + n_envs >= bs) & learning_on
+            learner, ready = learned, warm & learning_on
             rate = jnp.where(ready, hp["policy_average"], 0.0)
             average = optax.incremental_update(learning.actor_params(learner), average, rate)
             return (learner, average, buf, env_state, next_obs, noise, key), (r, m, ready)
