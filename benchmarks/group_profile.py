@@ -35,6 +35,7 @@ import statistics
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -64,8 +65,9 @@ def best_of(compiled, args, reps: int) -> float:
     return best
 
 
-def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
-    """GFLOP/s of the three products of a dense layer at these shapes, chained."""
+def rate_chains(runs: int, batch: int, width: int) -> dict:
+    """The chains of the three products of a dense layer at these shapes: name ->
+    (compiled, args, FLOPs)."""
     import jax
     import jax.numpy as jnp
     x, w = jnp.full((runs, batch, width), 0.01), jnp.full((runs, width, width), 1.0 / width)
@@ -74,12 +76,15 @@ def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
         return lambda c, w: jax.lax.scan(lambda h, _: (jnp.tanh(step(h, w)), None), c, None, length=LINKS)[0]
 
     flop = 2 * runs * batch * width * width * LINKS
-    out = {}
-    for name, step, carry in (("forward", lambda h, w: jnp.einsum("rbi,rij->rbj", h, w), x),
-                              ("input gradient", lambda h, w: jnp.einsum("rbj,rij->rbi", h, w), x),
-                              ("weight gradient", lambda v, w: jnp.einsum("rbi,rbj->rij", x, x + v[:, :1]), w)):
-        f = jax.jit(chain(step)).lower(carry, w).compile()
-        out[name] = flop / best_of(f, (carry, w), reps) / 1e9
+    return {name: (jax.jit(chain(step)).lower(carry, w).compile(), (carry, w), flop)
+            for name, step, carry in (("forward", lambda h, w: jnp.einsum("rbi,rij->rbj", h, w), x),
+                                      ("input gradient", lambda h, w: jnp.einsum("rbj,rij->rbi", h, w), x),
+                                      ("weight gradient", lambda v, w: jnp.einsum("rbi,rbj->rij", x, x + v[:, :1]), w))}
+
+
+def shape_rates(runs: int, batch: int, width: int, reps: int) -> dict:
+    """GFLOP/s of the three products of a dense layer at these shapes, chained."""
+    out = {name: flop / best_of(f, args, reps) / 1e9 for name, (f, args, flop) in rate_chains(runs, batch, width).items()}
     out["layer"] = 3 / sum(1 / out[k] for k in ("forward", "input gradient", "weight gradient"))
     return out
 
@@ -138,12 +143,22 @@ def kernel_times(block, state, steps: int) -> dict:
             "per_step": {k: count[k] for k in by_kind}, "slowest_dots": slow}
 
 
-def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, reps: int,
-            kernels: bool = False) -> dict:
+class Group(NamedTuple):
+    """A tuned Fig. 3 group ready to time: its trainer, a compiled block of training and
+    the runs' state after one block (a filled buffer, so that every step updates)."""
+    config: object
+    trainer: object
+    hp: dict
+    keys: object
+    block: object
+    state: object
+    steps: int    # updates in a block (one per step once the buffer holds a batch)
+    count: object  # records in the buffer after the block
+
+
+def filled_group(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int) -> Group:
     import jax
     import jax.numpy as jnp
-    import optax
-    import roofline
 
     from prl_jax.config import Config
     from prl_jax.train import make_trainer
@@ -151,29 +166,48 @@ def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int,
     config = Config(plant=plant, actor=actor, a_l=a_l, a_hid=a_hid, batch_size=batch, episodes=2 * per_block,
                     eval_every=per_block).with_options("tuned")
     trainer, hp = make_trainer(config), config.hparams()
-    rule = trainer.rule
     keys = jax.random.split(jax.random.PRNGKey(0), runs)
     state, _ = jax.jit(jax.vmap(trainer.start, (0, None)))(keys, hp)
-    steps = per_block * trainer.system.n_steps  # updates in a block (one per step once the buffer holds a batch)
+    steps = per_block * trainer.system.n_steps
     # as a sweep runs the tuned set, whose patience is 0 (Trainer.blocks)
     block = jax.jit(lambda s: jax.vmap(lambda s: trainer.blocks(s, hp, 0, 1, stops=False))(s)).lower(state).compile()
-    state = block(state)[0]                     # a filled buffer for the update scans
+    return Group(config, trainer, hp, keys, block, block(state)[0], steps, jnp.int32(steps * config.n_envs))
+
+
+def updates_program(group: Group, fixed: bool):
+    """A block's number of updates alone, each on a batch sampled from the group's
+    buffer, or (``fixed``) all on one batch sampled once: (compiled, args)."""
+    import jax
+    rule, hp, count = group.trainer.rule, group.hp, group.count
+
+    def one(learner, buf, key):
+        b0 = rule.sample(buf, key, count)
+
+        def body(learner, k):
+            k_sample, k_update = jax.random.split(k)
+            batch = b0 if fixed else rule.sample(buf, k_sample, count)
+            return rule.update(learner, batch, k_update, hp)[0], None
+        return jax.lax.scan(body, learner, jax.random.split(key, group.steps))[0]
+    args = (group.state.learner, group.state.buffer, group.keys)
+    return jax.jit(jax.vmap(one)).lower(*args).compile(), args
+
+
+def updates_s(group: Group, fixed: bool, reps: int) -> float:
+    """Seconds of ``updates_program``, best of ``reps``."""
+    return best_of(*updates_program(group, fixed), reps)
+
+
+def profile(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, reps: int,
+            kernels: bool = False) -> dict:
+    import jax
+    import optax
+    import roofline
+
+    group = filled_group(plant, actor, a_l, a_hid, batch, runs, per_block)
+    config, trainer, hp, _, block, state, steps, _ = group
+    rule = trainer.rule
     t_block = best_of(block, (state,), reps)
-    count = jnp.int32(steps * config.n_envs)
-
-    def updates(fixed: bool):
-        def one(learner, buf, key):
-            b0 = rule.sample(buf, key, count)
-
-            def body(learner, k):
-                k_sample, k_update = jax.random.split(k)
-                batch = b0 if fixed else rule.sample(buf, k_sample, count)
-                return rule.update(learner, batch, k_update, hp)[0], None
-            return jax.lax.scan(body, learner, jax.random.split(key, steps))[0]
-        f = jax.jit(jax.vmap(one)).lower(state.learner, state.buffer, keys).compile()
-        return best_of(f, (state.learner, state.buffer, keys), reps)
-
-    t_sampled, t_fixed = updates(False), updates(True)
+    t_sampled, t_fixed = updates_s(group, False, reps), updates_s(group, True, reps)
 
     def optimisers(learner):
         """The Adam steps, their application and the Polyak averages of one update, on
