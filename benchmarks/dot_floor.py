@@ -15,10 +15,13 @@ sweep runs a group, in one process per call:
    its shapes and how often a step runs it (scan bodies times their length);
 2. each distinct product timed alone, in both operand orders (XLA compiles
    ``transpose(dot(a, b))``, the form autodiff writes a weight gradient in, as ``dot(b,
-   a)`` where that is faster): a chain of links, each the product and its input moved by
-   the sum of its output (the dependency that keeps the loop from hoisting it), less the
-   same chain with the product replaced by an output-shaped array times one element of
-   the input (what the dependency costs alone); the faster order is kept;
+   a)`` where that is faster): a chain of links, each the product of an input moved by
+   the sum of the last link's output (the dependency that keeps the loop from hoisting
+   it; the output is carried, so it is written to memory as in a program, and the sum
+   cannot fuse into the product, which YNNPACK would otherwise do, never writing the
+   output), less the same chain without the product (the output carried unchanged, whose
+   sum XLA may hoist: a product's time keeps one read of its output); the faster order is
+   kept;
 3. the sum over the products, times how often each runs: the *products' floor* of one
    update. Against it: the roofline's shapes floor (the update's FLOPs at the forward
    chain's rate, one core), the issue's 80 % target (that floor / 0.8), the updates on
@@ -114,10 +117,12 @@ def products(jaxpr, times: int = 1, out: collections.Counter | None = None) -> c
 
 
 def link_programs(p: Product) -> tuple[tuple, tuple, int]:
-    """Two chains of ``links`` links: of ``p`` (the product, and its input moved by the
-    sum of its output: the chain's dependency), and of the same link with the product
-    replaced by an output-shaped array times one element of the input (what the
-    dependency costs alone); each (compiled, args), and ``links``."""
+    """Two chains of ``links`` links: of ``p`` (the input moved by the sum of the last
+    link's output, then the product: the output is carried into the next link, so that
+    it is written to memory as in a program, and no reduction fuses into the product),
+    and the same chain without the product, its output carried unchanged (the loop's and
+    the input's update's cost; XLA may hoist the sum of an unchanged output, so the
+    product's time keeps one read of its output); each (compiled, args), and ``links``."""
     import jax
     import jax.numpy as jnp
     links = int(min(4000, max(200, 2e8 / p.flops)))
@@ -126,14 +131,16 @@ def link_programs(p: Product) -> tuple[tuple, tuple, int]:
     out = 0.1 * jax.random.normal(k3, jax.eval_shape(lambda a, b: jax.lax.dot_general(a, b, p.dims), lhs, rhs).shape)
 
     def chain(product):
-        def run(lhs, other):
-            def link(x, _):
-                return x + 1e-9 * jnp.sum(product(x, other)), None
-            return jax.lax.scan(link, lhs, None, length=links)[0]
+        def run(lhs, rhs, out):
+            def link(carry, _):
+                x, y = carry
+                x = x + 1e-9 * jnp.sum(y)
+                return (x, product(x, rhs, y)), None
+            return jax.lax.scan(link, (lhs, out), None, length=links)[0]
         return run
-    return (*((jax.jit(chain(product)).lower(lhs, other).compile(), (lhs, other))
-              for product, other in ((lambda x, r: jax.lax.dot_general(x, r, p.dims), rhs),
-                                     (lambda x, o: o * x.reshape(-1)[0], out))), links)
+    return (*((jax.jit(chain(product)).lower(lhs, rhs, out).compile(), (lhs, rhs, out))
+              for product in (lambda x, r, y: jax.lax.dot_general(x, r, p.dims),
+                              lambda x, r, y: y)), links)
 
 
 def floor(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, per_block: int, rounds: int) -> dict:
