@@ -80,8 +80,7 @@ def sweeps() -> None:
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     from group_profile import best_median, cpu_name, group_arguments, group_label, in_turn, one_core, parse_groups, way_blocks
-    group_arguments(p, "six tuned Fig. 3 groups")
-    p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
+    group_arguments(p, "six tuned Fig. 3 groups", rounds=10)
     p.add_argument("--sweep", action="store_true", help="time the two ways on a sweep of mr's 64-unit PRL groups")
     args = p.parse_args()
     if args.sweep:

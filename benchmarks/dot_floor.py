@@ -222,8 +222,8 @@ def plot(rows: list[dict], path: str, machine: str) -> None:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    gp.group_arguments(p, "the three one-layer PRL groups, mr RL (1, 64, 64), fo PRL (2, 64, 64) and mr PRL (2, 128, 128)")
-    p.add_argument("--rounds", type=int, default=5, help="calls of every program, in turn, best kept (default 5)")
+    gp.group_arguments(p, "the three one-layer PRL groups, mr RL (1, 64, 64), fo PRL (2, 64, 64) and mr PRL "
+                          "(2, 128, 128)", rounds=5)
     p.add_argument("--top", type=int, default=6, help="products listed per group (default 6)")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument("--png", help="also draw them into this figure")

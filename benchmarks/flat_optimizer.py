@@ -54,8 +54,7 @@ def using(way: str):
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     from group_profile import best_median, cpu_name, group_arguments, group_label, in_turn, one_core, parse_groups, way_blocks
-    group_arguments(p, "three tuned Fig. 3 groups")
-    p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
+    group_arguments(p, "three tuned Fig. 3 groups", rounds=10)
     args = p.parse_args()
     groups = parse_groups(args.group or GROUPS, "flat_optimizer")
     where = one_core()

@@ -254,12 +254,16 @@ def parse_groups(texts: list[str], prog: str) -> list[tuple]:
         sys.exit(f"{prog}: --group is plant,actor,a_l,a_hid,batch,runs, e.g. mr,prl,2,128,128,10")
 
 
-def group_arguments(p: argparse.ArgumentParser, default: str) -> None:
+def group_arguments(p: argparse.ArgumentParser, default: str, rounds: int | None = None) -> None:
     """The ``--group`` and ``--episodes`` flags of the scripts that time groups' blocks;
-    ``default`` names the groups taken without ``--group``."""
+    ``default`` names the groups taken without ``--group``; with ``rounds``, also
+    ``--rounds`` (how often each program is called, the programs in turn; ``in_turn``)
+    and its default."""
     p.add_argument("--group", action="append", help=f"plant,actor,a_l,a_hid,batch,runs (repeatable; default "
                                                      f"{default})")
     p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block (default 2)")
+    if rounds is not None:
+        p.add_argument("--rounds", type=int, default=rounds, help=f"calls of each program, in turn (default {rounds})")
 
 
 def way_blocks(plant: str, actor: str, a_l: int, a_hid: int, batch: int, runs: int, episodes: int, ways,

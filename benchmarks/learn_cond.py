@@ -91,8 +91,7 @@ def whole_runs(groups, against: Path, episodes: int, repeats: int) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    group_arguments(p, "fo PRL and mr RL (1, 64, 64), spring PRL (2, 64, 64), mr PRL (2, 128, 128)")
-    p.add_argument("--rounds", type=int, default=10, help="calls of each way, in turn (default 10)")
+    group_arguments(p, "fo PRL and mr RL (1, 64, 64), spring PRL (2, 64, 64), mr PRL (2, 128, 128)", rounds=10)
     p.add_argument("--against", type=Path, help="a checkout of another revision: whole runs, in turn")
     p.add_argument("--run-episodes", type=int, default=40, help="episodes of each whole run (default 40)")
     p.add_argument("--repeats", type=int, default=3, help="processes of each revision per group (default 3)")

@@ -58,8 +58,7 @@ def sampling(way: str):
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    group_arguments(p, "fo PRL, mr RL, spring PRL (1, 64, 64), mr PRL (2, 128, 128)")
-    p.add_argument("--rounds", type=int, default=8, help="calls of each way, in turn (default 8)")
+    group_arguments(p, "fo PRL, mr RL, spring PRL (1, 64, 64), mr PRL (2, 128, 128)", rounds=8)
     args = p.parse_args()
     groups = parse_groups(args.group or GROUPS, "window_gather")
     where = one_core()
