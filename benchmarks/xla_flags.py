@@ -2,6 +2,7 @@
 
     python benchmarks/xla_flags.py                            # mr PRL (1, 64, 64) x10, tuned, 3 repeats
     python benchmarks/xla_flags.py --group fo,prl,1,64,10 --repeats 2
+    python benchmarks/xla_flags.py --only default --only "elemental emitters"
 
 Each line is a fresh process pinned to one core with one host device (as a sweep runs a
 group), ``XLA_FLAGS`` set to one candidate: it compiles a block of training
@@ -26,6 +27,13 @@ FLAGS = {
     "YNNPACK + eltwise fusions": "--xla_cpu_experimental_ynn_fusion_type=+eltwise",
     "opt preset FAST_RUNTIME": "--xla_cpu_opt_preset=CPU_OPT_PRESET_FAST_RUNTIME",
     "vector width 512": "--xla_cpu_prefer_vector_width=512",
+    # XLA:CPU's multi-output fusion pass (off by default; a backend extra option, not a
+    # flag of its own): one kernel for elementwise updates that share inputs, such as
+    # Adam's moments and step of one array
+    "multi-output fusion": "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion",
+    "elemental emitters": "--xla_cpu_use_fusion_emitters=false",
+    "multi-output fusion, elemental emitters":
+        "--xla_backend_extra_options=xla_cpu_use_multi_output_fusion --xla_cpu_use_fusion_emitters=false",
 }
 
 CHILD = r"""
@@ -59,28 +67,33 @@ def main():
     p.add_argument("--group", default="mr,prl,1,64,10", help="plant,actor,a_l,width,runs (batch = width)")
     p.add_argument("--episodes", type=int, default=2, help="episodes in the timed block")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--only", action="append", metavar="NAME", choices=list(FLAGS),
+                   help="time only this candidate (repeatable; default all of them)")
     args = p.parse_args()
+    flags = {name: FLAGS[name] for name in (args.only or FLAGS)}
     plant, actor, a_l, hid, runs = args.group.split(",")
     print(f"{plant} {actor.upper()} ({a_l}, {hid}, {hid}) x{runs}, tuned, a block of {args.episodes} episodes; "
           "fresh process per line, one core", flush=True)
-    best = {}
+    best, width = {}, max(map(len, flags))
     for rep in range(args.repeats):
-        for name, flags in FLAGS.items():
-            env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()}
+        for name, extra in flags.items():
+            env = {**os.environ, "XLA_FLAGS": f"{os.environ.get('XLA_FLAGS', '')} {extra}".strip()}
             proc = subprocess.run([sys.executable, "-c", CHILD, plant, actor, a_l, hid, runs, str(args.episodes)],
                                   env=env, capture_output=True, text=True)
             if proc.returncode:
-                last = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
-                print(f"  {name:<34} failed: {last[:120]}", flush=True)
+                lines = proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"]
+                # an XLA CHECK failure's own line, not the last line of its stack trace
+                last = next((ln for ln in lines if "Check failed" in ln), lines[-1])
+                print(f"  {name:<{width}} failed: {last[:160]}", flush=True)
                 continue
             compile_s, ms, digest = proc.stdout.split()[-3:]
             best.setdefault(name, []).append(float(ms))
-            print(f"  repeat {rep}  {name:<34} compile {float(compile_s):5.1f} s  block {float(ms):7.1f} ms  "
+            print(f"  repeat {rep}  {name:<{width}} compile {float(compile_s):5.1f} s  block {float(ms):7.1f} ms  "
                   f"learner {digest}", flush=True)
     base = min(best.get("default", [float("nan")]))
     print("best of the repeats, against the default:")
     for name, ms in best.items():
-        print(f"  {name:<34} {min(ms):7.1f} ms  {min(ms) / base:5.3f}x")
+        print(f"  {name:<{width}} {min(ms):7.1f} ms  {min(ms) / base:5.3f}x")
 
 
 if __name__ == "__main__":
