@@ -604,7 +604,10 @@ def run(config: Config, seeds: int | list[int] = 5, *, grid: HParams | None = No
         actor=None, critic=None, plant=None, rule=None, chunks: int | None = None, devices=None,
         progress: Callable[[int, dict], None] | None = None, checkpoint=None,
         checkpoint_every: int = 1) -> RunResult:
-    """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program.
+    """Train ``seeds`` (a count, 0..n-1, or a list of ints) in one compiled program. A seed
+    listed twice trains the same run twice, bit for bit (a check of determinism, or a way to
+    give the runs the shape of an earlier program; the CLI refuses it, as it would count the
+    copies as more seeds).
 
     With ``grid`` (traced hyperparameters as 1-D arrays, e.g. from ``stack_hparams``) the
     grid x seeds is one program and every array gets a leading grid axis. Internally all

@@ -42,6 +42,7 @@ compiling included.
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any, NamedTuple
@@ -193,6 +194,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
                     search_rounds=search_rounds, search_steps=search_steps, max_candidates=max_candidates,
                     check_every=check_every, tol=tol, fit_steps=fit_steps, fit_lr=fit_lr,
                     linesearch_steps=linesearch_steps)  # all of them are constants of the programs
+    from .train import Trainer
+    if not isinstance(trainer, Trainer):
+        raise TypeError(f"make_refiner: the first argument must be a Trainer (cached_trainer(config), "
+                        f"make_trainer(config) or a result's .trainer), got {type(trainer).__name__}")
     params = trainer.params
     system = systems.with_margins(trainer.system, params)     # the plant's own, or derived from its guards
     for name, v in (("rounds", rounds), ("steps", steps), ("schedules", schedules),
@@ -202,6 +207,13 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         least = 0 if name in ("search_rounds", "fit_steps") else 1
         if not (isinstance(v, int) and v >= least):
             raise ValueError(f"make_refiner: {name} must be an integer >= {least}, got {v!r}")
+    # a NaN or negative rate would leave every policy as it came, which the never-worse
+    # guard then reports as a refinement that found nothing better
+    for name, v in (("lr", lr), ("fit_lr", fit_lr), ("rho", rho), ("clip_norm", clip_norm), ("tol", tol)):
+        number = isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)
+        if not (number and math.isfinite(v) and (v >= 0 if name == "tol" else v > 0)):
+            bound = ">= 0" if name == "tol" else "> 0"
+            raise ValueError(f"make_refiner: {name} must be a finite number {bound}, got {v!r}")
     dtype = params.x0.dtype
     policy = lambda theta: (lambda obs: trainer.policy(theta, obs)[0])
     tx = optax.chain(optax.clip_by_global_norm(clip_norm), optax.adam(lr))

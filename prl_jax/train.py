@@ -364,8 +364,7 @@ def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> i
             if len(lead) == 1 and all(len(g) >= len(w) and g[len(g) - len(w):] == w for w, g in pairs):
                 raise ValueError(f"{where}: expected one policy's actor parameters (they have leading axes "
                                  f"{lead.pop()}: pick one policy, e.g. a[0])")
-            paths = [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(one)]
-            name, (w, g) = next((n, wg) for n, wg in zip(paths, pairs) if wg[0] != wg[1])
+            name, (w, g) = next((n, wg) for n, wg in zip(_leaf_paths(one), pairs) if wg[0] != wg[1])
             raise ValueError(f"{where}: expected one policy's actor parameters; {name} has shape {g}, "
                              f"this actor's is {w}")
         return None
@@ -373,6 +372,17 @@ def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> i
         raise ValueError(f"{where}: got one policy's actor parameters; give a batch with a leading policy "
                          f"axis (e.g. jax.tree.map(lambda a: a[None], params))")
     leads = {g[:1] for w, g in pairs if len(g) == len(w) + 1 and g[1:] == w}
-    if len(leads) != 1 or any(len(g) != len(w) + 1 or g[1:] != w for w, g in pairs):
-        raise ValueError(f"{where}: the actor parameters need one common leading policy axis")
+    bad = [(n, w, g) for n, (w, g) in zip(_leaf_paths(one), pairs) if len(g) != len(w) + 1 or g[1:] != w]
+    if bad and len(leads) <= 1:
+        name, w, g = bad[0]   # a leaf that is no batch of this actor's shape
+        raise ValueError(f"{where}: {name} has shape {g}, expected (policies,) + {w}, this actor's shape "
+                         f"with a leading policy axis")
+    if len(leads) != 1:
+        raise ValueError(f"{where}: the actor parameters need one common leading policy axis (they have "
+                         f"{len(leads)} different ones: {sorted(lead[0] for lead in leads)})")
     return leads.pop()[0]
+
+
+def _leaf_paths(tree) -> list[str]:
+    """Each leaf's path in ``tree``, as jax.tree_util.keystr writes it, in leaf order."""
+    return [jax.tree_util.keystr(k) for k, _ in jax.tree_util.tree_leaves_with_path(tree)]

@@ -66,6 +66,28 @@ def local_records(tmp_path_factory):
 pytestmark = pytest.mark.xdist_group("launchers")
 
 
+def test_assemble_with_no_group_finished_says_so_even_when_quiet(tmp_path, capsys, monkeypatch):
+    """--assemble before the array jobs claims --out (docs/sweep.md's first step); after
+    jobs that all died, or on a mistyped --out, the same run must not pass in silence: it
+    says that nothing has finished, with --quiet too."""
+    from prl_jax.sweep import runner
+    out = tmp_path / "out"
+    assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0      # ARGS has --quiet
+    said = capsys.readouterr().err.strip().splitlines()
+    assert said == [f"--assemble: none of the 2 group(s) of this sweep has finished in {out}; the directory "
+                    "is claimed for the sweep and its summary is empty"]
+    assert (out / "sweep.json").is_file() and json.loads((out / "results.json").read_text())["runs"] == []
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(runner, "run_groups", killed)   # every job dies before a group ends
+    assert sweep.main([*ARGS, "--out", str(out)]) != 0
+    monkeypatch.undo()
+    capsys.readouterr()
+    assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0
+    assert "none of the 2 group(s) of this sweep has finished" in capsys.readouterr().err
+
+
 @pytest.mark.slow
 def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records):
     """The SLURM-array path by hand: each task trains its --group, any process assembles."""

@@ -2,6 +2,7 @@
 values, Riccati, constant-control baselines, and the float32 replay of what it returns."""
 
 import json
+import math
 import re
 
 import jax
@@ -13,7 +14,7 @@ from helpers import lq_plant
 from prl_jax import systems as S
 from prl_jax.optimal import Solution, solve, solver
 from prl_jax.optimal import __main__ as cli
-from prl_jax.optimal.solver import _neighbours
+from prl_jax.optimal.solver import _neighbours, check_dp_budget, dp_bytes
 
 # its tests share expensive module/session fixtures: one xdist worker runs them all
 pytestmark = pytest.mark.xdist_group("optimal")
@@ -232,9 +233,23 @@ def test_bad_input():
     for kw, says in [({"n_random": -1}, "n_random must be an integer >= 0, got -1"),
                      ({"n_polish": 0}, "n_polish must be an integer >= 1, got 0"),
                      ({"init": np.full((10, 1), np.nan)}, "with non-finite values"),
-                     ({"init": np.zeros((10, 2))}, "shape (steps, n_u) = (steps, 1), got shape (10, 2)")]:
+                     ({"init": np.zeros((10, 2))}, "shape (steps, n_u) = (steps, 1), got shape (10, 2)"),
+                     # the DP's size, named before any work (these failed deep inside, or ran out
+                     # of memory after 19 s)
+                     ({"dp_budget": -1}, "dp_budget must be a finite number > 0 (grid points x controls x steps), "
+                                         "got -1"),
+                     ({"dp_budget": float("nan"), "dp": False}, "dp_budget must be a finite number > 0"),
+                     ({"dp_budget": "big"}, "dp_budget must be a finite number > 0"),
+                     ({"dp_budget": 1e15}, "solve: dp_budget=1e+15 makes the grid DP of plant 'fo' need about")]:
         with pytest.raises(ValueError, match=re.escape(says)):
             solve(system, params, **kw)
+    # fo's grid DP at the default budget: 1411 points x 283 controls of 100 steps, by hand
+    points, controls = 5 * int(math.sqrt(4e7 / 100 / 5)) + 1, int(math.sqrt(4e7 / 100 / 5)) | 1
+    assert (points, controls) == (1411, 283)
+    assert dp_bytes(system, 4e7) == 8 * points * controls * (1 + 3 + 4) + 8 * points * 102
+    check_dp_budget(system, 1e11, used=False)        # a budget the solve does not use is not sized
+    with pytest.raises(ValueError, match=r"need about 59.7 GB of memory, more than the 10.0 GB available"):
+        check_dp_budget(system, 1e11, available=10 * 2 ** 30)
 
 
 def test_cli_prints_optimum_switches_and_method(monkeypatch, capsys, tmp_path):

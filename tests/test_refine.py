@@ -69,9 +69,29 @@ def test_refiner_settings_are_checked_and_refiners_are_kept():
     for bad, message in ((dict(rounds=0), "rounds must be an integer >= 1, got 0"),
                          (dict(fit_steps=-1), "fit_steps must be an integer >= 0, got -1"),
                          (dict(schedules=2.5), "schedules must be an integer >= 1, got 2.5"),
-                         (dict(linesearch_steps=0), "linesearch_steps must be an integer >= 1, got 0")):
+                         (dict(linesearch_steps=0), "linesearch_steps must be an integer >= 1, got 0"),
+                         # these would leave every policy as it came, reported as nothing better found
+                         (dict(lr=float("nan")), r"lr must be a finite number > 0, got nan"),
+                         (dict(fit_lr=-1.0), r"fit_lr must be a finite number > 0, got -1.0"),
+                         (dict(rho=0.0), r"rho must be a finite number > 0, got 0.0"),
+                         (dict(clip_norm=float("inf")), r"clip_norm must be a finite number > 0, got inf"),
+                         (dict(tol=-1e-3), r"tol must be a finite number >= 0, got -0.001"),
+                         (dict(lr=True), r"lr must be a finite number > 0, got True")):
         with pytest.raises(ValueError, match=message):
             make_refiner(trainer, **bad)
+    with pytest.raises(TypeError, match="make_refiner: the first argument must be a Trainer .*got NoneType"):
+        make_refiner(None)
+    # a batch whose leaves are not this actor's shapes is told which leaf, before any program runs
+    one = trainer.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, 2)))
+    wide = jax.tree.map(lambda a: jnp.zeros((2,) + a.shape[:-1] + (a.shape[-1] + 1,)), one)
+    with pytest.raises(ValueError, match=r"refine: \['params'\]\['MLP_0'\]\['Dense_0'\]\['bias'\] has shape "
+                                         r"\(2, 17\), expected \(policies,\) \+ \(16,\)"):
+        make_refiner(trainer)(wide)
+    ragged = jax.tree.map(lambda a: jnp.zeros((2,) + a.shape), one)
+    ragged["params"]["MLP_0"]["Dense_0"]["bias"] = jnp.zeros((3, 16))
+    with pytest.raises(ValueError, match=r"refine: the actor parameters need one common leading policy axis "
+                                         r"\(they have 2 different ones: \[2, 3\]\)"):
+        make_refiner(trainer)(ragged)
     assert refiner(trainer) is refiner(trainer)                  # compiled once per trainer
     assert refiner(trainer, rounds=1) is not refiner(trainer)
     assert refiner(make_trainer(Config(plant="fo", actor="rl", a_hid=16))) is not refiner(trainer)

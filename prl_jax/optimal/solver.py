@@ -304,6 +304,34 @@ def check_size(system: HybridSystem, n_random: int = 8, available: int | None = 
                          f"available; use a coarser dt")
 
 
+def dp_bytes(system: HybridSystem, budget: float) -> int:
+    """Memory the grid DP of ``budget`` holds, roughly: float64 next states, costs and
+    interpolated values of every (grid point, control) pair of a step, with the corners
+    and weights of each interpolation, and the value grid of every step."""
+    n_grid, n_c = _dp_grid(system, budget)
+    points = math.prod(n_grid)
+    pairs = points * n_c ** system.n_u
+    return int(8 * pairs * (system.n_x + 3 + 2 * 2 ** system.n_x) + 8 * points * (system.n_steps + 2))
+
+
+def check_dp_budget(system: HybridSystem, budget, used: bool = True, available: int | None = None) -> None:
+    """ValueError naming dp_budget unless it is a finite number > 0 and, where the grid DP
+    is ``used``, its DP fits in memory."""
+    from ..devices import fmt_bytes, memory_available
+    number = isinstance(budget, (int, float, np.integer, np.floating)) and not isinstance(budget, bool)
+    if not (number and math.isfinite(budget) and budget > 0):
+        raise ValueError(f"solve: dp_budget must be a finite number > 0 (grid points x controls x steps), "
+                         f"got {budget!r}")
+    if not used:
+        return
+    available = memory_available() if available is None else available
+    need = dp_bytes(system, budget)
+    if need > 0.8 * available:
+        raise ValueError(f"solve: dp_budget={budget:g} makes the grid DP of plant {system.name!r} need about "
+                         f"{fmt_bytes(need)} of memory, more than the {fmt_bytes(available)} available; "
+                         f"give a smaller dp_budget (the default is 4e7)")
+
+
 def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
           constants: bool = True, n_random: int = 8, n_iter: int = 100, n_polish: int = 6,
           max_search: int = 10, n_search_starts: int = 2, margin: float | None = None,
@@ -316,7 +344,8 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     constants / n_random: gradient starts from 8 constant controls over the box and from
         ``n_random`` random smooth controls (``seed``), ``n_iter`` L-BFGS steps each; of
         those with distinct schedules the ``n_polish`` cheapest are polished (every DP
-        and init start is). dp_budget: grid points x controls x steps of the DP.
+        and init start is). dp_budget: grid points x controls x steps of the DP (refused by
+        name where that DP would not fit in memory).
     max_search / n_search_starts: rounds of schedule search from each of the best
         polished starts (those within 2 % of the best). margin: distance kept from every interface, in state units
         (default 1e-5 (1 + |x0|_inf)); grown x10, up to 3 times, if the replay in the
@@ -348,6 +377,7 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
     if not (margin > 0):
         raise ValueError(f"margin must be > 0, got {margin!r}")
     use_dp = (system.n_x <= 2) if dp == "auto" else bool(dp)
+    check_dp_budget(system, dp_budget, used=use_dp)
 
     with _stages_on_stderr(verbose), jax.enable_x64(True):
         p64 = _cast(params, jnp.float64)

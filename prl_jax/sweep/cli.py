@@ -460,7 +460,10 @@ def plan(argv: list[str] | None = None) -> Plan:
             and not args.assemble]
     if args.group is not None and not todo:
         log(f"group {args.group} ({groups[args.group].label()}) is finished in {out_dir}")
-    if args.assemble and len(finished) < len(groups):
+    if args.assemble and not finished:  # the claim before array jobs, or a mistyped --out: said with --quiet too
+        err(f"--assemble: none of the {len(groups)} group(s) of this sweep has finished in {out_dir}; the "
+            f"directory is claimed for the sweep and its summary is empty")
+    elif args.assemble and len(finished) < len(groups):
         log(f"--assemble: {len(groups) - len(finished)} of {len(groups)} group(s) are not finished; "
             f"the outputs hold the {len(finished)} that are")
     # every group of a sweep gets the same number of devices (runner.device_slots, a function
