@@ -27,6 +27,7 @@ import contextlib
 import logging
 import math
 import time
+from collections.abc import Callable
 from functools import partial
 
 import jax
@@ -293,15 +294,20 @@ def estimate_bytes(system: HybridSystem, n_random: int = 8) -> int:
     return int(40 * 8 * n_starts * system.n_steps * (system.n_x + system.n_u + 2))
 
 
-def check_size(system: HybridSystem, n_random: int = 8, available: int | None = None) -> None:
-    """ValueError naming dt when a solve of ``system`` cannot fit in memory."""
+def _refuse_over_memory(need: int, available: int | None, say: Callable[[str, str], str]) -> None:
+    """ValueError ``say(need, available)`` (both as text) when ``need`` bytes exceed 80 % of
+    the memory ``available`` (default: what this machine has free)."""
     from ..devices import fmt_bytes, memory_available
     available = memory_available() if available is None else available
-    need = estimate_bytes(system, n_random)
     if need > 0.8 * available:
-        raise ValueError(f"dt={system.dt:g}: plant {system.name!r} has {system.n_steps:,} steps, and a solve "
-                         f"needs about {fmt_bytes(need)} of memory, more than the {fmt_bytes(available)} "
-                         f"available; use a coarser dt")
+        raise ValueError(say(fmt_bytes(need), fmt_bytes(available)))
+
+
+def check_size(system: HybridSystem, n_random: int = 8, available: int | None = None) -> None:
+    """ValueError naming dt when a solve of ``system`` cannot fit in memory."""
+    _refuse_over_memory(estimate_bytes(system, n_random), available, lambda need, have: (
+        f"dt={system.dt:g}: plant {system.name!r} has {system.n_steps:,} steps, and a solve needs about "
+        f"{need} of memory, more than the {have} available; use a coarser dt"))
 
 
 def dp_bytes(system: HybridSystem, budget: float) -> int:
@@ -317,19 +323,14 @@ def dp_bytes(system: HybridSystem, budget: float) -> int:
 def check_dp_budget(system: HybridSystem, budget, used: bool = True, available: int | None = None) -> None:
     """ValueError naming dp_budget unless it is a finite number > 0 and, where the grid DP
     is ``used``, its DP fits in memory."""
-    from ..devices import fmt_bytes, memory_available
     number = isinstance(budget, (int, float, np.integer, np.floating)) and not isinstance(budget, bool)
     if not (number and math.isfinite(budget) and budget > 0):
         raise ValueError(f"solve: dp_budget must be a finite number > 0 (grid points x controls x steps), "
                          f"got {budget!r}")
-    if not used:
-        return
-    available = memory_available() if available is None else available
-    need = dp_bytes(system, budget)
-    if need > 0.8 * available:
-        raise ValueError(f"solve: dp_budget={budget:g} makes the grid DP of plant {system.name!r} need about "
-                         f"{fmt_bytes(need)} of memory, more than the {fmt_bytes(available)} available; "
-                         f"give a smaller dp_budget (the default is 4e7)")
+    if used:
+        _refuse_over_memory(dp_bytes(system, budget), available, lambda need, have: (
+            f"solve: dp_budget={budget:g} makes the grid DP of plant {system.name!r} need about {need} of "
+            f"memory, more than the {have} available; give a smaller dp_budget (the default is 4e7)"))
 
 
 def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
