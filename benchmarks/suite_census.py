@@ -46,8 +46,8 @@ def pytest_sessionstart(session):
     from prl_jax.config import Config
     programs, default = execution._programs, Config().to_dict()
 
-    def recorded(trainer, sharding, keys, hp, per_chunk, n_members, donate=True):
-        out = programs(trainer, sharding, keys, hp, per_chunk, n_members, donate)
+    def recorded(trainer, sharding, keys, hp, per_chunk, n_members, donate=True, *args, **kwargs):
+        out = programs(trainer, sharding, keys, hp, per_chunk, n_members, donate, *args, **kwargs)
         config = trainer.config.to_dict()
         static = set(config) - set(type(trainer.config).traced_names())
         _programs.append(dict(

@@ -190,10 +190,6 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     scheduled regions, whose margin is 1e-3 (1 + the largest |margin| on the policy's
     trajectory). A plant without margins has them derived from its guards
     (``systems.margins``), or is refused in one line that says why not."""
-    settings = dict(rounds=rounds, steps=steps, lr=lr, rho=rho, clip_norm=clip_norm, schedules=schedules,
-                    search_rounds=search_rounds, search_steps=search_steps, max_candidates=max_candidates,
-                    check_every=check_every, tol=tol, fit_steps=fit_steps, fit_lr=fit_lr,
-                    linesearch_steps=linesearch_steps)  # all of them are constants of the programs
     from .train import Trainer
     if not isinstance(trainer, Trainer):
         raise TypeError(f"make_refiner: the first argument must be a Trainer (cached_trainer(config), "
@@ -295,22 +291,31 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         return traj.cost, traj.modes, traj.controls, jnp.max(m(traj.states)) if system.n_regions > 1 else jnp.zeros(())
 
     width = max(max_candidates, len(POLISH))   # the search's candidates per policy, polish included
-    programs: dict = {}
+    # the constants the programs are built from: rounds, search_rounds and tol only steer
+    # the loop around them, and max_candidates enters through the search's width alone, so
+    # refiners that differ in those share their programs (in memory and on disk)
+    built_from = tuple(sorted(dict(steps=steps, lr=lr, rho=rho, clip_norm=clip_norm, schedules=schedules,
+                                   search_steps=search_steps, width=width, check_every=check_every,
+                                   fit_steps=fit_steps, fit_lr=fit_lr, linesearch_steps=linesearch_steps).items()))
 
     def compiled(thetas, sharding):
         """(inspect, search, descend) compiled for this batch of policies, side by side
         (``program_cache.compile_cached``), before anything runs; exported to the disk
-        under a key of the trainer, these settings and the shapes, so a later process
-        traces none of them. Every input and output has the
+        under a key of the trainer, the settings they are built from and the shapes, so a
+        later process traces none of them; kept for the process (``_PROGRAMS``), so another
+        refiner of the same trainer and constants compiles nothing. Every input and output has the
         policy axis first, sharded over the devices (``execution.run_sharding``: one per
         core on a CPU), so the policies refine in parallel; each program puts its inputs
         where it wants them."""
         shapes = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
-        key = (shapes, tuple(d.id for d in sharding.mesh.devices.flat))
-        if key not in programs:
+        key = (id(trainer), built_from, shapes, tuple(d.id for d in sharding.mesh.devices.flat))
+        hit = _PROGRAMS.get(key)
+        if hit is not None and hit[0] is trainer:
+            _PROGRAMS.move_to_end(key)
+        else:
             use_compilation_cache()   # as run does: a later process's compile is a cache hit
             use_unrolled_threefry()
-            disk_key = execution.disk_key(trainer, sharding, "refine", sorted(settings.items()), shapes)
+            disk_key = execution.disk_key(trainer, sharding, "refine", list(built_from), shapes)
 
             def trace(_):   # the largest first: its compile runs while the others are traced
                 _, modes, controls, _ = jax.eval_shape(inspect_fn, thetas)
@@ -325,8 +330,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             (descend, search, inspect), _ = program_cache.compile_cached(
                 disk_key, [(sharding, sharding, ())] * 3, trace, execution.COMPILE_THREADS)
             placed = lambda program: (lambda *args: program(*jax.device_put(args, sharding)))
-            programs[key] = tuple(placed(c) for c in (inspect, search, descend))
-        return programs[key]
+            _PROGRAMS[key] = hit = (trainer, tuple(placed(c) for c in (inspect, search, descend)))
+            while len(_PROGRAMS) > 8:
+                _PROGRAMS.popitem(last=False)
+        return hit[1]
 
     def open_loop(search, controls, modes, cost, delta, n_real):
         """Per policy, its own schedule first, then up to ``schedules - 1`` others (the
@@ -433,6 +440,10 @@ def never_worse(previous: tuple, now: tuple) -> tuple:
     return (_rows_where(worse, previous[0], now[0]), *(keep(o, n) for o, n in zip(previous[1:], now[1:])))
 
 
+#: (trainer id, the constants they are built from, shapes, devices) -> (trainer, the
+#: compiled (inspect, search, descend)): shared by the refiners of a process, the 8 most
+#: recent kept (the trainer is kept with them, so its id is not reused while they are)
+_PROGRAMS: OrderedDict = OrderedDict()
 _REFINERS: OrderedDict = OrderedDict()
 
 

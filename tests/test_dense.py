@@ -40,26 +40,28 @@ def test_mlp_has_flax_dense_parameters_outputs_and_gradients(shape, out):
     jax.tree.map(np.testing.assert_array_equal, params, ref.init(jax.random.PRNGKey(1), x))
     np.testing.assert_array_equal(ours.apply(params, x), ref.apply(params, x))
     loss = lambda m: lambda p, x: jnp.sum(jnp.tanh(m.apply(p, x)) ** 2)
-    close(jax.grad(loss(ours), (0, 1))(params, x), jax.grad(loss(ref), (0, 1))(params, x))
+    grad = lambda m: jax.jit(jax.grad(loss(m), (0, 1)))   # one program: eager autodiff compiles op by op
+    close(grad(ours)(params, x), grad(ref)(params, x))
 
 
 def test_dense_derivatives_in_every_mode_equal_autodiffs():
     """grad, jacfwd and the hessian of ``dense``, each argument alone and all together, and
-    under vmap (the trainer's runs axis) equal to a loop."""
+    under vmap (the trainer's runs axis) equal to a loop. (Each jitted: eager autodiff
+    compiles op by op, 3-4x the time.)"""
     k = jax.random.split(jax.random.PRNGKey(2), 3)
     x, w, b = jax.random.normal(k[0], (12, 3)), jax.random.normal(k[1], (3, 5)), jax.random.normal(k[2], (5,))
     ours = lambda x, w, b: jnp.sum(jnp.sin(dense(x, w, b)) ** 2)
     ref = lambda x, w, b: jnp.sum(jnp.sin(x @ w + b) ** 2)
     for mode in (jax.grad, jax.jacfwd):
         for argnums in ((0,), (1,), (2,), (0, 1, 2)):
-            close(mode(ours, argnums)(x, w, b), mode(ref, argnums)(x, w, b))
+            close(jax.jit(mode(ours, argnums))(x, w, b), jax.jit(mode(ref, argnums))(x, w, b))
     for argnums in (0, 1):
-        close(jax.hessian(ours, argnums)(x[:4], w, b), jax.hessian(ref, argnums)(x[:4], w, b))
+        close(jax.jit(jax.hessian(ours, argnums))(x[:4], w, b), jax.jit(jax.hessian(ref, argnums))(x[:4], w, b))
     xs, ws = jnp.stack([x, 2 * x, -x]), jnp.stack([w, w + 1, w])
-    gw = jax.grad(ours, 1)
-    vmapped = jax.vmap(gw, (0, 0, None))(xs, ws, b)
+    gw = jax.jit(jax.grad(ours, 1))
+    vmapped = jax.jit(jax.vmap(gw, (0, 0, None)))(xs, ws, b)
     close(vmapped, jnp.stack([gw(xs[i], ws[i], b) for i in range(3)]))
-    close(vmapped, jax.vmap(jax.grad(ref, 1), (0, 0, None))(xs, ws, b))
+    close(vmapped, jax.jit(jax.vmap(jax.grad(ref, 1), (0, 0, None)))(xs, ws, b))
 
 
 def copies(fn, *args) -> int:

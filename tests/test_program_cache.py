@@ -182,6 +182,7 @@ def test_a_new_refiner_takes_its_programs_from_disk_and_refines_alike(monkeypatc
     assert keys and keys[-1] is not None
     assert turned_on  # JAX's persistent cache too, so a later process's compile is a hit
     monkeypatch.setattr(program_cache, "export", lambda *a, **k: pytest.fail("traced a program kept on disk"))
-    again = make_refiner(trainer, **small)(batch)  # a refiner of its own: nothing in its memory
+    monkeypatch.setattr(refine, "_PROGRAMS", type(refine._PROGRAMS)())  # what a new process has in memory
+    again = make_refiner(trainer, **small)(batch)
     np.testing.assert_array_equal(again.cost, out.cost)
     chex.assert_trees_all_equal(again.params, out.params)

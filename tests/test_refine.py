@@ -6,6 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from prl_jax import refine as refine_module
 from prl_jax import systems
 from prl_jax.config import Config
 from prl_jax.refine import forced_cost, joint_moves, make_refiner, neighbours, refiner, violation
@@ -122,16 +123,20 @@ def test_refine_crosses_an_interface_and_is_never_worse(monkeypatch):
     batch = jax.tree.map(lambda a: a[None], p)
     assert float(trainer.evaluate(p).cost) == pytest.approx(10.0, rel=1e-5)
 
-    stuck = make_refiner(trainer, rounds=2, max_candidates=1)(batch)  # the schedule never moves
-    assert set(stuck.schedules[0].tolist()) == {0} and stuck.cost[0] > 6.9
     compiles = []
     real = jax.stages.Lowered.compile
     monkeypatch.setattr(jax.stages.Lowered, "compile", lambda self, *a, **k: compiles.append(1) or real(self, *a, **k))
+    monkeypatch.setattr(refine_module, "_PROGRAMS", type(refine_module._PROGRAMS)())   # none in memory
     refine = make_refiner(trainer)
     out = refine(batch)
     assert len(compiles) == 3                   # inspect, search (the polish too), descend: once
     again = refine(jax.device_put(batch, jax.devices()[-1]))   # wherever the policies live
     assert len(compiles) == 3 and np.array_equal(again.cost, out.cost)
+    # a refiner that differs only in what steers the loop around the programs (rounds,
+    # moves, tol) takes them; with no schedule move, descent stays in the basin
+    stuck = make_refiner(trainer, rounds=2, search_rounds=0, tol=1e-3)(batch)
+    assert len(compiles) == 3
+    assert set(stuck.schedules[0].tolist()) == {0} and stuck.cost[0] > 6.9
     assert set(out.schedules[0].tolist()) == {0, 1}
     assert out.cost[0] < 6.944 and (out.cost[0] - C_STAR_FO) / C_STAR_FO < 0.005
     assert np.all(np.diff(out.history[0]) <= 0) and out.cost[0] <= out.initial_cost[0]

@@ -166,14 +166,14 @@ def test_grad_matches_finite_differences(name):
     with jax.enable_x64(True):
         system, params = S.make(name)
         u = jax.random.uniform(jax.random.PRNGKey(0), (system.n_steps, 1), jnp.float64, -1.0, 1.0)
-        cost = lambda c: S.rollout(system, params, c).cost
-        grad = np.asarray(jax.grad(cost)(u))
-        base_modes = np.asarray(S.rollout(system, params, u).modes)
+        roll = jax.jit(lambda c: S.rollout(system, params, c))   # one program for the 21 rollouts
+        grad = np.asarray(jax.jit(jax.grad(lambda c: roll(c).cost))(u))
+        base_modes = np.asarray(roll(u).modes)
         eps = 1e-6
         checked = 0
         for k in range(0, system.n_steps, max(1, system.n_steps // 10)):
             e = jnp.zeros_like(u).at[k, 0].set(eps)
-            up, um = S.rollout(system, params, u + e), S.rollout(system, params, u - e)
+            up, um = roll(u + e), roll(u - e)
             if not (np.array_equal(up.modes, base_modes) and np.array_equal(um.modes, base_modes)):
                 continue  # the perturbation crosses an interface: C is not smooth there
             fd = (float(up.cost) - float(um.cost)) / (2 * eps)
