@@ -186,3 +186,38 @@ def test_a_new_refiner_takes_its_programs_from_disk_and_refines_alike(monkeypatc
     again = make_refiner(trainer, **small)(batch)
     np.testing.assert_array_equal(again.cost, out.cost)
     chex.assert_trees_all_equal(again.params, out.params)
+
+
+def test_a_refiners_programs_are_keyed_by_what_they_are_built_from(monkeypatch):
+    """Refiners that differ only in what steers the loop around the programs (rounds,
+    search_rounds, tol; max_candidates below the polish's 4 margins) ask for the same
+    programs; any constant a program is built from asks for others (compiles nothing)."""
+    import jax
+    import jax.numpy as jnp
+
+    from prl_jax import refine
+    monkeypatch.setattr(refine, "_PROGRAMS", type(refine._PROGRAMS)())
+    keys = []
+
+    class Asked(Exception):
+        pass
+
+    def asked(key, *a):
+        keys.append(key)
+        raise Asked
+    monkeypatch.setattr(program_cache, "compile_cached", asked)
+    trainer = execution.cached_trainer(Config(plant="fo", actor="rl", a_hid=16))
+    p = trainer.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, 2)))
+    batch = jax.tree.map(lambda a: a[None], p)
+
+    def key(**settings):
+        with pytest.raises(Asked):
+            refine.make_refiner(trainer, **settings)(batch)
+        return keys[-1]
+    base = key()
+    assert base is not None and key(rounds=1, search_rounds=0, tol=0.1) == base
+    assert key(max_candidates=1) == key(max_candidates=4) != base   # the search's width: max(., 4)
+    built_from = dict(steps=100, lr=1e-3, rho=10.0, clip_norm=2.0, schedules=2, search_steps=5, check_every=5,
+                      fit_steps=10, fit_lr=1e-2, linesearch_steps=4)
+    others = [key(**{name: v}) for name, v in built_from.items()]
+    assert base not in others and len(set(others)) == len(others)
