@@ -539,7 +539,8 @@ def test_run_s_is_the_runs_own_time():
     job = launch(short, seeds=2)
     jax.block_until_ready(job.ends)
     t_ready = time.perf_counter()
-    run(short.replace(c_hid=24), seeds=2)  # other work: another program compiled and run
+    while time.perf_counter() - t_ready < 1.5:   # other work: runs of a program compiled already
+        run(short, seeds=2)
     t_after = time.perf_counter()
     result = job.result()
     assert result.run_s <= t_ready - job.t_launch + 0.25 < t_after - job.t_launch - 1.0
