@@ -1,6 +1,7 @@
 """Switched-system core: Euler steps, modes, reference costs, rollouts, gradients, errors."""
 
 import dataclasses
+import importlib
 import re
 
 import chex
@@ -347,6 +348,23 @@ def test_check_reports_python_branching_and_bad_outputs():
         report = S.check(S.HybridSystem(guards=(), mode_fn=bad, vector_fields=(lambda p, x, u: u, lambda p, x, u: -u),
                                         **base), params)
         assert not report.ok and f"mode_fn returned {says}; return an integer index" in str(report), str(report)
+
+
+@pytest.mark.parametrize("name", ["mr", pytest.param("fo", marks=pytest.mark.slow),
+                                  pytest.param("spring", marks=pytest.mark.slow)])
+def test_check_judges_a_good_plant_in_one_program_as_each_function_alone(name, monkeypatch):
+    """``check`` runs every function in one program; only where that raises does it try
+    each on its own (``_try``), to say which. Both ways give the same report."""
+    check_module = importlib.import_module("prl_jax.systems.check")   # the package's `check` is the function
+    system, params = S.make(name)
+    tried, real = [], check_module._try
+    monkeypatch.setattr(check_module, "_try", lambda *a: tried.append(a[0]) or real(*a))
+    one = S.check(system, params)
+    assert one.ok and tried == []
+    monkeypatch.setattr(check_module, "_all_outputs", lambda *a: None)
+    alone = S.check(system, params)
+    assert len(tried) > 5 and str(alone) == str(one)
+    assert (alone.passed, alone.warnings, alone.regions_sampled) == (one.passed, one.warnings, one.regions_sampled)
 
 
 def test_register_rejects_duplicates_and_accepts_user_plants():

@@ -67,15 +67,14 @@ def _check_output(label, out, shape, problems):
     return True
 
 
-def _reachable_states(system, params, key, n_rollouts: int) -> np.ndarray:
+def _reachable_states(system, params, rng: np.random.Generator, n_rollouts: int) -> np.ndarray:
     """States along rollouts from x0 under random controls: constant at the bounds and in
     between, and piecewise constant random ones (what a policy can reach)."""
     dtype = params.x0.dtype
     lo, hi = np.asarray(params.u_low), np.asarray(params.u_high)
     n, N = n_rollouts, system.n_steps
     const = lo + (hi - lo) * np.linspace(0.0, 1.0, max(n // 2, 2))[:, None]
-    k1, k2 = jax.random.split(key)
-    levels = np.asarray(jax.random.uniform(k1, (n - len(const), 8, system.n_u), dtype, lo, hi))
+    levels = rng.uniform(lo, hi, (n - len(const), 8, system.n_u))
     hold = np.repeat(levels, -(-N // 8), axis=1)[:, :N]
     controls = np.concatenate([np.repeat(const[:, None], N, axis=1), hold]).astype(dtype)
     states = jax.jit(jax.vmap(lambda c: rollout(system, params, c).states))(controls)
@@ -87,17 +86,57 @@ def sample_states(system, params, n_samples: int, state_scale: float, seed: int)
     """States to check the plant at: ``n_samples`` Gaussian ones around x0 (a third with
     std ``state_scale``, a sixth 3 times, the rest 10 times as wide) and up to
     ``n_samples // 3`` more along random-control rollouts from x0 -- so that regions away
-    from x0 are reached, not only the one x0 is in."""
+    from x0 are reached, not only the one x0 is in. Drawn with numpy (JAX's samplers
+    would compile a program each, about a second of a check)."""
     dtype = params.x0.dtype
-    k = jax.random.split(jax.random.PRNGKey(seed), 4)
+    rng = np.random.default_rng(seed)
     third = max(n_samples // 3, 1)
     scales = np.concatenate([np.full(third, 1.0), np.full(third // 2, 3.0),
                              np.full(n_samples - third - third // 2, 10.0)])[:, None] * state_scale
-    near = np.asarray(params.x0) + scales * np.asarray(jax.random.normal(k[0], (len(scales), system.n_x), dtype))
-    along = _reachable_states(system, params, k[1], 8)
-    pick = np.asarray(jax.random.choice(k[2], len(along), (min(third, len(along)),), replace=False)) \
-        if len(along) else np.zeros(0, int)
+    near = np.asarray(params.x0) + scales * rng.standard_normal((len(scales), system.n_x))
+    along = _reachable_states(system, params, rng, 8)
+    pick = rng.choice(len(along), min(third, len(along)), replace=False) if len(along) else np.zeros(0, int)
     return np.concatenate([near, along[pick]]).astype(dtype)
+
+
+def _step_cost(system, params):
+    """One Euler step's cost and where it lands, as one number: what the gradient checks
+    differentiate."""
+    def step_cost(x, u):
+        x_next, _, c = system.euler(params, x, u)
+        return c + jnp.sum(x_next) + system.terminal(params, x_next)
+    return step_cost
+
+
+def _all_outputs(system, params, xs, us) -> dict | None:
+    """Every function ``check`` judges, at the sampled states and controls, from one
+    jitted program (a program per function takes 1.4-1.6x as long on the paper's plants,
+    ``benchmarks/plant_check.py``): the guards,
+    the region, each region's vector field and stage cost, the terminal cost, the margins,
+    one step's gradients and the rollout with u = 0. None where anything raises: the
+    check then runs each function on its own, to say which."""
+    step_cost = _step_cost(system, params)
+    margins = system.margins if system.margins is not None and system.mode_fn is None else ()
+
+    def at(x, u):
+        out = {f"guard {i}": jnp.asarray(g(params, x)) for i, g in enumerate(system.guards)}
+        out["mode"] = system.mode(params, x)
+        for i, (f, L) in enumerate(zip(system.vector_fields, system.stage_costs)):
+            out[f"field {i}"], out[f"cost {i}"] = f(params, x, u), L(params, x, u)
+        out["terminal"] = system.terminal(params, x)
+        out.update({f"margin {i}": jnp.asarray(m(params, x)) for i, m in enumerate(margins)})
+        out["grad 1"], out["grad 0"] = jax.grad(step_cost, 1)(x, u), jax.grad(step_cost, 0)(x, u)
+        return out
+
+    def everything(xs, us):
+        out = jax.vmap(at)(xs, us)
+        out["rollout"] = rollout(system, params, jnp.zeros((system.n_steps, system.n_u), params.x0.dtype))
+        return out
+
+    try:
+        return jax.jit(everything)(xs, us)
+    except Exception:  # noqa: BLE001 -- each function on its own says what
+        return None
 
 
 def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
@@ -122,16 +161,21 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
     try:
         xs = jnp.asarray(sample_states(system, params, n_samples, state_scale, seed))
     except Exception:  # a plant that cannot even roll out: sample near x0 only
-        kx = jax.random.PRNGKey(seed)
-        xs = params.x0 + state_scale * jax.random.normal(kx, (n_samples, system.n_x), params.x0.dtype)
+        near = np.random.default_rng(seed).standard_normal((n_samples, system.n_x))
+        xs = jnp.asarray(np.asarray(params.x0) + state_scale * near, params.x0.dtype)
     n_samples = len(xs)
-    ku = jax.random.PRNGKey(seed + 1)
-    us = jax.random.uniform(ku, (n_samples, system.n_u), params.x0.dtype,
-                            params.u_low, params.u_high)
+    us = jnp.asarray(np.random.default_rng(seed + 1).uniform(
+        np.asarray(params.u_low), np.asarray(params.u_high), (n_samples, system.n_u)), params.x0.dtype)
+    # every function at once, in one program; where that raises, each on its own (``_try``)
+    # says which one and why
+    outputs = _all_outputs(system, params, xs, us)
+
+    def evaluate(label, key, fn):
+        return outputs[key] if outputs is not None else _try(label, fn, problems)
 
     for i, g in enumerate(system.guards):
         label = f"guard {i} ({system.region_names[i]})"
-        out = _try(label, lambda: vm(lambda x: jnp.asarray(g(params, x)))(xs), problems)
+        out = evaluate(label, f"guard {i}", lambda: vm(lambda x: jnp.asarray(g(params, x)))(xs))
         if out is not None:
             if out.shape != (n_samples,) or out.dtype != jnp.bool_:
                 problems.append(f"{label}: must return one boolean per state, got "
@@ -140,7 +184,7 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
                 passed.append(label)
     # each region's functions are judged at the sampled states in that region
     try:
-        regions = np.asarray(vm(lambda x: system.mode(params, x))(xs))
+        regions = np.asarray(outputs["mode"] if outputs is not None else vm(lambda x: system.mode(params, x))(xs))
     except Exception:  # reported by the mode check below
         regions = None
     counts = ({} if regions is None else
@@ -148,20 +192,20 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
     for i, (f, L) in enumerate(zip(system.vector_fields, system.stage_costs)):
         r = system.region_names[i]
         inside = (lambda o: o) if regions is None or system.n_regions == 1 else (lambda o: np.asarray(o)[regions == i])
-        out = _try(f"vector field {i} ({r})", lambda: vm(lambda x, u: f(params, x, u))(xs, us), problems)
+        out = evaluate(f"vector field {i} ({r})", f"field {i}", lambda: vm(lambda x, u: f(params, x, u))(xs, us))
         if out is not None and _check_output(f"vector field {i} ({r})", inside(out), (system.n_x,), problems):
             passed.append(f"vector field {i}")
-        out = _try(f"stage cost {i} ({r})", lambda: vm(lambda x, u: L(params, x, u))(xs, us), problems)
+        out = evaluate(f"stage cost {i} ({r})", f"cost {i}", lambda: vm(lambda x, u: L(params, x, u))(xs, us))
         if out is not None and _check_output(f"stage cost {i} ({r})", inside(out), (), problems):
             passed.append(f"stage cost {i}")
-    out = _try("terminal cost", lambda: vm(lambda x: system.terminal(params, x))(xs), problems)
+    out = evaluate("terminal cost", "terminal", lambda: vm(lambda x: system.terminal(params, x))(xs))
     if out is not None and _check_output("terminal cost", out, (), problems):
         passed.append("terminal cost")
     if problems:
         return CheckReport(system.name, problems, passed, [], counts)
 
     warnings = []
-    q = _try("mode", lambda: vm(lambda x: system.mode(params, x))(xs), problems)
+    q = evaluate("mode", "mode", lambda: vm(lambda x: system.mode(params, x))(xs))
     if q is not None:
         q = np.asarray(q)
         if q.min() < 0 or q.max() >= system.n_regions:
@@ -172,13 +216,14 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
             if missed:
                 warnings.append(f"no sampled state fell in region(s) {', '.join(missed)}: their "
                                 f"functions were not evaluated there (pass a larger state_scale)")
-        looped = np.array([int(system.mode(params, x)) for x in xs[:8]])
+        one = jax.jit(lambda x: system.mode(params, x))   # unbatched: one program, called per state
+        looped = np.array([int(one(x)) for x in xs[:8]])
         if not np.array_equal(looped, q[:8]):
             problems.append("mode: vmapped result differs from a Python loop over the same states")
     if system.margins is not None and system.mode_fn is None:
         for i, (g, m) in enumerate(zip(system.guards, system.margins)):
-            held = _try(f"margin {i}", lambda: np.asarray(vm(lambda x: jnp.asarray(g(params, x)))(xs)), problems)
-            val = _try(f"margin {i}", lambda: np.asarray(vm(lambda x: jnp.asarray(m(params, x)))(xs)), problems)
+            held = evaluate(f"margin {i}", f"guard {i}", lambda: np.asarray(vm(lambda x: jnp.asarray(g(params, x)))(xs)))
+            val = evaluate(f"margin {i}", f"margin {i}", lambda: np.asarray(vm(lambda x: jnp.asarray(m(params, x)))(xs)))
             if held is None or val is None:
                 continue
             clear = np.abs(val) > 1e-6
@@ -190,13 +235,10 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
             else:
                 passed.append(f"margin {i} sign")
 
-    def step_cost(x, u):
-        x_next, _, c = system.euler(params, x, u)
-        return c + jnp.sum(x_next) + system.terminal(params, x_next)
-
+    step_cost = _step_cost(system, params)
     for arg, name in ((1, "control"), (0, "state")):
-        gr = _try(f"grad of one step w.r.t. the {name}",
-                  lambda: vm(jax.grad(step_cost, argnums=arg))(xs, us), problems)
+        gr = evaluate(f"grad of one step w.r.t. the {name}", f"grad {arg}",
+                      lambda: vm(jax.grad(step_cost, argnums=arg))(xs, us))
         if gr is not None:
             if np.all(np.isfinite(np.asarray(gr))):
                 passed.append(f"grad w.r.t. {name}")
@@ -204,8 +246,7 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
                 problems.append(f"grad of one step w.r.t. the {name}: non-finite values")
 
     zeros = jnp.zeros((system.n_steps, system.n_u), params.x0.dtype)
-    traj = _try("rollout with u = 0", lambda: jax.jit(lambda c: rollout(system, params, c))(zeros),
-                problems)
+    traj = evaluate("rollout with u = 0", "rollout", lambda: jax.jit(lambda c: rollout(system, params, c))(zeros))
     if traj is not None:
         if np.isfinite(float(traj.cost)) and np.all(np.isfinite(np.asarray(traj.states))):
             passed.append(f"rollout u=0 (C = {float(traj.cost):.6g})")
