@@ -161,7 +161,10 @@ def _lq(dt=0.01):
     return lq_plant(a=0.5, b=1.0, q=1.0, r=0.5, s=2.0, x0=1.5, bound=100.0, dt=dt)
 
 
-def test_lq_solver_equals_discrete_lqr():
+def test_lq_solver_equals_discrete_lqr(monkeypatch):
+    from prl_jax.optimal import solver
+    turned_on, real_on = [], solver.use_compilation_cache
+    monkeypatch.setattr(solver, "use_compilation_cache", lambda: turned_on.append(1) or real_on())
     system, params = _lq()
     dt, (a, b, q, r, s) = system.dt, (0.5, 1.0, 1.0, 0.5, 2.0)
     A, B, Q, R = 1 + a * dt, b * dt, q * dt, r * dt
@@ -169,6 +172,7 @@ def test_lq_solver_equals_discrete_lqr():
     for _ in range(system.n_steps):  # discrete Riccati recursion, by hand
         P = Q + A * A * P - (A * B * P) ** 2 / (R + B * B * P)
     sol = solve(system, params, init=np.zeros((10, 1)), dp=False, constants=False, n_random=0)
+    assert turned_on  # JAX's persistent cache, as run turns it on: a later process's solve compiles less
     np.testing.assert_allclose(sol.cost, 0.5 * P * 1.5 ** 2, rtol=1e-5)
     assert sol.switch_times == [] and set(sol.modes.tolist()) == {0}
 

@@ -83,6 +83,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.json and (problem := _json_problem(Path(args.json))):
         ap.error(problem)
+    from ..compilation_cache import cache_dir
     from ..systems import make, require_ok
     from .solver import check_size, solve, solve_continuation
 
@@ -92,7 +93,7 @@ def main(argv=None) -> int:
             system, params = make(name)
             if args.dt is not None:
                 check_size(system.replace(dt=args.dt))  # validates: t_f must be a multiple of dt
-            require_ok(system, params)  # a broken plant: one line, before any solve
+            require_ok(system, params, cache_dir())  # a broken plant: one line, before any solve
         except (ValueError, TypeError) as e:
             ap.error(first_line(e))
         plants[name] = (system, params)

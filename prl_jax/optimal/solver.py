@@ -34,6 +34,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..compilation_cache import cache_dir, use_compilation_cache
 from ..systems import require_ok, rollout, switch_times, validate_params
 from ..systems.core import HybridSystem, PlantParams
 from . import dp as dp_mod
@@ -368,7 +369,8 @@ def solve(system: HybridSystem, params: PlantParams, *, init=None, dp="auto",
             raise ValueError(f"solve: init must be finite controls of shape (steps, n_u) = (steps, {system.n_u}), "
                              f"got shape {u.shape}" + ("" if np.all(np.isfinite(u)) else " with non-finite values"))
     check_size(system, n_random)
-    require_ok(system, params)  # a broken plant is refused before the solve
+    require_ok(system, params, cache_dir())  # a broken plant is refused before the solve
+    use_compilation_cache()   # as run does: a later process's compile is a cache hit
     if dp not in ("auto", True, False):
         raise ValueError(f"dp must be 'auto', True or False, got {dp!r}")
     t0 = time.perf_counter()
