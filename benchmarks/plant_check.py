@@ -51,7 +51,8 @@ def main(argv=None) -> None:
                 out = subprocess.run([sys.executable, "-c", CHILD, plant, way], env={**env, "PYTHONPATH": root},
                                      cwd=root, capture_output=True, text=True)
                 if out.returncode != 0:
-                    sys.exit(f"{plant}, {way}: {out.stderr.strip().splitlines()[-1]}")
+                    last = (out.stderr.strip().splitlines() or [f"exit code {out.returncode}"])[-1]
+                    sys.exit(f"{plant}, {way}: {last}")
                 seconds, ok, source = out.stdout.split()
                 times.setdefault((plant, way), []).append(float(seconds))
                 print(f"round {r + 1}  {plant:8s} {way:34s} {float(seconds):6.2f} s  passed: {ok}  ({source})", flush=True)

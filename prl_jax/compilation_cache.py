@@ -1,7 +1,7 @@
 """The process's compilation cache: prl_jax's cache directory and JAX's persistent cache.
 
 A process-level setting, chosen at run time (importing prl_jax changes nothing): the
-first run, sweep or refiner turns JAX's persistent compilation cache on in ``cache_dir()/jax``
+first run, sweep, refiner or ``optimal.solve`` turns JAX's persistent compilation cache on in ``cache_dir()/jax``
 unless the user set a directory of their own or ``PRL_JAX_CACHE=off``. The plant checker
 keeps its markers in the same directory (``systems.require_ok``).
 """

@@ -297,6 +297,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
     built_from = tuple(sorted(dict(steps=steps, lr=lr, rho=rho, clip_norm=clip_norm, schedules=schedules,
                                    search_steps=search_steps, width=width, check_every=check_every,
                                    fit_steps=fit_steps, fit_lr=fit_lr, linesearch_steps=linesearch_steps).items()))
+    own: dict = {}   # the programs this refiner used, whatever the shared table has let go
 
     def compiled(thetas, sharding):
         """(inspect, search, descend) compiled for this batch of policies, side by side
@@ -309,9 +310,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         where it wants them."""
         shapes = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
         key = (id(trainer), built_from, shapes, tuple(d.id for d in sharding.mesh.devices.flat))
-        hit = _PROGRAMS.get(key)
+        hit = own.get(key) or _PROGRAMS.get(key)
         if hit is not None and hit[0] is trainer:
-            _PROGRAMS.move_to_end(key)
+            if key in _PROGRAMS:
+                _PROGRAMS.move_to_end(key)
         else:
             use_compilation_cache()   # as run does: a later process's compile is a cache hit
             use_unrolled_threefry()
@@ -333,6 +335,7 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             _PROGRAMS[key] = hit = (trainer, tuple(placed(c) for c in (inspect, search, descend)))
             while len(_PROGRAMS) > 8:
                 _PROGRAMS.popitem(last=False)
+        own[key] = hit   # this refiner keeps its own for as long as it lives
         return hit[1]
 
     def open_loop(search, controls, modes, cost, delta, n_real):
@@ -442,7 +445,8 @@ def never_worse(previous: tuple, now: tuple) -> tuple:
 
 #: (trainer id, the constants they are built from, shapes, devices) -> (trainer, the
 #: compiled (inspect, search, descend)): shared by the refiners of a process, the 8 most
-#: recent kept (the trainer is kept with them, so its id is not reused while they are)
+#: recent kept (the trainer is kept with them, so its id is not reused while they are; so
+#: up to 8 trainers and their programs stay in memory after their refiners are gone)
 _PROGRAMS: OrderedDict = OrderedDict()
 _REFINERS: OrderedDict = OrderedDict()
 

@@ -162,9 +162,12 @@ def _lq(dt=0.01):
 
 
 def test_lq_solver_equals_discrete_lqr(monkeypatch):
+    from prl_jax.compilation_cache import cache_dir
     from prl_jax.optimal import solver
     turned_on, real_on = [], solver.use_compilation_cache
     monkeypatch.setattr(solver, "use_compilation_cache", lambda: turned_on.append(1) or real_on())
+    checked, real_check = [], solver.require_ok
+    monkeypatch.setattr(solver, "require_ok", lambda *a: checked.append(a[2:]) or real_check(*a))
     system, params = _lq()
     dt, (a, b, q, r, s) = system.dt, (0.5, 1.0, 1.0, 0.5, 2.0)
     A, B, Q, R = 1 + a * dt, b * dt, q * dt, r * dt
@@ -173,6 +176,7 @@ def test_lq_solver_equals_discrete_lqr(monkeypatch):
         P = Q + A * A * P - (A * B * P) ** 2 / (R + B * B * P)
     sol = solve(system, params, init=np.zeros((10, 1)), dp=False, constants=False, n_random=0)
     assert turned_on  # JAX's persistent cache, as run turns it on: a later process's solve compiles less
+    assert checked == [(cache_dir(),)]   # and a plant that passed is remembered there
     np.testing.assert_allclose(sol.cost, 0.5 * P * 1.5 ** 2, rtol=1e-5)
     assert sol.switch_times == [] and set(sol.modes.tolist()) == {0}
 

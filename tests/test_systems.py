@@ -367,6 +367,24 @@ def test_check_judges_a_good_plant_in_one_program_as_each_function_alone(name, m
     assert (alone.passed, alone.warnings, alone.regions_sampled) == (one.passed, one.warnings, one.regions_sampled)
 
 
+def test_check_reports_a_bad_plant_that_raises_nothing_alike_in_one_program_and_function_by_function(monkeypatch):
+    """A NaN vector field and a margin of the wrong sign raise nothing, so the one program
+    runs to the end: its report names them as each function on its own does."""
+    check_module = importlib.import_module("prl_jax.systems.check")
+    system, params = S.make("fo")
+    nan_field = system.replace(vector_fields=(system.vector_fields[0], lambda p, x, u: jnp.log(x - 10.0)))
+    wrong_margin = system.replace(margins=(lambda p, x: 1.0 - x[0],))
+    real = check_module._all_outputs
+    for plant, says in ((nan_field, "vector field 1 (R2: x<=1): non-finite output"),
+                        (wrong_margin, "margin 0 (R1: x>1): its sign disagrees")):
+        monkeypatch.setattr(check_module, "_all_outputs", real)
+        one = S.check(plant, params)
+        monkeypatch.setattr(check_module, "_all_outputs", lambda *a: None)
+        alone = S.check(plant, params)
+        assert not one.ok and says in str(one), str(one)
+        assert (one.problems, one.passed, one.regions_sampled) == (alone.problems, alone.passed, alone.regions_sampled)
+
+
 def test_register_rejects_duplicates_and_accepts_user_plants():
     with pytest.raises(ValueError, match="already registered"):
         S.register("fo", S.fo.make)

@@ -530,7 +530,7 @@ def test_convergence_rule_stops_learning_and_the_run():
 @pytest.mark.slow
 def test_run_s_is_the_runs_own_time():
     """A sweep asks for a group's result when its loop comes round, possibly after it
-    compiled and ran other work: ``run_s`` ends when the run finished, not when it is read."""
+    ran other work: ``run_s`` ends when the run finished, not when it is read."""
     import time
 
     from prl_jax.execution import launch
@@ -541,6 +541,5 @@ def test_run_s_is_the_runs_own_time():
     t_ready = time.perf_counter()
     while time.perf_counter() - t_ready < 1.5:   # other work: runs of a program compiled already
         run(short, seeds=2)
-    t_after = time.perf_counter()
-    result = job.result()
-    assert result.run_s <= t_ready - job.t_launch + 0.25 < t_after - job.t_launch - 1.0
+    result = job.result()                         # read 1.5 s after the run ended
+    assert result.run_s <= t_ready - job.t_launch + 0.25
