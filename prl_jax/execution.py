@@ -100,12 +100,15 @@ _PROGRAMS: OrderedDict[tuple, tuple] = OrderedDict()
 _MAX_CACHED = 32
 
 
-def _remember(cache: OrderedDict, key, build: Callable):
+def remember(cache: OrderedDict, key, build: Callable, limit: int = _MAX_CACHED):
+    """``cache[key]``, built by ``build()`` when missing, the ``limit`` most recently used
+    kept. A key naming an object by ``id`` is safe only if its value holds the object (so
+    its id is not reused while the entry lives)."""
     if key in cache:
         cache.move_to_end(key)
         return cache[key]
     value = cache[key] = build()
-    if len(cache) > _MAX_CACHED:
+    while len(cache) > limit:
         cache.popitem(last=False)
     return value
 
@@ -118,7 +121,7 @@ def cached_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=
     system, params = load_plant(config, plant)
     key = (type(config), config.static_key(), systems.fingerprint(system, params),
            *(None if obj is None else id(obj) for obj in (actor, critic, rule)))
-    entry = _remember(_TRAINERS, key, lambda: (
+    entry = remember(_TRAINERS, key, lambda: (
         make_trainer(config, actor=actor, critic=critic, plant=(system, params), rule=rule),
         (actor, critic, rule)))  # holding the objects keeps their ids from being reused
     return entry[0]
@@ -168,7 +171,7 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
     parts = (per_chunk, members, donate, stops, str(shape_of(keys)), str(shape_of(hp)))
     key = (id(trainer), tuple(d.id for d in sharding.mesh.devices.flat), *parts)
     if key in _PROGRAMS:
-        return (*_remember(_PROGRAMS, key, None)[:3], "memory")
+        return (*remember(_PROGRAMS, key, None)[:3], "memory")
     # every array carries the run axis first: one sharding for all of them, in and out,
     # so each chunk's carry is already where the next chunk wants it
     replicated = jax.sharding.NamedSharding(sharding.mesh, jax.sharding.PartitionSpec())
@@ -191,7 +194,7 @@ def _programs(trainer: Trainer, sharding, keys, hp, per_chunk: int, n_members: i
 
     programs, source = program_cache.compile_cached(disk_key(trainer, sharding, *parts), layouts, trace,
                                                     COMPILE_THREADS)
-    return (*_remember(_PROGRAMS, key, lambda: (*programs, trainer))[:3], source)
+    return (*remember(_PROGRAMS, key, lambda: (*programs, trainer))[:3], source)
 
 
 def checkpoint_key(trainer: Trainer, seeds: list, hp, chunks: int, n_devices: int, state, custom=()) -> str:

@@ -310,11 +310,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
         where it wants them."""
         shapes = str(jax.tree.map(lambda a: (a.shape, str(a.dtype)), thetas))
         key = (id(trainer), built_from, shapes, tuple(d.id for d in sharding.mesh.devices.flat))
-        hit = own.get(key) or _PROGRAMS.get(key)
-        if hit is not None and hit[0] is trainer:
-            if key in _PROGRAMS:
-                _PROGRAMS.move_to_end(key)
-        else:
+        if key in own:
+            return own[key][1]
+
+        def build():
             use_compilation_cache()   # as run does: a later process's compile is a cache hit
             use_unrolled_threefry()
             disk_key = execution.disk_key(trainer, sharding, "refine", list(built_from), shapes)
@@ -332,11 +331,10 @@ def make_refiner(trainer, *, rounds: int = 3, steps: int = 300, lr: float = 3e-3
             (descend, search, inspect), _ = program_cache.compile_cached(
                 disk_key, [(sharding, sharding, ())] * 3, trace, execution.COMPILE_THREADS)
             placed = lambda program: (lambda *args: program(*jax.device_put(args, sharding)))
-            _PROGRAMS[key] = hit = (trainer, tuple(placed(c) for c in (inspect, search, descend)))
-            while len(_PROGRAMS) > 8:
-                _PROGRAMS.popitem(last=False)
-        own[key] = hit   # this refiner keeps its own for as long as it lives
-        return hit[1]
+            return trainer, tuple(placed(c) for c in (inspect, search, descend))   # the trainer held: its id stays its own
+
+        own[key] = execution.remember(_PROGRAMS, key, build, limit=8)   # kept here as long as this refiner lives
+        return own[key][1]
 
     def open_loop(search, controls, modes, cost, delta, n_real):
         """Per policy, its own schedule first, then up to ``schedules - 1`` others (the
@@ -455,13 +453,5 @@ def refiner(trainer, **settings) -> Callable[[Any], RefineResult]:
     """``make_refiner(trainer, **settings)``, kept for the process: the groups of a sweep
     that share a trainer (``execution.cached_trainer``: the same plant, actor and static
     fields) share its compiled programs."""
-    key = (id(trainer), tuple(sorted(settings.items())))
-    hit = _REFINERS.get(key)
-    if hit is not None and hit[0] is trainer:
-        _REFINERS.move_to_end(key)
-        return hit[1]
-    fn = make_refiner(trainer, **settings)
-    _REFINERS[key] = (trainer, fn)
-    while len(_REFINERS) > 8:
-        _REFINERS.popitem(last=False)
-    return fn
+    key = (id(trainer), tuple(sorted(settings.items())))   # the trainer held with its refiner
+    return execution.remember(_REFINERS, key, lambda: (trainer, make_refiner(trainer, **settings)), limit=8)[1]

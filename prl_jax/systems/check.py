@@ -110,11 +110,10 @@ def _step_cost(system, params):
 
 def _all_outputs(system, params, xs, us) -> dict | None:
     """Every function ``check`` judges, at the sampled states and controls, from one
-    jitted program (a program per function takes 1.4-1.6x as long on the paper's plants,
-    ``benchmarks/plant_check.py``): the guards,
-    the region, each region's vector field and stage cost, the terminal cost, the margins,
-    one step's gradients and the rollout with u = 0. None where anything raises: the
-    check then runs each function on its own, to say which."""
+    jitted program: the guards, the region, each region's vector field and stage cost, the
+    terminal cost, the margins, one step's gradients and the rollout with u = 0 (a program
+    per function takes 1.4-1.6x as long on the paper's plants, ``benchmarks/plant_check.py``).
+    None where anything raises: the check then runs each function on its own, to say which."""
     step_cost = _step_cost(system, params)
     margins = system.margins if system.margins is not None and system.mode_fn is None else ()
 
