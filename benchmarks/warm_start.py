@@ -9,6 +9,7 @@ that only imports the sweep's CLI, or only starts JAX's CPU backend, takes.
     python benchmarks/warm_start.py                     # fo RL, 5 seeds x 200 episodes
     python benchmarks/warm_start.py --actor prl --repeat 5
     python benchmarks/warm_start.py --figure benchmarks/warm_start.png   # and the bars, against the floors
+    python benchmarks/warm_start.py --against /tmp/old   # and another checkout's rows, interleaved
 """
 
 from __future__ import annotations
@@ -26,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 
-def timed(cmd: list[str], env: dict) -> float:
+def timed(cmd: list[str], env: dict, cwd: str) -> float:
     t0 = time.perf_counter()
-    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=cwd)
     if done.returncode:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stderr[-2000:]}")
     return time.perf_counter() - t0
@@ -43,42 +44,53 @@ def main() -> None:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--figure", default=None, help="write a bar chart of the rest against the floors here")
     p.add_argument("--target", type=float, default=1.5, help="the target for the rest, in seconds (issue 19)")
+    p.add_argument("--against", default=None, metavar="DIR",
+                   help="another checkout of prl_jax: the same rows from there, interleaved with this one's")
     args = p.parse_args()
+    here = str(Path(__file__).resolve().parents[1])
+    trees = {"this checkout": here} | ({f"against {args.against}": str(Path(args.against).resolve())}
+                                       if args.against else {})
     with tempfile.TemporaryDirectory() as tmp:
-        env = {**os.environ, "PRL_JAX_CACHE": str(Path(tmp) / "cache")}
+        # each checkout a cache of its own; ``python -m`` takes prl_jax from the working directory
+        envs = {name: {**os.environ, "PRL_JAX_CACHE": str(Path(tmp) / f"cache{i}")} for i, name in enumerate(trees)}
         sweep = [sys.executable, "-m", "prl_jax.sweep", "--plant", args.plant, "--actor", args.actor,
                  "--seeds", str(args.seeds), "--episodes", str(args.episodes), "--no-reference",
                  "--no-figures", "--quiet"]
 
-        def one(label: str) -> dict:
-            out = Path(tmp) / "out"
+        def one(tree: str, label: str) -> dict:
+            out, env = Path(tmp) / "out", envs[tree]
             shutil.rmtree(out, ignore_errors=True)
             if label == "warm, JAX's cache alone":
                 shutil.rmtree(Path(env["PRL_JAX_CACHE"]) / "programs", ignore_errors=True)
-            wall = timed([*sweep, "--out", str(out)], env)
+            wall = timed([*sweep, "--out", str(out)], env, trees[tree])
             (group,) = [json.loads(f.read_text()) for f in (out / "groups").glob("*.json")]
             return {"wall": wall, "compile": group["compile_s"], "run": group["run_s"],
                     "rest": wall - group["run_s"]}
 
-        rows = {"cold": [one("cold")]}
+        rows = {tree: {"cold": [one(tree, "cold")]} for tree in trees}
         for _ in range(args.repeat):
-            for label in ("warm, JAX's cache alone", "warm, program cache"):
-                rows.setdefault(label, []).append(one(label))
-        floor = {
-            "python -c 'import jax; jax.devices()'": [timed([sys.executable, "-c", "import jax; jax.devices()"], env)
-                                                      for _ in range(args.repeat)],
-            "python -c 'import prl_jax.sweep.cli'": [timed([sys.executable, "-c", "import prl_jax.sweep.cli"], env)
-                                                     for _ in range(args.repeat)],
-        }
+            for tree in trees:
+                for label in ("warm, JAX's cache alone", "warm, program cache"):
+                    rows[tree].setdefault(label, []).append(one(tree, label))
+        floors = {tree: {
+            "python -c 'import jax; jax.devices()'": [timed([sys.executable, "-c", "import jax; jax.devices()"],
+                                                            envs[tree], trees[tree]) for _ in range(args.repeat)],
+            "python -c 'import prl_jax.sweep.cli'": [timed([sys.executable, "-c", "import prl_jax.sweep.cli"],
+                                                           envs[tree], trees[tree]) for _ in range(args.repeat)],
+        } for tree in trees}
     print(f"{args.plant} {args.actor.upper()}, {args.seeds} seeds x {args.episodes} episodes, a fresh process "
           f"each time; warm rows: median of {args.repeat} interleaved")
-    print(f"  {'':26s} {'wall':>7s} {'compile_s':>9s} {'run_s':>7s} {'rest':>7s}")
-    for label, rs in rows.items():
-        med = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
-        print(f"  {label:26s} {med['wall']:6.2f}s {med['compile']:8.2f}s {med['run']:6.2f}s {med['rest']:6.2f}s")
-    for label, ts in floor.items():
-        print(f"  floor: {label}: {np.median(ts):.2f} s")
-    if args.figure:
+    for tree in trees:
+        if len(trees) > 1:
+            print(f"## {tree}")
+        print(f"  {'':26s} {'wall':>7s} {'compile_s':>9s} {'run_s':>7s} {'rest':>7s}")
+        for label, rs in rows[tree].items():
+            med = {k: float(np.median([r[k] for r in rs])) for k in rs[0]}
+            print(f"  {label:26s} {med['wall']:6.2f}s {med['compile']:8.2f}s {med['run']:6.2f}s {med['rest']:6.2f}s")
+        for label, ts in floors[tree].items():
+            print(f"  floor: {label}: {np.median(ts):.2f} s")
+    rows, floor = rows["this checkout"], floors["this checkout"]
+    if args.figure:  # this checkout's rows
         plot(rows, {k: float(np.median(v)) for k, v in floor.items()}, args)
 
 

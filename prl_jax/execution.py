@@ -398,7 +398,7 @@ class Launched:
                 self.watcher = threading.Thread(target=self._note_done, daemon=True)
                 self.watcher.start()
                 return
-            self.state, self.hp, out = chunk_c(self.state, self.hp, jnp.int32(len(self.parts) * per_chunk),
+            self.state, self.hp, out = chunk_c(self.state, self.hp, np.int32(len(self.parts) * per_chunk),
                                                pop_key)
             self._dispatched(out)
 
@@ -464,13 +464,13 @@ class Launched:
             self.checkpoint.close()
         run_s = self.t_done - self.t_launch
         unflat = self._unflat
-        ep, ev = join_blocks(self.parts, self.eval0)
+        parts = jax.tree.map(_to_host, self.parts)  # joined on the host: no eager programs to compile
+        ep, ev = join_blocks(parts, jax.tree.map(_to_host, self.eval0), xp=np)
         state, ends, config = self.state, self.ends, self.config
         episodes_run = int(ep["train_J"].shape[1])
         population = None
         if config.population_every:
-            population = {k: unflat(jnp.concatenate([p[2][k] for p in self.parts], axis=1))
-                          for k in self.parts[0][2]}
+            population = {k: unflat(np.concatenate([p[2][k] for p in parts], axis=1)) for k in parts[0][2]}
         return RunResult(
             config=config, seeds=self.seeds, episode_metrics=jax.tree.map(unflat, ep),
             eval_episodes=np.arange(0, episodes_run + 1, config.eval_every),
@@ -597,7 +597,7 @@ def _launch(config, seed_list, n_devices, grid, actor, critic, plant, rule, chun
     if not converging:  # all of it at once
         for c in range(len(parts), chunks):
             launched.state, launched.hp, out = chunk_c(launched.state, launched.hp,
-                                                       jnp.int32(c * per_chunk), pop_key)
+                                                       np.int32(c * per_chunk), pop_key)
             launched._dispatched(out)
     launched._dispatch(block=False)
     return launched

@@ -122,7 +122,9 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
     explore = learning.explore or exploration.gaussian(actor, learning.actor_params)
     lo, hi = params.u_low, params.u_high
     t_scale = 1.0 / system.t_f if config.normalize_time else 1.0
-    obs0 = systems.observe(system, systems.EnvState(x=params.x0, k=jnp.int32(0)))
+    # the first observation, built where it is used (traced: as eager operations here it
+    # would compile small programs of its own in every fresh process)
+    obs0 = lambda: systems.observe(system, systems.EnvState(x=jnp.asarray(params.x0), k=jnp.int32(0)))
     scales = None
     if config.scaled_obs or config.scaled_reward or config.scaled_x0_noise:
         from .scales import plant_scales
@@ -168,10 +170,10 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         """Deterministic cost C of the evaluated policy, the critic's V(x0, 0) for it, and
         the config's own metrics (``prl_jax.evaluation``)."""
         a = evaluated(state, hp)
-        u0 = policy(a, obs0)[0]
+        u0 = policy(a, obs0())[0]
         critic_params = learning.critic_params(state.learner)
         traj = evaluate(a)
-        out = {"C": traj.cost, "V_pred": -q_value(critic_params, obs0, u0)}
+        out = {"C": traj.cost, "V_pred": -q_value(critic_params, obs0(), u0)}
         if user_metrics:
             view = evaluation.EvalView(a, critic_params, traj, lambda o: policy(a, o)[0],
                                        lambda o, u: q_value(critic_params, o, u), system, params, config, hp)
@@ -307,13 +309,15 @@ def patience_count(cost, best, since, tol, per_block: int):
     return jnp.where(gained, 0.0, since + per_block)
 
 
-def join_blocks(parts: list, eval0) -> tuple[dict, dict]:
+def join_blocks(parts: list, eval0, xp=jnp) -> tuple[dict, dict]:
     """Block outputs ((n_runs, n_blocks, per_block) episode metrics, (n_runs, n_blocks)
     evaluations) of one or more chunks -> episode metrics (n_runs, episodes) and
-    evaluations (n_runs, n_evals) with the initial evaluation first."""
-    ep = {k: jnp.concatenate([p[0][k] for p in parts], axis=1) for k in parts[0][0]}
+    evaluations (n_runs, n_evals) with the initial evaluation first. ``xp=numpy`` joins
+    host arrays (a finished run's outputs: as eager JAX operations each join would compile
+    a small program in every fresh process)."""
+    ep = {k: xp.concatenate([p[0][k] for p in parts], axis=1) for k in parts[0][0]}
     ep = {k: v.reshape(v.shape[:1] + (-1,)) for k, v in ep.items()}
-    ev = {k: jnp.concatenate([eval0[k][:, None]] + [p[1][k] for p in parts], axis=1) for k in eval0}
+    ev = {k: xp.concatenate([eval0[k][:, None]] + [p[1][k] for p in parts], axis=1) for k in eval0}
     return ep, ev
 
 

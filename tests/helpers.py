@@ -1,6 +1,8 @@
 """Shared test fixtures: the single-region linear-quadratic plant, a small config, a
-sweep's records read back without their timings, and the convergence rule by hand."""
+sweep's records read back without their timings, the convergence rule by hand and the
+XLA compiles of a block."""
 
+import contextlib
 import json
 
 import numpy as np
@@ -82,3 +84,17 @@ def stops_by_hand(eval_C, patience, tol, per_block):
         if patience > 0 and since >= patience:
             return (b + 1) * per_block
     return -1
+
+
+@contextlib.contextmanager
+def xla_compiles():
+    """The XLA compiles (``jax.monitoring``'s backend-compile events, answered by JAX's
+    persistent cache or not) made inside the block, as a list that grows while it runs."""
+    import jax
+    seen = []
+    listen = lambda event, seconds, **kw: seen.append(event) if event.endswith("backend_compile_duration") else None
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        yield seen
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)

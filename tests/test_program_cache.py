@@ -56,6 +56,32 @@ def test_an_unreadable_file_is_traced_again_and_replaced(monkeypatch):
     assert program_cache.load(keys[-1]) is not None  # the file was written again, whole
 
 
+def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else():
+    """A warm process compiles the run's start, chunk and finish from the files (JAX's
+    persistent cache answers them) and nothing else: no eager JAX operation on the way in
+    or out (each would compile a small program of its own in every fresh process: 5-40 ms
+    on this project's 2-core CPU, about 1 s of a warm sweep's start in all before they were
+    taken out); a second run in that process compiles nothing."""
+    import json
+    import os
+    import subprocess
+    from pathlib import Path
+    config = Config(actor="rl", **SMALL)
+    first = run(config, seeds=2)  # its programs on disk, in this session's cache
+    probe = ("import json\nfrom helpers import SMALL, xla_compiles\nfrom prl_jax.config import Config\n"
+             "from prl_jax.execution import run\nconfig = Config(actor='rl', **SMALL)\n"
+             "with xla_compiles() as loading:\n    a = run(config, seeds=2)\n"
+             "with xla_compiles() as again:\n    b = run(config, seeds=2)\n"
+             "print(json.dumps([a.programs_from, len(loading), b.programs_from, len(again), a.eval_C.tolist()]))\n")
+    tests = str(Path(__file__).parent)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    source, loading, source_again, again, eval_C = json.loads(done.stdout.splitlines()[-1])
+    assert (source, loading, source_again, again) == ("disk", 3, "memory", 0)
+    np.testing.assert_array_equal(np.asarray(eval_C, np.float32), first.eval_C)
+
+
 def test_the_key_follows_every_input_of_the_programs(monkeypatch, tmp_path):
     config = Config(actor="rl", **SMALL)
     key = lambda c=config, fp="plant-a", *parts: program_cache.run_key(c, fp, *(parts or ("layout",)))

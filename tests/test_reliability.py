@@ -817,6 +817,34 @@ def test_records_reach_the_disk_and_the_outputs_rebuilt_from_them_skip_the_fsync
     assert json.loads((tmp_path / "results.json").read_text()) == {"runs": []} and (tmp_path / "curves.csv").is_file()
 
 
+def test_a_built_in_rules_code_digest_is_kept_on_disk_under_the_digest_of_the_sources(tmp_path, monkeypatch, request):
+    from prl_jax.sweep import runner
+    request.addfinalizer(runner.code_digest.cache_clear)  # what this test leaves in it is not the real digest
+    monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path))
+    runner.code_digest.cache_clear()  # as in a new process
+    computed = runner._code_digest("ddpg")
+    assert runner.code_digest("ddpg") == computed
+    (file,) = (tmp_path / "code_digest").iterdir()
+    assert file.read_text() == computed and file.name.endswith("-ddpg")
+    runner.code_digest.cache_clear()
+    monkeypatch.setattr(runner, "_code_digest", lambda rule: pytest.fail("parsed the sources again"))
+    assert runner.code_digest("ddpg") == computed              # a later process reads it
+    file.write_text("torn")
+    runner.code_digest.cache_clear()
+    monkeypatch.setattr(runner, "_code_digest", lambda rule: "0123456789ab")
+    assert runner.code_digest("ddpg") == "0123456789ab" == file.read_text()  # unreadable: computed, replaced
+    runner.code_digest.cache_clear()
+    monkeypatch.setattr(runner.environment, "__wrapped__", lambda: "e" * 64)  # edited sources
+    assert runner.code_digest("ddpg") == "0123456789ab" and len(list(file.parent.iterdir())) == 2
+    runner.code_digest.cache_clear()
+    monkeypatch.setattr(runner, "_code_digest", lambda rule: "abcdef012345")
+    assert runner.code_digest("user_mod:rule") == "abcdef012345"  # a user rule's: its modules are not in the key
+    assert len(list(file.parent.iterdir())) == 2
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")
+    runner.code_digest.cache_clear()
+    assert runner.code_digest("td3") == "abcdef012345" and len(list(file.parent.iterdir())) == 2
+
+
 @pytest.mark.slow
 def test_group_ids_carry_the_code_each_group_runs(tmp_path):
     import shutil

@@ -30,7 +30,7 @@ from ..execution import Launched, RunResult, launch
 from ..metrics import selector_report
 from ..networks import actor_info, config_actor_info
 from ..presets import RunSpec, class_name
-from ..program_cache import config_class_key
+from ..program_cache import config_class_key, environment
 from ..records import RunRecord
 from ..results import num
 from ..train import env_steps
@@ -43,6 +43,32 @@ RECORD_FORMAT = 2
 
 @functools.cache
 def code_digest(rule: str) -> str:
+    """``_code_digest(rule)``; for a built-in rule, which prl_jax's sources alone fix, kept
+    on disk under their digest (``program_cache.environment``) in ``cache_dir()/code_digest``,
+    so that a later process skips parsing the package's syntax trees (0.05-0.1 s of every
+    warm sweep on this project's 2-core CPU). A file that cannot be read is computed
+    again and replaced."""
+    from ..compilation_cache import cache_dir
+    from ..rules import RULES
+    root = cache_dir() if rule in RULES else None
+    # the sources as they are now (``environment()`` keeps the process's first reading)
+    path = None if root is None else Path(root) / "code_digest" / f"{environment.__wrapped__()[:32]}-{rule}"
+    try:
+        known = path.read_text() if path is not None else ""
+    except OSError:
+        known = ""
+    if len(known) == 12 and all(c in "0123456789abcdef" for c in known):
+        return known
+    digest = _code_digest(rule)
+    if path is not None:
+        try:
+            results.atomic_write(path, digest, durable=False)
+        except OSError:  # a full disk or a read-only cache: computed again next time
+            pass
+    return digest
+
+
+def _code_digest(rule: str) -> str:
     """A digest of the prl_jax code a group of ``rule`` runs: its execution, the trainer and
     everything they import (networks, buffer, config, options, population, scales, rules' seam), plus the
     built-in rule's own module and what it imports. Part of every group id, so that editing

@@ -35,8 +35,10 @@ def fingerprint(system: HybridSystem, params: PlantParams) -> str:
     static = (system.n_x, system.n_u, float(system.t_f), float(system.dt), system.n_regions,
               system.region_names, system.state_names)
     h.update(repr(static).encode())
-    x = jnp.zeros(system.n_x, jnp.asarray(params.x0).dtype)
-    u = jnp.zeros(system.n_u, x.dtype)
+    # example inputs on the host (as eager JAX operations, ``jnp.zeros`` would compile small
+    # programs in every fresh process); the dtype ``jnp.asarray(x0)`` would have
+    x = np.zeros(system.n_x, jax.dtypes.canonicalize_dtype(np.asarray(params.x0).dtype))
+    u = np.zeros(system.n_u, x.dtype)
     h.update(_jaxpr_text(lambda p, x: system.mode(p, x), params, x).encode())
     for i in range(system.n_regions):
         h.update(_jaxpr_text(lambda p, x, u: system.f(p, x, u, jnp.int32(i)), params, x, u).encode())
