@@ -16,6 +16,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..systems.core import HybridSystem, PlantParams
 from . import lbfgs
@@ -44,15 +45,17 @@ class Planes(NamedTuple):
     active: Array  # (N, n_regions) bool
 
 
-# probe points along a ray, as fractions of the radius: fine near 0, then uniform
-_RAY = jnp.concatenate([2.0 ** -jnp.arange(24.0, 5.0, -1.0), jnp.linspace(1 / 32, 1.0, 32)])
+# probe points along a ray, as fractions of the radius: fine near 0, then uniform (powers of
+# two and multiples of 1/32, exact in any float; numpy's, as eager JAX operations would
+# compile small programs at import)
+_RAY = np.concatenate([2.0 ** -np.arange(24.0, 5.0, -1.0), np.linspace(1 / 32, 1.0, 32)])
 
 
 def _first_flip(system, params, x, q, d, n_bisect=48):
     """Smallest s in (0, 1] with ``[mode(x + s d) == q]`` different from s = 0, by a
     scan and bisection. Returns (s, region beyond, found)."""
     inside0 = system.mode(params, x) == q
-    ray = _RAY.astype(x.dtype)
+    ray = jnp.asarray(_RAY, x.dtype)
     modes = jax.vmap(lambda s: system.mode(params, x + s * d))(ray)
     flips = (modes == q) != inside0
     found = jnp.any(flips)
