@@ -83,3 +83,31 @@ def test_moved_names_keep_their_old_import_path():
     assert train.run is execution.run and train.RunResult is execution.RunResult
     assert train.load_policy is records.load_policy and train.cache_dir is compilation_cache.cache_dir
     assert "run" not in vars(train)  # the trainer module holds the pure program only
+
+
+def test_importing_the_package_compiles_nothing():
+    """No module of prl_jax computes with JAX when imported (a constant built with ``jnp`` at
+    module level compiles small programs in every process that imports it: the solver's
+    probe ray did, 0.24 s of every sweep's reference step). Compiles that a third-party
+    package makes at its own import (gymnax does) are not prl_jax's; extras that are not
+    installed and the command-line entry points are left out."""
+    import os
+    import subprocess
+    import sys
+    names = sorted(n for n in _modules() if not n.endswith("__main__"))
+    probe = ("import importlib, os, sys, traceback\nimport jax\nimport prl_jax\n"
+             "root = os.path.dirname(prl_jax.__file__)\nseen = []\n"
+             "def heard(event, seconds, **kw):\n"
+             "    if event.endswith('backend_compile_duration'):\n"
+             "        code = [f.filename for f in traceback.extract_stack()[:-1]\n"
+             "                if not f.filename.startswith('<') and os.sep + 'jax' + os.sep not in f.filename]\n"
+             "        if code and code[-1].startswith(root):\n"
+             "            seen.append(code[-1])\n"
+             "jax.monitoring.register_event_duration_secs_listener(heard)\n"
+             "for name in sys.argv[1:]:\n    try:\n        importlib.import_module(name)\n"
+             "    except ImportError:\n        pass\n"
+             "print(sorted(set(seen)))\n")
+    done = subprocess.run([sys.executable, "-c", probe, *names], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "[]", f"importing these compiled programs: {done.stdout.strip()}"
