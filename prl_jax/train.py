@@ -353,8 +353,9 @@ def check_policy(trainer: Trainer, actor_params, where: str, batched: bool) -> i
     if not isinstance(trainer, Trainer):
         raise TypeError(f"{where}: the first argument must be a Trainer (cached_trainer(config), "
                         f"make_trainer(config) or a result's .trainer), got {type(trainer).__name__}")
-    obs = jnp.zeros((1, trainer.system.obs_dim), trainer.params.x0.dtype)
-    one = jax.eval_shape(lambda: trainer.actor.init(jax.random.PRNGKey(0), obs))
+    # shapes only (an eager jnp.zeros would compile a program in every fresh process)
+    obs = jax.ShapeDtypeStruct((1, trainer.system.obs_dim), trainer.params.x0.dtype)
+    one = jax.eval_shape(lambda o: trainer.actor.init(jax.random.PRNGKey(0), o), obs)
     try:
         pairs = jax.tree.map(lambda want, got: (want.shape, np.shape(got)), one, actor_params)
     except (ValueError, TypeError):

@@ -61,7 +61,8 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else():
     persistent cache answers them) and nothing else: no eager JAX operation on the way in
     or out (each would compile a small program of its own in every fresh process: 5-40 ms
     on this project's 2-core CPU, about 1 s of a warm sweep's start in all before they were
-    taken out); a second run in that process compiles nothing."""
+    taken out); a second run in that process compiles nothing, and evaluating one of its
+    policies compiles only the trajectory's program."""
     import json
     import os
     import subprocess
@@ -72,13 +73,17 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else():
              "from prl_jax.execution import run\nconfig = Config(actor='rl', **SMALL)\n"
              "with xla_compiles() as loading:\n    a = run(config, seeds=2)\n"
              "with xla_compiles() as again:\n    b = run(config, seeds=2)\n"
-             "print(json.dumps([a.programs_from, len(loading), b.programs_from, len(again), a.eval_C.tolist()]))\n")
+             "import jax\nfrom prl_jax.execution import evaluate\n"
+             "with xla_compiles() as judged:\n    evaluate(a.trainer, jax.tree.map(lambda p: p[0], a.actor_params))\n"
+             "print(json.dumps([a.programs_from, len(loading), b.programs_from, len(again), len(judged),\n"
+             "                  a.eval_C.tolist()]))\n")
     tests = str(Path(__file__).parent)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])}
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    source, loading, source_again, again, eval_C = json.loads(done.stdout.splitlines()[-1])
+    source, loading, source_again, again, judged, eval_C = json.loads(done.stdout.splitlines()[-1])
     assert (source, loading, source_again, again) == ("disk", 3, "memory", 0)
+    assert judged == 1  # evaluating a policy: its trajectory's program, and no eager operation
     np.testing.assert_array_equal(np.asarray(eval_C, np.float32), first.eval_C)
 
 
