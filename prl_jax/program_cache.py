@@ -40,7 +40,7 @@ from .compilation_cache import cache_dir, compile_side_by_side
 from .results import atomic_write
 
 __all__ = ["run_key", "load", "store", "user_code", "export", "lower_exported", "out_shapes", "compile_cached",
-           "Exported", "Program"]
+           "Exported", "Program", "environment", "settings"]
 
 #: the layout of a stored file: part of every key
 FORMAT = 1
@@ -67,7 +67,7 @@ def environment() -> str:
     return h.hexdigest()
 
 
-def _settings() -> str:
+def settings() -> str:
     """XLA's flags, JAX's settings and threefry's CPU lowering (``prl_jax.threefry``),
     read at each call (a process may change them)."""
     from .threefry import lowering
@@ -115,7 +115,7 @@ def run_key(config, fingerprint: str, *parts) -> str | None:
     except Exception:  # user code whose source cannot be read (defined in an exec'd namespace)
         return None
     described = repr((f"{cls.__module__}.{cls.__qualname__}", config.static_key(), fingerprint, user, parts,
-                      _settings()))
+                      settings()))
     return hashlib.sha256((environment() + "\0" + described).encode()).hexdigest()[:32]
 
 

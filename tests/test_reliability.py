@@ -191,6 +191,7 @@ def test_a_reference_cached_for_another_dt_or_solver_is_solved_again(tmp_path, m
         solved.append(system.dt)
         return SimpleNamespace(cost=2.0, method="fake", to_dict=lambda: {"cost": 2.0, "dt": float(system.dt)})
     monkeypatch.setattr(optimal, "solve", solve)
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")  # the machine's cache of optima would answer the fake solves
     system, params = systems.make("fo")
     fp = {"fo": systems.fingerprint(system, params)}
     path = tmp_path / "reference" / "fo_dt0.01.json"
@@ -216,6 +217,7 @@ def test_a_reference_that_cannot_be_read_or_cached_is_solved_and_said_in_one_lin
     import prl_jax.optimal as optimal
     monkeypatch.setattr(optimal, "solve", lambda system, params: SimpleNamespace(
         cost=2.0, method="fake", to_dict=lambda: {"cost": 2.0, "dt": float(system.dt)}))
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")  # nor kept in the machine's cache of optima
     fp = {"fo": systems.fingerprint(*systems.make("fo"))}
     path = tmp_path / "reference" / "fo_dt0.01.json"
     path.mkdir(parents=True)  # a directory where the cached optimum goes: neither read nor written
@@ -230,6 +232,46 @@ def test_a_reference_that_cannot_be_read_or_cached_is_solved_and_said_in_one_lin
     path.write_text("{}")
     monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: (_ for _ in ()).throw(PermissionError(13, "denied")))
     assert runner._read_reference(path) is None  # unreadable: solved again, not a traceback
+
+
+def test_an_optimum_solved_for_one_out_is_taken_from_the_machines_cache_by_the_next(tmp_path, monkeypatch):
+    """A new ``--out`` (the CLI's default is a new directory per sweep) does not solve a plant
+    this machine solved before: the optimum comes from prl_jax's cache directory, keyed by
+    the plant's fingerprint, the exact dt and the solver's code, and is written into the
+    new directory as a solve would be. Anything else about it is solved again."""
+    from types import SimpleNamespace
+
+    import prl_jax.optimal as optimal
+    solved = []
+
+    def solve(system, params):
+        solved.append(system.dt)
+        return SimpleNamespace(cost=7.5, method="fake", to_dict=lambda: {"cost": 7.5, "dt": float(system.dt)})
+    monkeypatch.setattr(optimal, "solve", solve)
+    monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path / "cache"))
+    system, params = systems.make("fo")
+    fp = {"fo": systems.fingerprint(system, params)}
+    specs = [RunSpec(Config(plant="fo"), 0)]
+    first = runner.reference_optima(specs, tmp_path / "a", fp, log=lambda m: None)
+    assert solved == [0.01] and first["fo"]["cost"] == 7.5
+    (shared,) = (tmp_path / "cache" / "reference").iterdir()
+    assert json.loads(shared.read_text()) == first["fo"]
+    lines = []
+    second = runner.reference_optima(specs, tmp_path / "b", fp, log=lines.append)
+    assert solved == [0.01] and second["fo"] == first["fo"]            # not solved again
+    assert json.loads((tmp_path / "b" / "reference" / "fo_dt0.01.json").read_text()) == first["fo"]
+    assert any("solved by an earlier sweep on this machine" in line for line in lines), lines
+    runner.reference_optima([RunSpec(Config(plant="fo", dt=0.005), 0)], tmp_path / "c", fp, log=lambda m: None)
+    runner.reference_optima(specs, tmp_path / "d", {"fo": "an edited plant"}, log=lambda m: None)
+    assert solved == [0.01, 0.005, 0.01]                                # another dt, another plant
+    shared.write_text("{torn")
+    runner.reference_optima(specs, tmp_path / "e", fp, log=lambda m: None)
+    assert solved == [0.01, 0.005, 0.01, 0.01] and json.loads(shared.read_text())["cost"] == 7.5  # replaced
+    monkeypatch.setattr(runner, "solver_digest", lambda: "another solver")
+    runner.reference_optima(specs, tmp_path / "f", fp, log=lambda m: None)
+    monkeypatch.setenv("PRL_JAX_CACHE", "off")
+    runner.reference_optima(specs, tmp_path / "g", fp, log=lambda m: None)
+    assert solved == [0.01, 0.005, 0.01, 0.01, 0.01, 0.01]              # another solver; the cache off
 
 
 def test_the_solver_digest_covers_every_module_of_the_lazily_loaded_optimal_package():

@@ -499,8 +499,10 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
     """The discrete optimum (``prl_jax.optimal.solve``) of every plant of the sweep at
     the sweep's dt, cached in ``<out>/reference/<plant>_dt<dt>.json`` with the plant's
     fingerprint, the exact dt and a digest of the solver's code: a cache made for another
-    version of the plant or of the solver, or another dt, is solved again. A solve
-    that fails leaves the plant without gaps; a non-finite C* raises ``BadReference``."""
+    version of the plant or of the solver, or another dt, is solved again. An optimum this
+    machine solved before, for another ``--out``, is taken from prl_jax's cache directory
+    (``_shared_reference``) instead of solved again. A solve that fails leaves the plant
+    without gaps; a non-finite C* raises ``BadReference``."""
     from .. import optimal
     solver = solver_digest()
     dts: dict[str, set] = {}
@@ -530,6 +532,15 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
             else:
                 out[plant] = cached
                 continue
+        shared = _shared_reference(fingerprints.get(plant), system.dt, solver)
+        known = _read_reference(shared) if shared is not None and shared.is_file() else None
+        if known is not None and (known.get("fingerprint"), known.get("dt"), known.get("solver")) == (
+                fingerprints.get(plant), float(system.dt), solver):
+            out[plant] = known
+            _keep_reference(path, known, plant, log)
+            log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {known['cost']:.4f} "
+                f"(solved by an earlier sweep on this machine, from {shared.parent})")
+            continue
         t0 = time.perf_counter()
         try:
             solution = optimal.solve(system, params)
@@ -541,15 +552,41 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
             raise BadReference(f"the reference optimum of plant {plant!r} is not finite "
                                   f"(C* = {solution.cost}): its costs or dynamics produce NaN/inf")
         out[plant] = {**solution.to_dict(), "fingerprint": fingerprints.get(plant), "solver": solver}
-        try:
-            results.atomic_write(path, json.dumps(out[plant], indent=1, sort_keys=True))
-        except OSError as e:  # a full disk stops the sweep (nothing can be written); else it is not cached
-            if results.disk_full(e):
-                raise
-            log(f"reference optimum of {plant}: not cached ({said(e)}); a rerun solves it again")
+        _keep_reference(path, out[plant], plant, log)
+        if shared is not None:
+            try:
+                results.atomic_write(shared, json.dumps(out[plant], indent=1, sort_keys=True), durable=False)
+            except OSError:  # the machine's cache is a convenience: a later sweep solves it again
+                pass
         log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
             f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
     return out
+
+
+def _keep_reference(path: Path, reference: dict, plant: str, log) -> None:
+    """Write a plant's optimum into the sweep's ``reference/``; a full disk stops the sweep
+    (nothing can be written), another error leaves it uncached (said)."""
+    try:
+        results.atomic_write(path, json.dumps(reference, indent=1, sort_keys=True))
+    except OSError as e:
+        if results.disk_full(e):
+            raise
+        log(f"reference optimum of {plant}: not cached ({said(e)}); a rerun solves it again")
+
+
+def _shared_reference(fingerprint: str | None, dt: float, solver: str) -> Path | None:
+    """Where this machine keeps the optimum solved for a plant: ``cache_dir()/reference``,
+    under a key of everything the solve's numbers follow -- the plant's fingerprint, the
+    exact dt, the solver's code, prl_jax's sources and the packages' versions, XLA's flags
+    and JAX's settings (``program_cache``). None with the cache off or a plant without a
+    fingerprint."""
+    from ..compilation_cache import cache_dir
+    from ..program_cache import settings
+    root = cache_dir()
+    if root is None or fingerprint is None:
+        return None
+    key = hashlib.sha256(repr((fingerprint, float(dt), solver, environment(), settings())).encode()).hexdigest()
+    return Path(root) / "reference" / f"{key[:32]}.json"
 
 
 def solver_sources() -> list[Path]:
