@@ -1,10 +1,11 @@
 """What a sweep spends outside its run, in a fresh process: cold (empty cache), warm with
-JAX's persistent cache alone (the programs are traced and lowered, XLA's compile is
-skipped) and warm with prl_jax's program cache (``prl_jax.program_cache``: loaded without
-tracing). The warm variants are interleaved ``--repeat`` times; each line gives the wall
-time of the whole process, the group's compile_s and run_s, and the rest (wall - run_s:
-start-up, imports, planning, loading or compiling, writing). The floor is what a process
-that only imports the sweep's CLI, or only starts JAX's CPU backend, takes.
+JAX's persistent cache alone (prl_jax's program files removed, its small caches kept: the
+programs are traced and lowered, XLA's compile is skipped) and warm with prl_jax's program
+cache (``prl_jax.program_cache``: loaded without tracing). The warm variants are
+interleaved ``--repeat`` times; each line gives the wall time of the whole process, the
+group's compile_s and run_s, and the rest (wall - run_s: start-up, imports, planning,
+loading or compiling, writing). The floor is what a process that only imports the sweep's
+CLI, or only starts JAX's CPU backend, takes.
 
     python benchmarks/warm_start.py                     # fo RL, 5 seeds x 200 episodes
     python benchmarks/warm_start.py --actor prl --repeat 5

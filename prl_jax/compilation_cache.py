@@ -15,7 +15,9 @@ import jax
 
 
 def cache_dir() -> str | None:
-    """prl_jax's cache directory (compiled programs, plants that passed their check):
+    """prl_jax's cache directory (compiled programs, plants that passed their check, the
+    built-in rules' code digests, the sweeps' reference optima; one file per entry,
+    never pruned: delete the directory to start afresh):
     ``PRL_JAX_CACHE`` (a directory, or ``off``), default ``$XDG_CACHE_HOME/prl_jax``
     (``~/.cache/prl_jax``); None when off or not writable."""
     choice = os.environ.get("PRL_JAX_CACHE", "").strip()

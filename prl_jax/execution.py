@@ -442,9 +442,12 @@ class Launched:
         ([grid,] seeds): the evaluation that ended it (``C``, ``V_pred``, ``stopped``) and the
         mean over its last block of each episode metric (``train_J``, the rule's); plus
         ``episodes``, the run's total -- what ``run``'s ``progress`` and a tracker receive."""
-        episode, evals = self.parts[c][0], self.parts[c][1]
-        out = {k: self._unflat(v[:, -1]) for k, v in evals.items()}
-        out.update({k: self._unflat(jnp.mean(v[:, -1], axis=-1)) for k, v in episode.items()})
+        episode, evals = self.parts[c][0], self.parts[c][1]  # on the host: no eager programs to compile
+        out = {k: self._unflat(v)[..., -1] for k, v in evals.items()}
+        # correctly rounded, in the metric's float (jnp.mean's float32 for an integer one)
+        mean = lambda a: np.mean(a, axis=-1, dtype=np.float64).astype(
+            a.dtype if np.issubdtype(a.dtype, np.floating) else np.float32)
+        out.update({k: mean(self._unflat(v)[..., -1, :]) for k, v in episode.items()})
         return {"episodes": self.config.episodes, **out}
 
     def _unflat(self, a) -> np.ndarray:
@@ -478,9 +481,9 @@ class Launched:
             best=jax.tree.map(unflat, ends["best"]), best_episode=unflat(state.best_episode),
             diverged_at=unflat(state.diverged_at),
             actor_params=jax.tree.map(unflat, ends["actor"]),
-            # per run: a rule's critic_params sees one run's state (td3 and sac pick a critic
-            # from a stacked pair, which on the batched state would pick a run)
-            critic_params=jax.tree.map(unflat, jax.vmap(self.trainer.rule.critic_params)(state.learner)),
+            # per run, in the finish program: a rule's critic_params sees one run's state (td3
+            # and sac pick a critic from a stacked pair, which on the batched state would pick a run)
+            critic_params=jax.tree.map(unflat, ends["critic"]),
             best_actor_params=jax.tree.map(unflat, state.best_actor),
             compile_s=self.compile_s, run_s=run_s, n_devices=self.n_devices, trainer=self.trainer,
             stopped_at=unflat(state.stopped_at), episodes_run=episodes_run, population=population,

@@ -81,7 +81,8 @@ class Trainer(NamedTuple):
 
     start: Callable     # (key, hp) -> (RunnerState, evaluation metrics of the initial policy)
     blocks: Callable    # (state, hp, first_block, n_blocks, stops=True) -> (state, block metrics)
-    finish: Callable    # (state, hp) -> {"final", "best": trajectory dicts, "actor": evaluated params}
+    finish: Callable    # (state, hp) -> {"final", "best": trajectory dicts, "actor": evaluated params,
+    #                     "critic": the rule's critic params}
     evaluated: Callable  # (state, hp) -> the actor parameters that are evaluated and returned
     evaluate: Callable  # (actor_params) -> Trajectory of the deterministic policy
     trajectory: Callable  # (actor_params) -> dict: cost, states, controls, modes, choices
@@ -170,10 +171,11 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
         """Deterministic cost C of the evaluated policy, the critic's V(x0, 0) for it, and
         the config's own metrics (``prl_jax.evaluation``)."""
         a = evaluated(state, hp)
-        u0 = policy(a, obs0())[0]
+        o0 = obs0()
+        u0 = policy(a, o0)[0]
         critic_params = learning.critic_params(state.learner)
         traj = evaluate(a)
-        out = {"C": traj.cost, "V_pred": -q_value(critic_params, obs0(), u0)}
+        out = {"C": traj.cost, "V_pred": -q_value(critic_params, o0, u0)}
         if user_metrics:
             view = evaluation.EvalView(a, critic_params, traj, lambda o: policy(a, o)[0],
                                        lambda o, u: q_value(critic_params, o, u), system, params, config, hp)
@@ -293,8 +295,10 @@ def make_trainer(config: Config, *, actor=None, critic=None, plant=None, rule=No
 
     def finish(state: RunnerState, hp: HParams):
         actor_params = evaluated(state, hp)
+        # the critic as the rule hands it out (td3 and sac pick one of a stacked pair): in
+        # the program, where picking it after the run would compile eager operations
         return {"final": trajectory(actor_params), "best": trajectory(state.best_actor),
-                "actor": actor_params}
+                "actor": actor_params, "critic": learning.critic_params(state.learner)}
 
     return Trainer(start, blocks, finish, evaluated, evaluate, trajectory, policy, q_value, learning,
                    episodes // per_block, system, params, actor, critic, config)
@@ -338,7 +342,7 @@ def make_train(config: Config, *, actor=None, critic=None, plant=None, rule=None
         add_axis = lambda t: jax.tree.map(lambda a: a[None], t)
         ep, ev = join_blocks([add_axis(out)], add_axis(eval0))
         metrics = {"episode": jax.tree.map(lambda a: a[0], ep), "eval": jax.tree.map(lambda a: a[0], ev),
-                   **{k: v for k, v in trainer.finish(state, hp).items() if k != "actor"},
+                   **{k: v for k, v in trainer.finish(state, hp).items() if k not in ("actor", "critic")},
                    "diverged_at": state.diverged_at, "stopped_at": state.stopped_at,
                    "best_episode": state.best_episode}
         return state, metrics

@@ -96,16 +96,17 @@ def test_importing_the_package_compiles_nothing():
     import sys
     names = sorted(n for n in _modules() if not n.endswith("__main__"))
     probe = ("import importlib, os, sys, traceback\nimport jax\nimport prl_jax\n"
-             "root = os.path.dirname(prl_jax.__file__)\nseen = []\n"
+             "root, jax_root = os.path.dirname(prl_jax.__file__), os.path.dirname(jax.__file__)\nseen = []\n"
              "def heard(event, seconds, **kw):\n"
              "    if event.endswith('backend_compile_duration'):\n"
              "        code = [f.filename for f in traceback.extract_stack()[:-1]\n"
-             "                if not f.filename.startswith('<') and os.sep + 'jax' + os.sep not in f.filename]\n"
+             "                if not f.filename.startswith(('<', jax_root))]\n"
              "        if code and code[-1].startswith(root):\n"
              "            seen.append(code[-1])\n"
              "jax.monitoring.register_event_duration_secs_listener(heard)\n"
              "for name in sys.argv[1:]:\n    try:\n        importlib.import_module(name)\n"
-             "    except ImportError:\n        pass\n"
+             "    except ModuleNotFoundError as e:  # an extra that is not installed, not prl_jax's own\n"
+             "        if (e.name or '').startswith('prl_jax'):\n            raise\n"
              "print(sorted(set(seen)))\n")
     done = subprocess.run([sys.executable, "-c", probe, *names], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "JAX_PLATFORMS": "cpu"})

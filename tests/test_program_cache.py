@@ -56,33 +56,38 @@ def test_an_unreadable_file_is_traced_again_and_replaced(monkeypatch):
     assert program_cache.load(keys[-1]) is not None  # the file was written again, whole
 
 
-def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else():
+@pytest.mark.parametrize("fields,seeds", [
+    (dict(actor="rl", **SMALL), 2),
+    # a rule whose critic is one of a stacked pair (the program of test_rules' twin critics)
+    pytest.param(dict(actor="rl", rule="td3", **{**SMALL, "episodes": 10}), 4, marks=pytest.mark.slow)])
+def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else(fields, seeds):
     """A warm process compiles the run's start, chunk and finish from the files (JAX's
     persistent cache answers them) and nothing else: no eager JAX operation on the way in
-    or out (each would compile a small program of its own in every fresh process: 5-40 ms
-    on this project's 2-core CPU, about 1 s of a warm sweep's start in all before they were
-    taken out); a second run in that process compiles nothing, and evaluating one of its
-    policies compiles only the trajectory's program."""
+    or out, its progress reports included (each would compile a small program of its own in
+    every fresh process: 5-40 ms on this project's 2-core CPU, about 1 s of a warm sweep's
+    start in all before they were taken out); a second run in that process compiles
+    nothing, and evaluating one of its policies compiles only the trajectory's program."""
     import json
     import os
     import subprocess
     from pathlib import Path
-    config = Config(actor="rl", **SMALL)
-    first = run(config, seeds=2)  # its programs on disk, in this session's cache
-    probe = ("import json\nfrom helpers import SMALL, xla_compiles\nfrom prl_jax.config import Config\n"
-             "from prl_jax.execution import run\nconfig = Config(actor='rl', **SMALL)\n"
-             "with xla_compiles() as loading:\n    a = run(config, seeds=2)\n"
-             "with xla_compiles() as again:\n    b = run(config, seeds=2)\n"
+    first = run(Config(**fields), seeds=seeds)  # its programs on disk, in this session's cache
+    probe = ("import json, sys\nfrom helpers import xla_compiles\nfrom prl_jax.config import Config\n"
+             "from prl_jax.execution import run\nconfig, seeds = Config(**json.loads(sys.argv[1])), int(sys.argv[2])\n"
+             "heard = []\n"
+             "with xla_compiles() as loading:\n    a = run(config, seeds=seeds, progress=lambda e, m: heard.append(m))\n"
+             "with xla_compiles() as again:\n    b = run(config, seeds=seeds)\n"
              "import jax\nfrom prl_jax.execution import evaluate\n"
              "with xla_compiles() as judged:\n    evaluate(a.trainer, jax.tree.map(lambda p: p[0], a.actor_params))\n"
-             "print(json.dumps([a.programs_from, len(loading), b.programs_from, len(again), len(judged),\n"
+             "print(json.dumps([a.programs_from, len(loading), b.programs_from, len(again), len(judged), len(heard),\n"
              "                  a.eval_C.tolist()]))\n")
     tests = str(Path(__file__).parent)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=300)
+    done = subprocess.run([sys.executable, "-c", probe, json.dumps(fields), str(seeds)], capture_output=True,
+                          text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    source, loading, source_again, again, judged, eval_C = json.loads(done.stdout.splitlines()[-1])
-    assert (source, loading, source_again, again) == ("disk", 3, "memory", 0)
+    source, loading, source_again, again, judged, heard, eval_C = json.loads(done.stdout.splitlines()[-1])
+    assert (source, loading, source_again, again, heard) == ("disk", 3, "memory", 0, 1)
     assert judged == 1  # evaluating a policy: its trajectory's program, and no eager operation
     np.testing.assert_array_equal(np.asarray(eval_C, np.float32), first.eval_C)
 

@@ -166,7 +166,8 @@ def test_an_edited_config_subclass_changes_the_group_id(tmp_path, monkeypatch):
 
 
 @pytest.mark.slow
-def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path):
+def test_a_reference_cached_for_another_version_of_the_plant_is_solved_again(tmp_path, monkeypatch):
+    monkeypatch.setenv("PRL_JAX_CACHE", str(tmp_path / "cache"))  # not answered by an optimum another test solved
     system, params = systems.make("fo")
     specs = [RunSpec(Config(plant="fo"), 0)]
     (tmp_path / "reference").mkdir()
@@ -260,7 +261,7 @@ def test_an_optimum_solved_for_one_out_is_taken_from_the_machines_cache_by_the_n
     second = runner.reference_optima(specs, tmp_path / "b", fp, log=lines.append)
     assert solved == [0.01] and second["fo"] == first["fo"]            # not solved again
     assert json.loads((tmp_path / "b" / "reference" / "fo_dt0.01.json").read_text()) == first["fo"]
-    assert any("solved by an earlier sweep on this machine" in line for line in lines), lines
+    assert any("solved by an earlier sweep, kept in" in line for line in lines), lines
     runner.reference_optima([RunSpec(Config(plant="fo", dt=0.005), 0)], tmp_path / "c", fp, log=lambda m: None)
     runner.reference_optima(specs, tmp_path / "d", {"fo": "an edited plant"}, log=lambda m: None)
     assert solved == [0.01, 0.005, 0.01]                                # another dt, another plant
@@ -738,7 +739,7 @@ def test_corrupted_files_in_out_are_redone_with_one_line(tmp_path, capsys):
     for content in (ref.read_bytes()[:40], b"\x00garbage", b'{"cost": "cheap", "controls": []}'):
         ref.write_bytes(content)
         code, err = _main(args, capsys)
-        assert code == 0 and f"the cached file {ref.name} is unreadable; solving again" in err, err
+        assert code == 0 and f"the cached file {ref.name} is unreadable; not used" in err, err
         assert Solution.from_dict(json.loads(ref.read_text())).cost == c_star
     (out / "sweep.json").write_bytes(b"\xff\xfe")
     _fails(args, capsys, "its sweep.json is unreadable (not JSON)")

@@ -499,9 +499,9 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
     """The discrete optimum (``prl_jax.optimal.solve``) of every plant of the sweep at
     the sweep's dt, cached in ``<out>/reference/<plant>_dt<dt>.json`` with the plant's
     fingerprint, the exact dt and a digest of the solver's code: a cache made for another
-    version of the plant or of the solver, or another dt, is solved again. An optimum this
-    machine solved before, for another ``--out``, is taken from prl_jax's cache directory
-    (``_shared_reference``) instead of solved again. A solve that fails leaves the plant
+    version of the plant or of the solver, or another dt, is not used. An optimum solved
+    before, for another ``--out``, is taken from prl_jax's cache directory
+    (``_shared_reference``); any other is solved. A solve that fails leaves the plant
     without gaps; a non-finite C* raises ``BadReference``."""
     from .. import optimal
     solver = solver_digest()
@@ -521,14 +521,14 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         if path.is_file():
             cached = _read_reference(path)
             if cached is None:
-                log(f"reference optimum of {plant}: the cached file {path.name} is unreadable; solving again")
+                log(f"reference optimum of {plant}: the cached file {path.name} is unreadable; not used")
             elif cached.get("fingerprint") != fingerprints.get(plant):
-                log(f"reference optimum of {plant}: the cached one is for another version of the plant; solving again")
+                log(f"reference optimum of {plant}: the cached one is for another version of the plant; not used")
             elif cached.get("dt") != float(system.dt):  # the file name rounds dt to 6 digits
-                log(f"reference optimum of {plant}: the cached one is for dt = {cached.get('dt')}; solving again")
+                log(f"reference optimum of {plant}: the cached one is for dt = {cached.get('dt')}; not used")
             elif cached.get("solver") != solver:
                 log(f"reference optimum of {plant}: the cached one is from another version of prl_jax.optimal; "
-                    f"solving again")
+                    f"not used")
             else:
                 out[plant] = cached
                 continue
@@ -539,7 +539,7 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
             out[plant] = known
             _keep_reference(path, known, plant, log)
             log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {known['cost']:.4f} "
-                f"(solved by an earlier sweep on this machine, from {shared.parent})")
+                f"(solved by an earlier sweep, kept in {shared.parent})")
             continue
         t0 = time.perf_counter()
         try:
@@ -577,15 +577,16 @@ def _keep_reference(path: Path, reference: dict, plant: str, log) -> None:
 def _shared_reference(fingerprint: str | None, dt: float, solver: str) -> Path | None:
     """Where this machine keeps the optimum solved for a plant: ``cache_dir()/reference``,
     under a key of everything the solve's numbers follow -- the plant's fingerprint, the
-    exact dt, the solver's code, prl_jax's sources and the packages' versions, XLA's flags
-    and JAX's settings (``program_cache``). None with the cache off or a plant without a
-    fingerprint."""
+    exact dt, the solver's code, prl_jax's sources and the packages' versions, XLA's flags,
+    JAX's settings (``program_cache``) and the backend and device kind. None with the cache
+    off or a plant without a fingerprint."""
     from ..compilation_cache import cache_dir
     from ..program_cache import settings
     root = cache_dir()
     if root is None or fingerprint is None:
         return None
-    key = hashlib.sha256(repr((fingerprint, float(dt), solver, environment(), settings())).encode()).hexdigest()
+    device = (jax.default_backend(), jax.devices()[0].device_kind)  # a cache shared by a CPU and a GPU host
+    key = hashlib.sha256(repr((fingerprint, float(dt), solver, environment(), settings(), device)).encode()).hexdigest()
     return Path(root) / "reference" / f"{key[:32]}.json"
 
 
