@@ -520,22 +520,15 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         path = out_dir / "reference" / f"{_safe(plant)}_dt{system.dt:g}.json"
         if path.is_file():
             cached = _read_reference(path)
-            if cached is None:
-                log(f"reference optimum of {plant}: the cached file {path.name} is unreadable; not used")
-            elif cached.get("fingerprint") != fingerprints.get(plant):
-                log(f"reference optimum of {plant}: the cached one is for another version of the plant; not used")
-            elif cached.get("dt") != float(system.dt):  # the file name rounds dt to 6 digits
-                log(f"reference optimum of {plant}: the cached one is for dt = {cached.get('dt')}; not used")
-            elif cached.get("solver") != solver:
-                log(f"reference optimum of {plant}: the cached one is from another version of prl_jax.optimal; "
-                    f"not used")
-            else:
+            stale = (f"the cached file {path.name} is unreadable" if cached is None else
+                     _stale_reference(cached, fingerprints.get(plant), system.dt, solver))
+            if stale is None:
                 out[plant] = cached
                 continue
+            log(f"reference optimum of {plant}: {stale}; not used")
         shared = _shared_reference(fingerprints.get(plant), system.dt, solver)
         known = _read_reference(shared) if shared is not None and shared.is_file() else None
-        if known is not None and (known.get("fingerprint"), known.get("dt"), known.get("solver")) == (
-                fingerprints.get(plant), float(system.dt), solver):
+        if known is not None and _stale_reference(known, fingerprints.get(plant), system.dt, solver) is None:
             out[plant] = known
             _keep_reference(path, known, plant, log)
             log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {known['cost']:.4f} "
@@ -561,6 +554,19 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {solution.cost:.4f} "
             f"({solution.method}, {time.perf_counter() - t0:.1f} s)")
     return out
+
+
+def _stale_reference(cached: dict, fingerprint: str | None, dt: float, solver: str) -> str | None:
+    """Why a cached optimum is not the one this plant, dt and solver would give (None: it
+    is): another fingerprint, another exact dt (a file name rounds it to 6 digits), or
+    another solver's digest."""
+    if cached.get("fingerprint") != fingerprint:
+        return "the cached one is for another version of the plant"
+    if cached.get("dt") != float(dt):
+        return f"the cached one is for dt = {cached.get('dt')}"
+    if cached.get("solver") != solver:
+        return "the cached one is from another version of prl_jax.optimal"
+    return None
 
 
 def _keep_reference(path: Path, reference: dict, plant: str, log) -> None:
