@@ -1,4 +1,5 @@
 import atexit
+import gc
 import hashlib
 import os
 import shutil
@@ -71,6 +72,19 @@ os.environ.setdefault("PRL_JAX_THREEFRY", "rolled")
 
 sys.path.insert(0, str(Path(__file__).parent))
 
+# Python's collector as the sweep's command line sets it (prl_jax.collector), before the
+# test modules import JAX: a worker of the fast lane walked its whole heap 16-20 times, 4-5 s
+from prl_jax import collector  # noqa: E402
+
+collector.tune()
+
+
+def pytest_collection_finish(session):
+    """What the test modules imported (JAX, flax, optax, prl_jax: about 200 000 objects
+    that live as long as the process) is left out of later full collections."""
+    gc.collect()
+    gc.freeze()
+
 
 @pytest.hookimpl(trylast=True)  # after xdist's own configure, which registers its controller
 def pytest_configure(config):
@@ -82,3 +96,11 @@ def pytest_configure(config):
     if not config.pluginmanager.has_plugin("dsession"):
         from prl_jax.devices import use_host_devices
         use_host_devices()
+    # pytest collects garbage 5 times when the session ends, to run stray finalisers that
+    # raise; in a worker holding JAX's caches each pass took 0.6 s, and the first pass runs
+    # all but the finalisers of cycles that other finalisers leave
+    try:
+        from _pytest.unraisableexception import gc_collect_iterations_key
+        config.stash[gc_collect_iterations_key] = 1
+    except ImportError:  # a pytest without it
+        pass

@@ -107,8 +107,31 @@ def test_importing_the_package_compiles_nothing():
              "for name in sys.argv[1:]:\n    try:\n        importlib.import_module(name)\n"
              "    except ModuleNotFoundError as e:  # an extra that is not installed, not prl_jax's own\n"
              "        if (e.name or '').startswith('prl_jax'):\n            raise\n"
-             "print(sorted(set(seen)))\n")
+             "import gc\nprint(gc.get_threshold())\nprint(sorted(set(seen)))\n")
     done = subprocess.run([sys.executable, "-c", probe, *names], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip() == "[]", f"importing these compiled programs: {done.stdout.strip()}"
+    threshold, compiled = done.stdout.strip().splitlines()[-2:]
+    assert compiled == "[]", f"importing these compiled programs: {compiled}"
+    assert threshold == "(700, 10, 10)"  # and a user's garbage collector is left as Python sets it
+
+
+def test_the_sweeps_own_process_imports_its_command_line_without_a_full_garbage_collection():
+    """``python -m prl_jax.sweep`` sets Python's collector before JAX's imports
+    (``prl_jax.collector``): at Python's defaults, importing the command line walks every
+    object of the process twice (0.12-0.14 s on this project's 2-core CPU), and a warm
+    sweep spends 0.38-0.43 s collecting in all, against 0.18-0.19 s."""
+    import os
+    import subprocess
+    import sys
+
+    from prl_jax import collector
+    probe = ("import atexit, gc, runpy, sys\n"
+             "atexit.register(lambda: print('gc', gc.get_threshold(), gc.get_stats()[2]['collections'], file=sys.stderr))\n"
+             "sys.argv = ['prl_jax.sweep', '--help']\n"
+             "runpy.run_module('prl_jax.sweep', run_name='__main__', alter_sys=True)\n")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "--plant" in done.stdout  # the command line was imported and answered
+    assert done.stderr.strip().splitlines()[-1] == f"gc ({collector.YOUNG}, 10, 10) 0"
