@@ -72,16 +72,19 @@ os.environ.setdefault("PRL_JAX_THREEFRY", "rolled")
 
 sys.path.insert(0, str(Path(__file__).parent))
 
-# Python's collector as the sweep's command line sets it (prl_jax.collector), before the
-# test modules import JAX: a worker of the fast lane walked its whole heap 16-20 times, 4-5 s
-from prl_jax import collector  # noqa: E402
+# Python's collector as the command lines set it (prl_jax.gc_tuning), before the test
+# modules import JAX: at Python's thresholds a worker of the fast lane walked its whole heap
+# 19 times, 5.5 s of collecting in all (benchmarks/gc_cost.py)
+from prl_jax import gc_tuning  # noqa: E402
 
-collector.tune()
+gc_tuning.tune()
 
 
 def pytest_collection_finish(session):
     """What the test modules imported (JAX, flax, optax, prl_jax: about 200 000 objects
-    that live as long as the process) is left out of later full collections."""
+    that live as long as the process) is left out of later full collections. Frozen objects
+    are never collected: one of them that became cyclic garbage later would stay, its
+    finaliser unrun, until the worker ends (no test waits for such an object to be freed)."""
     gc.collect()
     gc.freeze()
 
@@ -96,9 +99,10 @@ def pytest_configure(config):
     if not config.pluginmanager.has_plugin("dsession"):
         from prl_jax.devices import use_host_devices
         use_host_devices()
-    # pytest collects garbage 5 times when the session ends, to run stray finalisers that
-    # raise; in a worker holding JAX's caches each pass took 0.6 s, and the first pass runs
-    # all but the finalisers of cycles that other finalisers leave
+    # pytest 9.0 collects garbage 5 times when the session ends, to run stray finalisers
+    # that raise (a worker holding JAX's caches took 0.6 s a pass at Python's thresholds);
+    # one pass runs all but those of cycles that other finalisers leave. The count is
+    # pytest's own stash key (a pytest without it keeps its own count)
     try:
         from _pytest.unraisableexception import gc_collect_iterations_key
         config.stash[gc_collect_iterations_key] = 1

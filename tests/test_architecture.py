@@ -107,31 +107,43 @@ def test_importing_the_package_compiles_nothing():
              "for name in sys.argv[1:]:\n    try:\n        importlib.import_module(name)\n"
              "    except ModuleNotFoundError as e:  # an extra that is not installed, not prl_jax's own\n"
              "        if (e.name or '').startswith('prl_jax'):\n            raise\n"
-             "import gc\nprint(gc.get_threshold())\nprint(sorted(set(seen)))\n")
+             "print(gc.get_threshold() == python_set)\nprint(sorted(set(seen)))\n")
+    # as Python sets the collector, before any import of the probe's
+    probe = "import gc\npython_set = gc.get_threshold()\n" + probe
     done = subprocess.run([sys.executable, "-c", probe, *names], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert done.returncode == 0, done.stderr[-2000:]
-    threshold, compiled = done.stdout.strip().splitlines()[-2:]
+    assert done.stdout.count("\n") == 2, done.stdout  # nothing printed while importing
+    collector_left, compiled = done.stdout.splitlines()
     assert compiled == "[]", f"importing these compiled programs: {compiled}"
-    assert threshold == "(700, 10, 10)"  # and a user's garbage collector is left as Python sets it
+    assert collector_left == "True"  # and a user's garbage collector is left as Python set it
 
 
 def test_the_sweeps_own_process_imports_its_command_line_without_a_full_garbage_collection():
     """``python -m prl_jax.sweep`` sets Python's collector before JAX's imports
-    (``prl_jax.collector``): at Python's defaults, importing the command line walks every
-    object of the process twice (0.12-0.14 s on this project's 2-core CPU), and a warm
-    sweep spends 0.38-0.43 s collecting in all, against 0.18-0.19 s."""
+    (``prl_jax.gc_tuning``): at Python's thresholds, importing the command line walks every
+    object of the process twice (``benchmarks/gc_cost.py``). Counted when the command line
+    is imported, before it runs (here it answers ``--help``)."""
     import os
     import subprocess
     import sys
 
-    from prl_jax import collector
-    probe = ("import atexit, gc, runpy, sys\n"
-             "atexit.register(lambda: print('gc', gc.get_threshold(), gc.get_stats()[2]['collections'], file=sys.stderr))\n"
+    from prl_jax import gc_tuning
+    probe = ("import gc, runpy, sys\nimport prl_jax.interrupt as interrupt\n"
+             "python_set, real = gc.get_threshold(), interrupt.run_main\n"
+             "def loaded(load):\n    main = load()\n"
+             "    print('gc', *python_set, '|', *gc.get_threshold(), '|', gc.get_stats()[-1]['collections'],\n"
+             "          file=sys.stderr)\n"
+             "    return main\n"
+             "interrupt.run_main = lambda load: real(lambda: loaded(load))\n"
              "sys.argv = ['prl_jax.sweep', '--help']\n"
              "runpy.run_module('prl_jax.sweep', run_name='__main__', alter_sys=True)\n")
     done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=300,
                           env={**os.environ, "JAX_PLATFORMS": "cpu"})
     assert done.returncode == 0, done.stderr[-2000:]
     assert "--plant" in done.stdout  # the command line was imported and answered
-    assert done.stderr.strip().splitlines()[-1] == f"gc ({collector.YOUNG}, 10, 10) 0"
+    (line,) = [x for x in done.stderr.splitlines() if x.startswith("gc ")]
+    python_set, tuned, full = (tuple(map(int, part.split())) for part in line[3:].split("|"))
+    assert tuned == (gc_tuning.YOUNG_THRESHOLD, *python_set[1:])
+    if python_set[2]:  # an oldest generation that is collected by itself (not 3.14.0-3.14.4's collector)
+        assert full == (0,), line

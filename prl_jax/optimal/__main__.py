@@ -116,7 +116,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    from .. import collector
+    from .. import gc_tuning
     from ..interrupt import run_main
-    collector.tune()  # before JAX's imports: this process is the solver's own
+    gc_tuning.tune()  # before JAX's imports: this process is the solver's own
     run_main(lambda: main)

@@ -1,6 +1,5 @@
 """Entry point of ``python -m prl_jax.sweep`` (Ctrl-C: one line, exit code 130)."""
 
-from .. import collector
 from ..interrupt import run_main
 
 
@@ -10,5 +9,6 @@ def _load():
 
 
 if __name__ == "__main__":
-    collector.tune()  # before JAX's imports: this process is the sweep's own
+    from .. import gc_tuning
+    gc_tuning.tune()  # before JAX's imports: this process is the sweep's own
     run_main(_load)
