@@ -36,9 +36,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# run in the child: time each collection, then run the sweep's command line
-_SWEEP_CHILD = """
-import gc, json, os, runpy, sys, time
+# the seconds and the count of each generation's collections, in the process it runs in
+_TIMER = """
+import gc, time
 spent, counts, t = [0.0] * 3, [0] * 3, [0.0]
 def heard(phase, info):
     if phase == "start":
@@ -47,6 +47,11 @@ def heard(phase, info):
         spent[info["generation"]] += time.perf_counter() - t[0]
         counts[info["generation"]] += 1
 gc.callbacks.append(heard)
+"""
+
+# run in the child: time each collection, then run the sweep's command line
+_SWEEP_CHILD = _TIMER + """
+import json, os, runpy, sys
 if sys.argv[1] == "default":  # Python's thresholds: the command line does not set them
     import prl_jax.gc_tuning
     prl_jax.gc_tuning.tune = lambda: None
@@ -61,18 +66,10 @@ runpy.run_module("prl_jax.sweep", run_name="__main__", alter_sys=True)
 """
 
 # a pytest plugin, in the controller and each worker: collections and the session's end
-_PLUGIN = '''
-import gc, json, os, time
+_PLUGIN = _TIMER + '''
+import json, os
 import pytest
 OUT = os.environ["GC_COST_OUT"]
-spent, counts, t = [0.0] * 3, [0] * 3, [0.0]
-def heard(phase, info):
-    if phase == "start":
-        t[0] = time.perf_counter()
-    else:
-        spent[info["generation"]] += time.perf_counter() - t[0]
-        counts[info["generation"]] += 1
-gc.callbacks.append(heard)
 last = [0.0]
 DEFAULT = gc.get_threshold()  # imported before the conftest tunes the collector
 if os.environ.get("GC_COST_MODE") == "before":

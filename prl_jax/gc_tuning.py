@@ -7,11 +7,11 @@ allocations and, every 100 such collections, every object the process holds is w
 Importing JAX, flax and optax, and tracing a program, allocate hundreds of thousands of
 objects that live as long as the process, so such a process walks all of them again and
 again: at Python's thresholds, importing the sweep's command line makes two full
-collections, and a worker of the fast lane 19 (5.5 s of collecting; 1.3 s tuned, with
-the test modules' imports frozen: ``benchmarks/gc_cost.py``). Collecting the youngest generation every
-``YOUNG_THRESHOLD`` allocations instead, with the interpreter's ratios between the older
-generations, frees the same garbage later: short-lived cycles still die young, and full
-collections come about 14x less often. Set only where prl_jax owns the process: importing
+collections, and a worker of the fast lane 19 (5.5 s of collecting; 1.3 s tuned, with the
+test modules' imports frozen: ``benchmarks/gc_cost.py``). Collecting the youngest
+generation every ``YOUNG_THRESHOLD`` allocations instead, with the interpreter's ratios
+between the older generations, frees the same garbage later: short-lived cycles still die
+young, and full collections come about 14x less often. Set only where prl_jax owns the process: importing
 prl_jax leaves a user's collector alone.
 """
 

@@ -145,5 +145,5 @@ def test_the_sweeps_own_process_imports_its_command_line_without_a_full_garbage_
     (line,) = [x for x in done.stderr.splitlines() if x.startswith("gc ")]
     python_set, tuned, full = (tuple(map(int, part.split())) for part in line[3:].split("|"))
     assert tuned == (gc_tuning.YOUNG_THRESHOLD, *python_set[1:])
-    if python_set[2]:  # an oldest generation that is collected by itself (not 3.14.0-3.14.4's collector)
+    if python_set[2]:  # an oldest generation collected by its own threshold (an incremental collector reads 0)
         assert full == (0,), line
