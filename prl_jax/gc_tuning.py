@@ -11,8 +11,8 @@ collections, and a worker of the fast lane 19 (5.5 s of collecting; 1.3 s tuned,
 test modules' imports frozen: ``benchmarks/gc_cost.py``). Collecting the youngest
 generation every ``YOUNG_THRESHOLD`` allocations instead, with the interpreter's ratios
 between the older generations, frees the same garbage later: short-lived cycles still die
-young, and full collections come about 14x less often. Set only where prl_jax owns the process: importing
-prl_jax leaves a user's collector alone.
+young, and full collections come about 14x less often. Set only where prl_jax owns the
+process: importing prl_jax leaves a user's collector alone.
 """
 
 from __future__ import annotations

@@ -518,17 +518,18 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         dt = plant_dts.pop()
         system = system if dt is None else system.replace(dt=dt)
         path = out_dir / "reference" / f"{_safe(plant)}_dt{system.dt:g}.json"
+        fingerprint = fingerprints.get(plant)
         if path.is_file():
             cached = _read_reference(path)
             stale = (f"the cached file {path.name} is unreadable" if cached is None else
-                     _stale_reference(cached, fingerprints.get(plant), system.dt, solver))
+                     _stale_reference(cached, fingerprint, system.dt, solver))
             if stale is None:
                 out[plant] = cached
                 continue
             log(f"reference optimum of {plant}: {stale}; not used")
-        shared = _shared_reference(fingerprints.get(plant), system.dt, solver)
+        shared = _shared_reference(fingerprint, system.dt, solver)
         known = _read_reference(shared) if shared is not None and shared.is_file() else None
-        if known is not None and _stale_reference(known, fingerprints.get(plant), system.dt, solver) is None:
+        if known is not None and _stale_reference(known, fingerprint, system.dt, solver) is None:
             out[plant] = known
             _keep_reference(path, known, plant, log)
             log(f"reference optimum of {plant} (dt = {system.dt:g}): C* = {known['cost']:.4f} "
@@ -544,7 +545,7 @@ def reference_optima(specs: list[RunSpec], out_dir: Path, fingerprints: dict[str
         if not np.isfinite(solution.cost):
             raise BadReference(f"the reference optimum of plant {plant!r} is not finite "
                                   f"(C* = {solution.cost}): its costs or dynamics produce NaN/inf")
-        out[plant] = {**solution.to_dict(), "fingerprint": fingerprints.get(plant), "solver": solver}
+        out[plant] = {**solution.to_dict(), "fingerprint": fingerprint, "solver": solver}
         _keep_reference(path, out[plant], plant, log)
         if shared is not None:
             try:
