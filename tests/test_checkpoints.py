@@ -33,7 +33,10 @@ def _chunks_on_disk(path: Path) -> int:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("extra", [{}, {"population_every": 5}])  # a population: traced values change chunk by chunk
+@pytest.mark.parametrize("extra", [
+    # the reference run's program is test_train's chunked run's: compiled once, on one worker
+    pytest.param({}, marks=pytest.mark.xdist_group("small_prl")),
+    {"population_every": 5}])  # a population: traced values change chunk by chunk
 def test_a_run_killed_between_chunks_resumes_bit_identically(tmp_path, extra):
     config = Config(**{**SMALL, "actor": "prl", "eval_every": 5}, **extra)
     path, killed = tmp_path / "run.npz", tmp_path / "killed.npz"

@@ -48,6 +48,18 @@ def test_a_missing_engine_is_one_line(tmp_path, capsys, monkeypatch):
            "--launcher submitit: the submitit package is not installed")
 
 
+def test_a_job_trains_on_the_slot_a_local_sweep_gives_its_group():
+    from types import SimpleNamespace
+
+    from prl_jax.sweep import runner
+    groups = [SimpleNamespace(work=w) for w in (5, 10, 10, 1)]
+    # a local sweep's first round, largest first (ties in order): groups 1, 2, 0, 3
+    # and then round the slots again (which slot frees first is the machine's timing)
+    assert [runner.job_slot(groups, i, [["d0"], ["d1"]]) for i in range(4)] == [["d0"], ["d0"], ["d1"], ["d1"]]
+    assert [runner.job_slot(groups, i, [["d0"], ["d1"], ["d2"]]) for i in range(4)] == [["d2"], ["d0"], ["d1"], ["d0"]]
+    assert all(runner.job_slot(groups, i, [["d0", "d1"]]) == ["d0", "d1"] for i in range(4))  # one slot: sharded
+
+
 def test_launcher_options_are_read_as_json_where_they_parse():
     assert key_values(["timeout_min=60", "slurm_partition=gpu", "cluster=local"], "--launcher-opt", "") == {
         "timeout_min": 60, "slurm_partition": "gpu", "cluster": "local"}
@@ -89,8 +101,16 @@ def test_assemble_with_no_group_finished_says_so_even_when_quiet(tmp_path, capsy
 
 
 @pytest.mark.slow
-def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records):
-    """The SLURM-array path by hand: each task trains its --group, any process assembles."""
+def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records, monkeypatch):
+    """The SLURM-array path by hand: each task trains its --group, any process assembles.
+    Each task trains on the device the local sweep gave its group (``runner.job_slot``;
+    the two groups are as large, so they went in order), whose programs are compiled."""
+    import jax
+
+    from prl_jax.sweep import runner
+    real, placed = runner.launch_group, []
+    monkeypatch.setattr(runner, "launch_group",
+                        lambda group, devices, *a, **k: placed.append(list(devices)) or real(group, devices, *a, **k))
     out = tmp_path / "out"
     assert sweep.main([*ARGS, "--out", str(out), "--group", "1"]) == 0
     assert list(records(out).values()) == [local_records[k] for k in records(out)]  # that group only
@@ -103,6 +123,7 @@ def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records):
     assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0
     assert records(out) == local_records
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 4
+    assert placed == [jax.devices()[1:2], jax.devices()[:1]]
 
 
 @pytest.mark.slow

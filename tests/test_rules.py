@@ -353,10 +353,11 @@ def test_sac_explores_by_sampling_its_policy_and_evaluates_its_mean():
 @pytest.mark.parametrize("rule", ["td3", "sac"])
 def test_twin_critic_rules_return_each_runs_own_critic(rule):
     # critic_params picks the first of a stacked pair: applied per run, not to the batch
+    # (TD3's programs are test_program_cache's fresh-process test's: 3 seeds pad to its 4)
     config = Config(actor="rl", rule=rule, **{**SMALL, "episodes": 10})
-    r = run(config, seeds=3, plant=lq_plant())
+    r = run(config, seeds=3)
     chex.assert_tree_shape_prefix(r.critic_params, (3,))
-    obs0 = jnp.array([1.0, 0.0])  # x0 = 1 at t = 0
+    obs0 = jnp.array([2.0, 0.0])  # fo's x0 = 2 at t = 0
     for s in range(3):
         pick = lambda tree: jax.tree.map(lambda a: a[s], tree)
         u0 = r.trainer.policy(pick(r.actor_params), obs0)[0]

@@ -8,7 +8,7 @@ import pytest
 from helpers import SMALL, lq_plant, stops_by_hand
 
 from prl_jax import buffer as replay
-from prl_jax import systems
+from prl_jax import program_cache, systems
 from prl_jax.config import Config, stack_hparams
 from prl_jax.execution import evaluate, run
 from prl_jax.metrics import best_label_agreement, selector_report
@@ -20,6 +20,9 @@ from prl_jax.train import make_train
 #: tests that train Config(actor="prl", **SMALL) on one or two seeds run on one worker,
 #: which compiles that program once for all of them
 SMALL_PRL = pytest.mark.xdist_group("small_prl")
+#: tests that train Config(actor="rl", **SMALL) in float64 on the LQ plant, 4 seeds: one
+#: worker, which compiles each device layout's programs once for all of them
+LQ64 = pytest.mark.xdist_group("lq64")
 
 # ---- Gumbel-softmax and actors ---------------------------------------------------------
 
@@ -227,6 +230,7 @@ def test_short_fo_training_lowers_cost():
 
 
 @pytest.mark.slow
+@LQ64
 def test_hyperparameter_grid_is_one_program_and_matches_single_runs():
     # float64 on the LQ plant: the program of test_sharded_run_equals_single_device_run
     with jax.enable_x64(True):
@@ -307,17 +311,19 @@ def test_selector_report_gives_no_agreement_for_one_region():
 
 
 @pytest.mark.slow
+@SMALL_PRL
 def test_keep_best_is_the_lowest_evaluation_and_replays_its_cost():
-    result = run(Config(actor="rl", **SMALL), seeds=2)
+    result = run(Config(actor="prl", **SMALL), seeds=2)
     for s in range(2):
         trained = result.eval_C[s, 1:]  # evaluations after training began
         assert result.best_cost[s] == pytest.approx(trained.min(), rel=1e-6)
         assert result.best_episode[s] == result.eval_episodes[1 + int(np.argmin(trained))]
         best = jax.tree.map(lambda a: a[s], result.best_actor_params)
         assert evaluate(result.trainer, best)["cost"] == pytest.approx(result.best_cost[s], rel=1e-5)
-    # evaluating more often draws no randomness and leaves training alone: the same
-    # training, the coarse evaluations among the fine ones, kept-best over more policies
-    fine = run(Config(actor="rl", **{**SMALL, "eval_every": 5}), seeds=2)
+    # evaluating more often draws no randomness (the selector's argmax, no Gumbel noise)
+    # and leaves training alone: the same training, the coarse evaluations among the fine
+    # ones, kept-best over more policies (the program of the chunked test below)
+    fine = run(Config(actor="prl", **{**SMALL, "eval_every": 5}), seeds=2)
     np.testing.assert_array_equal(fine.train_J, result.train_J)
     np.testing.assert_array_equal(fine.final_cost, result.final_cost)
     np.testing.assert_array_equal(fine.eval_C[:, ::2], result.eval_C)
@@ -359,6 +365,7 @@ def test_unknown_actor_and_rule():
 
 
 @pytest.mark.slow
+@LQ64
 def test_sharded_run_equals_single_device_run():
     """4 seeds on 2 devices, and 3 (a padded run axis: the same programs), against the 4
     seeds on one device."""
@@ -376,22 +383,25 @@ def test_sharded_run_equals_single_device_run():
 
 
 @pytest.mark.slow
+@SMALL_PRL
 def test_chunked_run_equals_one_program():
-    config = Config(actor="prl", **SMALL)
+    # four blocks of 5 episodes: one chunk each (the program of test_checkpoints' reference
+    # run), against one chunk of all four (the keep-best test's finer evaluations)
+    config = Config(actor="prl", **{**SMALL, "eval_every": 5})
     seen = []
-    chunked = run(config, seeds=2, chunks=2, progress=lambda d, m: seen.append((d, m)))
+    chunked = run(config, seeds=2, chunks=4, progress=lambda d, m: seen.append((d, m)))
     whole = run(config, seeds=2)
-    assert [(d, m["episodes"]) for d, m in seen] == [(10, 20), (20, 20)]
+    assert [(d, m["episodes"]) for d, m in seen] == [(5, 20), (10, 20), (15, 20), (20, 20)]
     # what each chunk measured, per seed: its closing evaluation, its last block's means
     for c, (_, m) in enumerate(seen):
         np.testing.assert_array_equal(m["C"], whole.eval_C[:, c + 1])
         np.testing.assert_array_equal(m["V_pred"], whole.eval_metrics["V_pred"][:, c + 1])
-        np.testing.assert_allclose(m["train_J"], whole.train_J[:, 10 * c:10 * c + 10].mean(axis=1), rtol=1e-6)
-        np.testing.assert_allclose(m["critic_loss"], whole.episode_metrics["critic_loss"][:, 10 * c:10 * c + 10]
+        np.testing.assert_allclose(m["train_J"], whole.train_J[:, 5 * c:5 * c + 5].mean(axis=1), rtol=1e-6)
+        np.testing.assert_allclose(m["critic_loss"], whole.episode_metrics["critic_loss"][:, 5 * c:5 * c + 5]
                                    .mean(axis=1), rtol=1e-6)
     np.testing.assert_array_equal(chunked.train_J, whole.train_J)
     np.testing.assert_array_equal(chunked.eval_C, whole.eval_C)
-    with pytest.raises(ValueError, match="chunks=3 must divide the 2 evaluation blocks"):
+    with pytest.raises(ValueError, match="chunks=3 must divide the 4 evaluation blocks"):
         run(config, seeds=1, chunks=3)
 
 
@@ -415,7 +425,7 @@ def test_evaluate_choices_use_the_rollout_observations():
 
 
 @pytest.mark.slow
-def test_a_second_identical_run_reuses_its_compiled_programs():
+def test_a_second_identical_run_reuses_its_compiled_programs(monkeypatch):
     config = Config(actor="prl", **SMALL)
     first = run(config, seeds=[5, 6])
     again = run(config, seeds=[5, 6])
@@ -430,14 +440,23 @@ def test_a_second_identical_run_reuses_its_compiled_programs():
     assert one.programs_from == "memory"
     np.testing.assert_array_equal(one.train_J[0], first.train_J[0])
     np.testing.assert_array_equal(one.eval_C[0], first.eval_C[0])
-    # static: a new program (traced here, or exported by another test of the session)
-    assert run(config.replace(n_step=3), seeds=[5, 6]).programs_from in ("compiled", "disk")
+    # static: new programs, asked of prl_jax.program_cache (to trace, or to load from disk)
+    # and stopped there: compiling them would test nothing more
+    class Asked(Exception):
+        pass
+
+    def asked(key, *args):
+        raise Asked(key)
+    monkeypatch.setattr(program_cache, "compile_cached", asked)
+    assert run(config, seeds=[5, 6]).programs_from == "memory"  # what memory holds is not asked for
+    with pytest.raises(Asked):
+        run(config.replace(n_step=3), seeds=[5, 6])
 
 
 @pytest.mark.slow
 def test_programs_compiled_in_threads_equal_programs_compiled_one_by_one(monkeypatch):
     import prl_jax.execution as T
-    config = Config(actor="prl", **SMALL)
+    config = Config(actor="rl", **SMALL)  # RL: its programs compile in about 2/3 of PRL's time
     threaded = run(config, seeds=[5, 6])  # COMPILE_THREADS = 3, as every run
     monkeypatch.setattr(T, "COMPILE_THREADS", 1)
     monkeypatch.setattr(T, "_PROGRAMS", type(T._PROGRAMS)())  # nothing compiled yet
@@ -467,22 +486,25 @@ def test_cache_directory_choice(monkeypatch, tmp_path):
 
 
 @pytest.mark.slow
+@LQ64
 def test_a_run_on_another_device_does_not_wait_for_a_busy_one():
     """The sweep trains groups side by side, one per device: launching (and finishing) a
     run on device 1 must not queue behind a long run that occupies device 0."""
     from prl_jax.execution import launch
     d = jax.devices()
-    short = Config(actor="rl", **SMALL)
-    # compiled once per device: the launches below only dispatch
-    alone = {device: run(short, seeds=2, devices=[device]) for device in d[:2]}
-    # device 0 kept busy by 25 runs queued one behind the other (the same program: a long
-    # run of its own would compile one more), 25 times as long as the run on device 1:
-    # long enough that a loaded machine cannot finish them first
-    busy = [launch(short, seeds=2, devices=d[:1]) for _ in range(25)]
-    quick = launch(short, seeds=2, devices=d[1:2]).result()
-    assert busy[-1].chunks_done() < len(busy[-1].parts), "the run on device 1 waited for device 0"
-    np.testing.assert_array_equal(quick.final_cost, alone[d[1]].final_cost)
-    np.testing.assert_array_equal(busy[-1].result().final_cost, quick.final_cost)  # same program, same runs
+    with jax.enable_x64(True):
+        short, plant = Config(actor="rl", **SMALL), lq_plant()
+        # compiled once per device (device 0's is the sharding test's single-device run):
+        # the launches below only dispatch
+        alone = {device: run(short, seeds=4, plant=plant, devices=[device]) for device in d[:2]}
+        # device 0 kept busy by 25 runs queued one behind the other (the same program: a
+        # long run of its own would compile one more), 25 times as long as the run on
+        # device 1: long enough that a loaded machine cannot finish them first
+        busy = [launch(short, seeds=4, plant=plant, devices=d[:1]) for _ in range(25)]
+        quick = launch(short, seeds=4, plant=plant, devices=d[1:2]).result()
+        assert busy[-1].chunks_done() < len(busy[-1].parts), "the run on device 1 waited for device 0"
+        np.testing.assert_array_equal(quick.final_cost, alone[d[1]].final_cost)
+        np.testing.assert_array_equal(busy[-1].result().final_cost, quick.final_cost)  # same program, same runs
 
 
 def test_a_run_with_a_convergence_rule_goes_out_in_chunks_of_at_least_ten_episodes():

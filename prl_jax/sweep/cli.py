@@ -689,7 +689,10 @@ def execute(p: Plan) -> Outcome | int:
             else:
                 tracker = None if args.track is None else trackers.make(args.track, out_dir / args.track)
                 try:
-                    runner.run_groups(todo, runner.device_slots(len(groups), jax.devices()), progress, done,
+                    slots = runner.device_slots(len(groups), jax.devices())
+                    if args.group is not None:  # a job: its group's slot in a local sweep
+                        slots = [runner.job_slot(groups, args.group, slots)]
+                    runner.run_groups(todo, slots, progress, done,
                                       group_failed, claim=claim, heartbeat=heartbeat, checkpoint=checkpoint_of,
                                       checkpoint_every=max(args.checkpoint_every, 1), track=tracker,
                                       unusable_checkpoint=unusable_checkpoint)

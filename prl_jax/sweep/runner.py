@@ -342,6 +342,16 @@ def device_slots(n_groups: int, devices) -> list[list]:
     return [[d] for d in devices] if n_groups >= len(devices) else [devices]
 
 
+def job_slot(groups: list[Group], index: int, slots: list[list]) -> list:
+    """The device slot of a job that trains only ``groups[index]`` (``--group``, a
+    launcher's job): the one a local sweep's first round gives that group (``run_groups``
+    fills the slots in order, largest group first). XLA:CPU compiles a program for one
+    device, so on one machine the job reuses what a local sweep compiled there; the numbers
+    are the same on any of the slots."""
+    rank = sorted(range(len(groups)), key=lambda i: -groups[i].work).index(index)
+    return slots[rank % len(slots)]
+
+
 def launch_group(group: Group, devices, checkpoint: Path | None = None, checkpoint_every: int = 1,
                  on_unusable_checkpoint: Callable[[str], None] | None = None) -> Launched:
     """Compile a group's programs and dispatch its training on ``devices``; with a
@@ -378,7 +388,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None);
     ``unusable_checkpoint(group, reason)`` hears of one that cannot be resumed (another
     version of the code or packages wrote it), and the group starts afresh."""
-    queue = sorted(groups, key=lambda g: -g.work)
+    queue = sorted(groups, key=lambda g: -g.work)  # stable: job_slot's order too
     waiting: list[Group] = []
     active: dict[int, tuple[Group, Launched]] = {}
     reported: dict[str, int] = {}  # chunks of each group the tracker has heard of
