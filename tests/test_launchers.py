@@ -53,11 +53,15 @@ def test_a_job_trains_on_the_slot_a_local_sweep_gives_its_group():
 
     from prl_jax.sweep import runner
     groups = [SimpleNamespace(work=w) for w in (5, 10, 10, 1)]
-    # a local sweep's first round, largest first (ties in order): groups 1, 2, 0, 3
-    # and then round the slots again (which slot frees first is the machine's timing)
+    assert runner.launch_order(groups) == [1, 2, 0, 3]  # largest first, ties in order
+    # two slots: 1 -> d0, 2 -> d1, then the first to free (the least work so far, the
+    # first of a tie): 0 -> d0 (10 + 5), 3 -> d1 (10 + 1)
     assert [runner.job_slot(groups, i, [["d0"], ["d1"]]) for i in range(4)] == [["d0"], ["d0"], ["d1"], ["d1"]]
-    assert [runner.job_slot(groups, i, [["d0"], ["d1"], ["d2"]]) for i in range(4)] == [["d2"], ["d0"], ["d1"], ["d0"]]
+    # three: 1, 2, 0 -> d0, d1, d2; group 0 (5) ends first, so 3 -> d2
+    assert [runner.job_slot(groups, i, [["d0"], ["d1"], ["d2"]]) for i in range(4)] == [["d2"], ["d0"], ["d1"], ["d2"]]
     assert all(runner.job_slot(groups, i, [["d0", "d1"]]) == ["d0", "d1"] for i in range(4))  # one slot: sharded
+    with pytest.raises(ValueError, match="job_slot: group 4 of a sweep of 4 group"):
+        runner.job_slot(groups, 4, [["d0"]])
 
 
 def test_launcher_options_are_read_as_json_where_they_parse():
@@ -104,7 +108,8 @@ def test_assemble_with_no_group_finished_says_so_even_when_quiet(tmp_path, capsy
 def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records, monkeypatch):
     """The SLURM-array path by hand: each task trains its --group, any process assembles.
     Each task trains on the device the local sweep gave its group (``runner.job_slot``;
-    the two groups are as large, so they went in order), whose programs are compiled."""
+    the two groups are as large, so they went in order), where this process holds its
+    programs already."""
     import jax
 
     from prl_jax.sweep import runner
@@ -113,6 +118,8 @@ def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records, 
                         lambda group, devices, *a, **k: placed.append(list(devices)) or real(group, devices, *a, **k))
     out = tmp_path / "out"
     assert sweep.main([*ARGS, "--out", str(out), "--group", "1"]) == 0
+    (only,) = (out / "groups").glob("*.json")
+    assert json.loads(only.read_text())["programs_from"] == "memory"  # the local sweep's, on its device
     assert list(records(out).values()) == [local_records[k] for k in records(out)]  # that group only
     assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0  # one group missing: a partial summary
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 2  # the 2 seeds of the finished group
@@ -123,7 +130,8 @@ def test_array_tasks_then_assemble_equal_a_local_sweep(tmp_path, local_records, 
     assert sweep.main([*ARGS, "--out", str(out), "--assemble"]) == 0
     assert records(out) == local_records
     assert len(json.loads((out / "results.json").read_text())["runs"]) == 4
-    assert placed == [jax.devices()[1:2], jax.devices()[:1]]
+    slots = runner.device_slots(2, jax.devices())
+    assert placed == [list(slots[1 % len(slots)]), list(slots[0])]
 
 
 @pytest.mark.slow

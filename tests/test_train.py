@@ -17,11 +17,12 @@ from prl_jax.rules import RuleContext, make_rule
 from prl_jax.rules.optim import polyak
 from prl_jax.train import make_train
 
-#: tests that train Config(actor="prl", **SMALL) on one or two seeds run on one worker,
-#: which compiles that program once for all of them
+#: tests that train Config(actor="prl", **SMALL) on one or two seeds, and its eval_every=5
+#: variant (the chunked, keep-best and checkpoint tests), run on one worker, which
+#: compiles those programs once for all of them
 SMALL_PRL = pytest.mark.xdist_group("small_prl")
-#: tests that train Config(actor="rl", **SMALL) in float64 on the LQ plant, 4 seeds: one
-#: worker, which compiles each device layout's programs once for all of them
+#: tests that train Config(actor="rl", **SMALL) in float64 on the LQ plant, on a run axis
+#: of 4: one worker, which compiles each device layout's programs once for all of them
 LQ64 = pytest.mark.xdist_group("lq64")
 
 # ---- Gumbel-softmax and actors ---------------------------------------------------------

@@ -342,14 +342,27 @@ def device_slots(n_groups: int, devices) -> list[list]:
     return [[d] for d in devices] if n_groups >= len(devices) else [devices]
 
 
+def launch_order(groups: list[Group]) -> list[int]:
+    """The order in which ``run_groups`` launches ``groups`` (their indices): largest
+    first, ties in order."""
+    return sorted(range(len(groups)), key=lambda i: -groups[i].work)
+
+
 def job_slot(groups: list[Group], index: int, slots: list[list]) -> list:
     """The device slot of a job that trains only ``groups[index]`` (``--group``, a
-    launcher's job): the one a local sweep's first round gives that group (``run_groups``
-    fills the slots in order, largest group first). XLA:CPU compiles a program for one
-    device, so on one machine the job reuses what a local sweep compiled there; the numbers
-    are the same on any of the slots."""
-    rank = sorted(range(len(groups)), key=lambda i: -groups[i].work).index(index)
-    return slots[rank % len(slots)]
+    launcher's job): the one a fresh local sweep gives that group. ``run_groups`` fills
+    the slots in order, then gives each next group to the first slot that frees; past the
+    first round that is predicted, a group taking time in proportion to its work. XLA:CPU
+    compiles a program for one device, so on one machine the job reuses what a local
+    sweep compiled there; the numbers are the same on any of the slots."""
+    if not 0 <= index < len(groups):
+        raise ValueError(f"job_slot: group {index} of a sweep of {len(groups)} group(s)")
+    load = [0] * len(slots)
+    for i in launch_order(groups):
+        k = min(range(len(slots)), key=lambda j: load[j])  # the least loaded; the first of a tie
+        if i == index:
+            return slots[k]
+        load[k] += groups[i].work
 
 
 def launch_group(group: Group, devices, checkpoint: Path | None = None, checkpoint_every: int = 1,
@@ -388,7 +401,7 @@ def run_groups(groups: list[Group], slots: list[list], progress: Progress,
     ``checkpoint(group)``: the file that keeps the group's carry between chunks (or None);
     ``unusable_checkpoint(group, reason)`` hears of one that cannot be resumed (another
     version of the code or packages wrote it), and the group starts afresh."""
-    queue = sorted(groups, key=lambda g: -g.work)  # stable: job_slot's order too
+    queue = [groups[i] for i in launch_order(groups)]
     waiting: list[Group] = []
     active: dict[int, tuple[Group, Launched]] = {}
     reported: dict[str, int] = {}  # chunks of each group the tracker has heard of
