@@ -8,8 +8,8 @@ answer Ctrl-C during the imports with one line. ``cli`` holds the command line a
 _NAMES = {
     "cli": ("main", "build_parser", "sweep_from_args", "FIELD_FLAGS", "out_dir_problem"),
     "runner": ("Group", "group_runs", "shape_key", "run_key", "group_record", "launch_group",
-               "run_groups", "device_slots", "launch_order", "job_slot", "refine_record", "reference_optima", "assemble",
-               "Progress", "estimate_bytes"),
+               "run_groups", "device_slots", "launch_order", "job_slot", "refine_record",
+               "reference_optima", "assemble", "Progress", "estimate_bytes"),
 }
 
 
