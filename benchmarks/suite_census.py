@@ -7,14 +7,19 @@ and devices of every ``run``'s programs, and a report of them.
 
 Each xdist worker writes its own files under ``$PRL_JAX_CENSUS`` (default
 ``/tmp/prl_jax_census``, emptied by the report's ``--clear``). Tests that start processes
-of their own are timed but their compiles are not seen.
+of their own are timed but their compiles are not seen. The recorded session starts cold:
+unless ``PRL_JAX_CACHE`` is set, it gets an empty cache directory of its own instead of the
+one the test sessions keep in pytest's cache (``tests/session_cache.py``).
 """
 
 import argparse
 import ast
+import atexit
 import collections
 import json
 import os
+import shutil
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -33,6 +38,9 @@ def _record(event, duration, fun_name="", **_):
 
 
 def pytest_configure(config):
+    if "PRL_JAX_CACHE" not in os.environ:  # set before the suite's conftest keeps its own; workers inherit it
+        os.environ["PRL_JAX_CACHE"] = tempfile.mkdtemp(prefix="prl_jax_census_cache_")
+        atexit.register(shutil.rmtree, os.environ["PRL_JAX_CACHE"], ignore_errors=True)
     import jax.monitoring
     jax.monitoring.register_event_duration_secs_listener(_record)
     jax.monitoring.register_event_listener(lambda event, **kw: _record(event, 0.0))

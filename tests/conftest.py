@@ -1,24 +1,16 @@
-import atexit
 import gc
 import hashlib
 import os
-import shutil
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 import pytest
 
-# Fixed choices, whatever the machine: two host devices (the count the tests' expectations
-# of sharding assume), and a persistent compilation cache of this test session's own, so
-# that a test asserting "this compiles" is not answered by an earlier session's cache.
+# A fixed choice, whatever the machine: two host devices (the count the tests'
+# expectations of sharding assume). prl_jax's caches go to pytest's cache directory, kept
+# for the next session (tests/session_cache.py; set in pytest_configure).
 os.environ.setdefault("PRL_JAX_HOST_DEVICES", "2")
-if "PRL_JAX_CACHE" not in os.environ:
-    # made once, by the process that starts the session (xdist's workers inherit it), and
-    # removed when that process ends
-    os.environ["PRL_JAX_CACHE"] = tempfile.mkdtemp(prefix="prl_jax_test_cache_")
-    atexit.register(shutil.rmtree, os.environ["PRL_JAX_CACHE"], ignore_errors=True)
 
 # LLVM at -O1 rather than XLA's default -O3, unless XLA_FLAGS names a level: the session's
 # programs are compile-bound (a few seconds to compile, tenths to run), and -O1 compiles the
@@ -71,6 +63,7 @@ def _decide_flags(cache) -> None:
 os.environ.setdefault("PRL_JAX_THREEFRY", "rolled")
 
 sys.path.insert(0, str(Path(__file__).parent))
+import session_cache  # noqa: E402
 
 # Python's collector as the command lines set it (prl_jax.gc_tuning), before the test
 # modules import JAX: at Python's thresholds a worker of the fast lane walked its whole heap
@@ -89,8 +82,19 @@ def pytest_collection_finish(session):
     gc.freeze()
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_cmdline_main(config):
+    """Only the process that starts the session clears pytest's cache (``--cache-clear``):
+    an xdist worker gets the same command line, and clearing at its start would delete what
+    a worker that started first had already written to the session's cache directory."""
+    if hasattr(config, "workerinput"):
+        config.option.cacheclear = False
+
+
 @pytest.hookimpl(trylast=True)  # after xdist's own configure, which registers its controller
 def pytest_configure(config):
+    # made once, by the process that starts the session (xdist's workers inherit it)
+    session_cache.choose(config)
     if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:
         _decide_flags(getattr(config, "cache", None))
     # one host device per core, as execution.run and the CLI get them, in the processes
