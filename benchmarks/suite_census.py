@@ -38,7 +38,7 @@ def _record(event, duration, fun_name="", **_):
 
 
 def pytest_configure(config):
-    if "PRL_JAX_CACHE" not in os.environ:  # set before the suite's conftest keeps its own; workers inherit it
+    if "PRL_JAX_CACHE" not in os.environ:  # before the suite's conftest chooses its own; workers inherit it
         os.environ["PRL_JAX_CACHE"] = tempfile.mkdtemp(prefix="prl_jax_census_cache_")
         atexit.register(shutil.rmtree, os.environ["PRL_JAX_CACHE"], ignore_errors=True)
     import jax.monitoring

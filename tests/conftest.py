@@ -57,7 +57,8 @@ def _decide_flags(cache) -> None:
 # JAX's own lowering of threefry on the CPU (its loop) rather than prl_jax's unrolled one
 # (prl_jax.threefry), unless PRL_JAX_THREEFRY names one: the same bits either way, but with
 # the elemental emitters at -O1 the unrolled hash makes the tests' many small programs
-# compile slower (the fast lane 210 against 150 s, benchmarks/threefry_lowering_2026-12-19.txt),
+# compile slower (the fast lane 210 against 150 s, benchmarks/threefry_lowering_2026-12-19.txt;
+# 107-109 against 88-94 s on 2026-12-25, with the barrier on the key, benchmarks/README.md),
 # while at XLA's defaults it compiles the trainer's programs a quarter faster. CI's second
 # lane, at XLA's defaults, runs the unrolled lowering users get.
 os.environ.setdefault("PRL_JAX_THREEFRY", "rolled")
@@ -91,9 +92,11 @@ def pytest_cmdline_main(config):
         config.option.cacheclear = False
 
 
-@pytest.hookimpl(trylast=True)  # after xdist's own configure, which registers its controller
+# after xdist's own configure, which registers its controller, and the cache provider's,
+# which makes config.cache (and clears it for --cache-clear)
+@pytest.hookimpl(trylast=True)
 def pytest_configure(config):
-    # made once, by the process that starts the session (xdist's workers inherit it)
+    # chosen once, by the process that starts the session (xdist's workers inherit it)
     session_cache.choose(config)
     if "PRL_JAX_TEST_XLA_FLAGS" not in os.environ:
         _decide_flags(getattr(config, "cache", None))

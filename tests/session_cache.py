@@ -2,9 +2,10 @@
 directory, so that the next session in the same checkout reuses what this one compiled.
 
 The suite is compile-bound, and every cache under ``PRL_JAX_CACHE`` is keyed by what its
-entries are built from (JAX's persistent cache by the lowered program, XLA's flags and
-versions; prl_jax's program cache, checked plants and optima by prl_jax's sources too),
-so an entry a later session reads is the one it would have made. Tests that assert that
+entries are built from (JAX's persistent cache by the lowered program, XLA's flags and the
+versions; prl_jax's exported programs and reference optima by prl_jax's sources too; a
+checked plant by the plant and the checker's code), so an entry a later session reads is
+the one it would have made. Tests that assert that
 something compiles give themselves a cache of their own (``tmp_path`` or ``off``), as
 they must anyway: in one session another test may have compiled the same program first.
 ``pytest --cache-clear`` starts cold; without pytest's cache (``-p no:cacheprovider``)
@@ -16,11 +17,13 @@ from __future__ import annotations
 import atexit
 import os
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 
-#: past this size the oldest files go, down to half of it (a cold full suite writes about
-#: 55 MB; each edit of prl_jax's sources adds the programs it changes)
+#: a session that starts with more than this there deletes the least recently used files
+#: until half remains (a cold full suite writes about 55 MB, an edit of prl_jax's sources
+#: about 9 MB more: the runs' programs, exported again)
 MAX_BYTES = 1 << 30
 
 
@@ -36,6 +39,8 @@ def choose(config) -> str:
         path = None if cache is None else str(cache.mkdir("prl_jax"))
     except OSError:  # a checkout pytest cannot write to
         path = None
+    if path is not None and not os.access(path, os.W_OK | os.X_OK):  # left by another user
+        path = None
     if path is None:
         path = tempfile.mkdtemp(prefix="prl_jax_test_cache_")
         atexit.register(shutil.rmtree, path, ignore_errors=True)
@@ -46,26 +51,29 @@ def choose(config) -> str:
 
 
 def prune(root: Path, max_bytes: int) -> int:
-    """If the files under ``root`` hold more than ``max_bytes``, delete the oldest (by
-    modification time; names break ties) until at most half remains. Returns the bytes
-    deleted. A file another process removes meanwhile is skipped."""
+    """If the files under ``root`` hold more than ``max_bytes``, delete the least recently
+    used (by the later of access and modification time; names break ties) until at most
+    half remains. Returns the bytes deleted. What another process removes meanwhile, a
+    file or a whole directory, is skipped."""
     files = []
-    for path in root.rglob("*"):
-        try:
-            if path.is_file() and not path.is_symlink():
-                st = path.stat()
-                files.append((st.st_mtime, str(path), st.st_size))
-        except OSError:
-            continue
+    for folder, _, names in os.walk(root):  # os.walk skips a directory that vanishes
+        for name in names:
+            path = os.path.join(folder, name)
+            try:
+                st = os.lstat(path)
+            except OSError:
+                continue
+            if stat.S_ISREG(st.st_mode):
+                files.append((max(st.st_atime, st.st_mtime), path, st.st_size))
     total = sum(size for *_, size in files)
     if total <= max_bytes:
         return 0
     deleted = 0
-    for _, name, size in sorted(files):
+    for _, path, size in sorted(files):
         if total - deleted <= max_bytes // 2:
             break
         try:
-            os.remove(name)
+            os.remove(path)
         except OSError:
             continue
         deleted += size

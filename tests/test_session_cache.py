@@ -52,7 +52,7 @@ class _Unwritable:
 
 
 def test_the_session_takes_pytests_cache_a_temporary_one_without_it_and_leaves_a_users_alone(tmp_path, monkeypatch):
-    monkeypatch.delenv("PRL_JAX_CACHE")
+    monkeypatch.delenv("PRL_JAX_CACHE", raising=False)
     monkeypatch.setattr(session_cache, "MAX_BYTES", 100)
     kept = tmp_path / "pytest" / "d" / "prl_jax"
     kept.mkdir(parents=True)
@@ -66,7 +66,20 @@ def test_the_session_takes_pytests_cache_a_temporary_one_without_it_and_leaves_a
     assert temporary != str(kept) and os.path.isdir(temporary) and not os.listdir(temporary)
     assert os.environ["PRL_JAX_CACHE"] == temporary
     os.rmdir(temporary)
-    monkeypatch.delenv("PRL_JAX_CACHE")
-    temporary = session_cache.choose(types.SimpleNamespace(cache=_Unwritable()))   # a read-only checkout
-    assert temporary != str(kept) and os.path.isdir(temporary) and os.environ["PRL_JAX_CACHE"] == temporary
-    os.rmdir(temporary)
+    # a checkout pytest cannot write to, and a cache directory another user left
+    for cache, writable in ((_Unwritable(), True), (_Cache(tmp_path / "pytest"), False)):
+        monkeypatch.delenv("PRL_JAX_CACHE")
+        with monkeypatch.context() as m:
+            m.setattr(os, "access", lambda path, mode: writable)
+            temporary = session_cache.choose(types.SimpleNamespace(cache=cache))
+        assert temporary != str(kept) and os.path.isdir(temporary) and os.environ["PRL_JAX_CACHE"] == temporary
+        os.rmdir(temporary)
+
+
+def test_only_the_process_that_starts_the_session_clears_pytests_cache():
+    import conftest
+    worker = types.SimpleNamespace(workerinput={}, option=types.SimpleNamespace(cacheclear=True))
+    controller = types.SimpleNamespace(option=types.SimpleNamespace(cacheclear=True))
+    for config in (worker, controller):
+        assert conftest.pytest_cmdline_main(config) is None   # the command line goes on as usual
+    assert worker.option.cacheclear is False and controller.option.cacheclear is True

@@ -317,6 +317,21 @@ def test_check_passes_paper_plants():
         assert report.ok, str(report)
 
 
+def test_a_passed_plant_is_remembered_on_disk_until_the_checker_is_edited(tmp_path, monkeypatch):
+    checker = importlib.import_module("prl_jax.systems.check")   # the package's `check` is the function
+    runs, real = [], checker.check
+    monkeypatch.setattr(checker, "check", lambda *a: runs.append(a) or real(*a))
+    plant = lq_plant()
+    for fresh_process, digest, ran in ((1, "a", 1), (1, "a", 1), (0, "a", 1), (1, "b", 2)):
+        if fresh_process:
+            monkeypatch.setattr(checker, "_PASSED", set())
+        monkeypatch.setattr(checker, "checker_digest", lambda: digest)
+        assert checker.require_ok(*plant, str(tmp_path)) == []
+        assert len(runs) == ran
+    assert len(list((tmp_path / "checked").iterdir())) == 2   # a marker per checker
+    assert checker.require_ok(*plant, None) == [] and len(runs) == 2   # the process remembers it too
+
+
 def test_check_reports_python_branching_and_bad_outputs():
     def branching_guard(p, x):
         if x[0] > 1.0:  # Python branching on a traced value

@@ -4,7 +4,9 @@ through jit, vmap and grad on sampled states and controls, and say what breaks."
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -257,22 +259,26 @@ def check(system: HybridSystem, params: PlantParams, *, n_samples: int = 96,
 _PASSED: set[str] = set()
 
 
-#: bumped whenever ``check`` learns a new test, so that plants remembered as passing an
-#: older checker are checked again
-CHECK_VERSION = 2
+@functools.cache
+def checker_digest() -> str:
+    """A digest of the checker's code (this module, and the rollout and parameter checks it
+    runs): a plant remembered as passing is checked again by an edited checker."""
+    from ..attributes import digest_files
+    here = Path(__file__).parent
+    return digest_files([here / "check.py", here / "core.py", here / "rollout.py"])
 
 
 def require_ok(system: HybridSystem, params: PlantParams, cache_dir: str | None = None) -> list[str]:
     """Run ``check`` once per plant (by fingerprint) and raise a ValueError naming the
     first problem, before a trainer or solver spends compute on a broken plant. A plant
     that passed is remembered for the process and, with ``cache_dir``, on disk (a marker
-    file per fingerprint, checker version and JAX version), so later processes skip the
+    file per fingerprint, ``checker_digest`` and JAX version), so later processes skip the
     check. Returns the warnings of a check that ran ([] for a remembered plant)."""
     import jax
 
     from .fingerprint import fingerprint
     try:
-        key = f"{fingerprint(system, params)}-check{CHECK_VERSION}-jax{jax.__version__}"
+        key = f"{fingerprint(system, params)}-check{checker_digest()}-jax{jax.__version__}"
     except Exception:  # cannot even be traced: let check say why
         key = None
     marker = None if key is None or cache_dir is None else os.path.join(cache_dir, "checked", key)
