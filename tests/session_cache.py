@@ -5,9 +5,9 @@ The suite is compile-bound, and every cache under ``PRL_JAX_CACHE`` is keyed by 
 entries are built from (JAX's persistent cache by the lowered program, XLA's flags and the
 versions; prl_jax's exported programs and reference optima by prl_jax's sources too; a
 checked plant by the plant and the checker's code), so an entry a later session reads is
-the one it would have made. Tests that assert that
-something compiles give themselves a cache of their own (``tmp_path`` or ``off``), as
-they must anyway: in one session another test may have compiled the same program first.
+the one it would have made. Tests that assert that something compiles give themselves a
+cache of their own (``tmp_path`` or ``off``), as they must anyway: in one session another
+test may have compiled the same program first.
 ``pytest --cache-clear`` starts cold; without pytest's cache (``-p no:cacheprovider``)
 the session takes a temporary directory, removed when it ends.
 """

@@ -8,7 +8,8 @@ import session_cache
 
 
 def _files(root, sizes):
-    """Files f0, f1, ... of the given sizes, each older than the next (mtimes 1000, 1001, ...)."""
+    """Files f0, f1, ... of the given sizes, each older than the next (access and modification
+    times 1000, 1001, ...)."""
     for i, size in enumerate(sizes):
         path = root / ("sub" if i % 2 else ".") / f"f{i}"
         path.parent.mkdir(exist_ok=True)
