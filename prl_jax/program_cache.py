@@ -16,6 +16,9 @@ persistent cache. (Serialised executables, the other way to skip tracing, were t
 with jax 0.10.2 on XLA:CPU an executable that JAX had itself loaded from its cache
 serialises without some of its kernels and fails when run, "Function ... not found".)
 
+Lowering a loaded program skips jax.export's set-up of LAPACK, which imports scipy, when
+the program calls no LAPACK kernel (``_lapack_left_alone``).
+
 A run with an input that is not in the key (an actor, critic or rule passed as an
 object, a config class of a user's, several processes) is traced as before. Files live
 in ``cache_dir()/programs`` (``PRL_JAX_CACHE=off`` turns this cache off with the rest);
@@ -29,6 +32,8 @@ import importlib.metadata
 import os
 import pickle
 import sys
+import threading
+from contextlib import contextmanager
 from functools import cache
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -185,8 +190,70 @@ def lower_exported(program: Exported, in_shardings, out_sharding, donate: tuple[
         firsts.append(firsts[-1] + len(jax.tree.leaves(arg)))
     donated = tuple(i for a in donate for i in range(firsts[a], firsts[a + 1]))
     shapes = [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in program.exported.in_avals]
-    return jax.jit(program.exported.call, in_shardings=flat_sh, out_shardings=out_sharding,
-                   donate_argnums=donated).lower(*shapes)
+    fn = jax.jit(program.exported.call, in_shardings=flat_sh, out_shardings=out_sharding, donate_argnums=donated)
+    with _lapack_left_alone(not _calls_lapack(program.exported.mlir_module_serialized)):
+        return fn.lower(*shapes)
+
+
+_lapack_skip = threading.local()
+
+
+@cache
+def _lapack_kernels() -> tuple[bytes, ...] | None:
+    """The names of jaxlib's LAPACK kernels for the CPU (``lapack_sgetrf_ffi``, ...,
+    ``tridiagonal_solve_perturbed_ffi``), None where this jaxlib does not list them."""
+    try:
+        from jaxlib.cpu import _lapack
+        return tuple(name.encode() for name in _lapack.registrations())
+    except Exception:
+        return None
+
+
+def _calls_lapack(module: bytes) -> bool:
+    """Whether a serialised module may call a LAPACK kernel: it names one (a custom call's
+    target is a plain string in the bytecode), or this jaxlib does not say which they are."""
+    kernels = _lapack_kernels()
+    return kernels is None or any(name in module for name in kernels)
+
+
+@contextmanager
+def _lapack_left_alone(skip: bool):
+    """Within this thread's lowering, skip jax.export's set-up of LAPACK when ``skip``.
+
+    Lowering any exported program for the CPU first initialises jaxlib's LAPACK kernels
+    (``jax._src.export._export._ensure_backends_initialized``), and that imports
+    ``scipy.linalg`` for their function pointers: 0.22-0.26 s of every warm sweep on this
+    project's 2-core CPU (benchmarks/README.md, 2026-12-25), for programs that call no
+    LAPACK kernel. ``lower_exported`` skips it for a module that names none
+    (``_calls_lapack``); a program that does, and any other thread's lowering, set it up
+    as JAX does. Where a jax has no such function, nothing is skipped."""
+    if skip and _lapack_hook():
+        _lapack_skip.on = True
+        try:
+            yield
+        finally:
+            _lapack_skip.on = False
+    else:
+        yield
+
+
+@cache
+def _lapack_hook() -> bool:
+    """Put a thread's ``_lapack_left_alone`` in front of jax.export's LAPACK set-up, once
+    a process; False where this jax has none."""
+    try:
+        from jax._src.export import _export
+    except ImportError:
+        return False
+    original = getattr(_export, "_ensure_backends_initialized", None)
+    if original is None:
+        return False
+
+    def ensure(*args, **kwargs):
+        if not getattr(_lapack_skip, "on", False):
+            return original(*args, **kwargs)
+    _export._ensure_backends_initialized = ensure
+    return True
 
 
 def compile_cached(key: str | None, layouts, trace, threads: int) -> tuple[tuple[Program, ...], str]:

@@ -4,6 +4,8 @@ without tracing, and keyed by everything they are built from."""
 import sys
 
 import chex
+import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 from helpers import SMALL
@@ -66,12 +68,19 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else(field
     or out, its progress reports included (each would compile a small program of its own in
     every fresh process: 5-40 ms on this project's 2-core CPU, about 1 s of a warm sweep's
     start in all before they were taken out); a second run in that process compiles
-    nothing, and evaluating one of its policies compiles only the trajectory's program."""
+    nothing, and evaluating one of its policies compiles only the trajectory's program.
+    Nor does it import scipy, as jax.export's set-up of LAPACK would (0.22-0.26 s of a
+    warm sweep); a program that calls LAPACK, loaded and lowered in that process
+    afterwards, still gets it set up, and inverts its matrix."""
     import json
     import os
     import subprocess
     from pathlib import Path
     first = run(Config(**fields), seeds=seeds)  # its programs on disk, in this session's cache
+    one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    inverse = program_cache.export(jnp.linalg.inv, (jax.ShapeDtypeStruct((3, 3), np.float32),), one, one)
+    key = f"test-lapack-inverse-{os.getpid()}"
+    assert program_cache.store(key, [inverse])
     probe = ("import json, sys\nfrom helpers import xla_compiles\nfrom prl_jax.config import Config\n"
              "from prl_jax.execution import run\nconfig, seeds = Config(**json.loads(sys.argv[1])), int(sys.argv[2])\n"
              "heard = []\n"
@@ -79,17 +88,41 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else(field
              "with xla_compiles() as again:\n    b = run(config, seeds=seeds)\n"
              "import jax\nfrom prl_jax.execution import evaluate\n"
              "with xla_compiles() as judged:\n    evaluate(a.trainer, jax.tree.map(lambda p: p[0], a.actor_params))\n"
+             "scipy_after_runs = 'scipy' in sys.modules\n"
+             "import numpy as np\nfrom prl_jax import program_cache as pc\n"
+             "(inv,) = pc.load(sys.argv[3])\none = jax.sharding.SingleDeviceSharding(jax.devices()[0])\n"
+             "inverted = pc.Program(pc.lower_exported(inv, one, one).compile(), inv.in_tree, inv.out_tree)\n"
+             "m = np.array([[2, 1, 0], [0, 3, 1], [1, 0, 4]], np.float32)\n"
              "print(json.dumps([a.programs_from, len(loading), b.programs_from, len(again), len(judged), len(heard),\n"
-             "                  a.eval_C.tolist()]))\n")
+             "                  a.eval_C.tolist(), scipy_after_runs, np.asarray(inverted(m)).tolist(),\n"
+             "                  'scipy' in sys.modules]))\n")
     tests = str(Path(__file__).parent)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([tests, os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-c", probe, json.dumps(fields), str(seeds)], capture_output=True,
+    done = subprocess.run([sys.executable, "-c", probe, json.dumps(fields), str(seeds), key], capture_output=True,
                           text=True, env=env, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
-    source, loading, source_again, again, judged, heard, eval_C = json.loads(done.stdout.splitlines()[-1])
+    (source, loading, source_again, again, judged, heard, eval_C, scipy_after_runs, inverted,
+     scipy_at_the_end) = json.loads(done.stdout.splitlines()[-1])
     assert (source, loading, source_again, again, heard) == ("disk", 3, "memory", 0, 1)
     assert judged == 1  # evaluating a policy: its trajectory's program, and no eager operation
     np.testing.assert_array_equal(np.asarray(eval_C, np.float32), first.eval_C)
+    assert (scipy_after_runs, scipy_at_the_end) == (False, True)
+    np.testing.assert_allclose(np.asarray(inverted) @ [[2, 1, 0], [0, 3, 1], [1, 0, 4]], np.eye(3), atol=1e-5)
+
+
+def test_only_a_module_that_names_no_lapack_kernel_skips_its_set_up():
+    """The check that lets ``lower_exported`` skip jax.export's LAPACK set-up (skipped
+    for a program that calls LAPACK, the kernel crashes the process): every kernel
+    jaxlib registers counts, ``lapack_*`` or not."""
+    import jax
+    import jax.numpy as jnp
+    m, v = jax.ShapeDtypeStruct((3, 3), np.float32), jax.ShapeDtypeStruct((3,), np.float32)
+    module = lambda f, *args: jax.export.export(jax.jit(f))(*args).mlir_module_serialized
+    assert program_cache._calls_lapack(module(jnp.linalg.inv, m))
+    assert program_cache._calls_lapack(module(lambda a: jnp.linalg.eigh(a)[0], m))
+    tridiagonal = lambda dl, d, du, b: jax.lax.linalg.tridiagonal_solve(dl, d, du, b[:, None])
+    assert program_cache._calls_lapack(module(tridiagonal, v, v, v, v))  # tridiagonal_solve_perturbed_ffi
+    assert not program_cache._calls_lapack(module(lambda a: jnp.tanh(a @ a).sum(), m))
 
 
 def test_the_key_follows_every_input_of_the_programs(monkeypatch, tmp_path):
