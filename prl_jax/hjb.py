@@ -48,24 +48,34 @@ _METHODS = ("auto", "quadratic", "search")
 # ---- inputs -------------------------------------------------------------------------------
 
 def _points(system: HybridSystem, params: PlantParams, xs, ts):
-    xs = jnp.asarray(xs, params.x0.dtype)
+    """(P, n_x) states and (P,) times in the plant's dtype, checked; numpy for concrete
+    points (as eager JAX operations, each reshape and broadcast would compile a small
+    program in every fresh process), JAX arrays under a trace."""
+    traced = any(isinstance(a, jax.core.Tracer) for a in (xs, ts))
+    xp = jnp if traced else np
+    dtype = jnp.asarray(params.x0).dtype
+    xs = xp.asarray(xs, dtype)
     if xs.ndim == 1 and system.n_x == 1:
         xs = xs[:, None]
     if xs.ndim != 2 or xs.shape[1] != system.n_x:
         raise ValueError(f"plant {system.name!r}: xs must have shape (P, n_x) = (P, {system.n_x}), "
                          f"got {tuple(xs.shape)}")
-    ts = jnp.asarray(ts, params.x0.dtype)
+    ts = xp.asarray(ts, dtype)
     if ts.ndim > 1 or (ts.ndim == 1 and ts.shape[0] != xs.shape[0]):
         raise ValueError(f"plant {system.name!r}: ts must be a scalar or have shape (P,) = "
                          f"({xs.shape[0]},), got {tuple(ts.shape)}")
-    for name, a, what in (("xs", xs, "states"), ("ts", ts, "times")):
-        try:  # concrete points only (under a trace there is nothing to look at)
-            rows = np.flatnonzero(~np.isfinite(np.asarray(a).reshape(np.shape(a)[:1] + (-1,))).all(axis=-1))
-        except jax.errors.TracerArrayConversionError:
-            continue
-        if rows.size:
-            raise ValueError(f"plant {system.name!r}: {name} holds non-finite {what} (at {rows[:5].tolist()})")
-    return xs, jnp.broadcast_to(ts, (xs.shape[0],))
+    if not traced:  # concrete points only (under a trace there is nothing to look at)
+        for name, a, what in (("xs", xs, "states"), ("ts", ts, "times")):
+            rows = np.flatnonzero(~np.isfinite(a.reshape(a.shape[:1] + (-1,))).all(axis=-1))
+            if rows.size:
+                raise ValueError(f"plant {system.name!r}: {name} holds non-finite {what} (at {rows[:5].tolist()})")
+    return xs, xp.broadcast_to(ts, (xs.shape[0],))
+
+
+@partial(jax.jit, static_argnames="system")
+def _modes(params, xs, *, system):
+    """The region index of each state (P, n_x), in one program."""
+    return jax.vmap(lambda x: system.mode(params, x))(xs)
 
 
 def _check_fns(system: HybridSystem, params: PlantParams, value_fn, policy=None) -> None:
@@ -293,19 +303,20 @@ def interface_jump(value_fn: ValueFn, system: HybridSystem, params: PlantParams,
     resolution of a tabulated V (a few grid cells) and small against its curvature.
     """
     xs, ts = _points(system, params, xs, ts)
-    d = jnp.eye(system.n_x, dtype=xs.dtype)[0] if direction is None else jnp.asarray(direction, xs.dtype)
+    xp = jnp if isinstance(direction, jax.core.Tracer) else np  # numpy: no small programs of eager operations
+    d = xp.eye(system.n_x, dtype=xs.dtype)[0] if direction is None else xp.asarray(direction, xs.dtype)
     if d.shape not in ((system.n_x,), xs.shape):
         raise ValueError(f"plant {system.name!r}: direction must have shape (n_x,) = ({system.n_x},) or "
                          f"(P, n_x) = {tuple(xs.shape)}, got {tuple(d.shape)}")
-    d = jnp.broadcast_to(d, xs.shape)
-    norm = jnp.linalg.norm(d, axis=1, keepdims=True)
-    if not bool(jnp.all(jnp.isfinite(norm) & (norm > 0))):
+    d = xp.broadcast_to(d, xs.shape)
+    norm = xp.linalg.norm(d, axis=1, keepdims=True)
+    if not bool(xp.all(xp.isfinite(norm) & (norm > 0))):
         raise ValueError(f"plant {system.name!r}: direction must be finite and nonzero")
     if not (float(eps) > 0):
         raise ValueError(f"interface_jump: eps must be > 0, got {eps!r}")
     d = d / norm
 
-    return _jump_batch(params, xs, ts, d, jnp.asarray(eps, xs.dtype), value_fn=value_fn, system=system)
+    return _jump_batch(params, xs, ts, d, np.asarray(eps, xs.dtype), value_fn=value_fn, system=system)
 
 
 @partial(jax.jit, static_argnames=("value_fn", "system"))
@@ -327,10 +338,9 @@ def interface_points(system: HybridSystem, params: PlantParams, a, b, n_bisect: 
     b, _ = _points(system, params, b, 0.0)
     if a.shape != b.shape:
         raise ValueError(f"a and b must have the same shape, got {a.shape} and {b.shape}")
-    qa = jax.vmap(lambda x: system.mode(params, x))(a)
-    qb = jax.vmap(lambda x: system.mode(params, x))(b)
-    if bool(jnp.any(qa == qb)):
-        raise ValueError(f"plant {system.name!r}: {int(jnp.sum(qa == qb))} segment(s) have both "
+    qa, qb = np.asarray(_modes(params, a, system=system)), np.asarray(_modes(params, b, system=system))
+    if np.any(qa == qb):
+        raise ValueError(f"plant {system.name!r}: {int(np.sum(qa == qb))} segment(s) have both "
                          f"ends in the same region; no interface to find")
 
     def one(x0, x1, q0):
@@ -361,9 +371,19 @@ def value_from_critic(q_fn: Callable[[Array, Array], Array], policy_fn: Policy) 
 
 
 def value_from_grid(grid) -> ValueFn:
-    """V(x, t) from an ``optimal.ValueGrid``: multilinear in x, linear in t between steps."""
+    """V(x, t) from an ``optimal.ValueGrid``: multilinear in x, linear in t between steps;
+    one compiled program per shape of (x, t) (eagerly, the interpolation compiles about 50
+    small ones in every fresh process), the grid one of its arguments. Python numbers go
+    in as they are and anything else but a JAX array through numpy (``jnp.asarray``
+    compiles a small program of its own for each)."""
+    arg = lambda a: a if isinstance(a, (jax.Array, int, float)) else np.asarray(a)
+    return lambda x, t: _grid_value(grid, arg(x), arg(t))
+
+
+@jax.jit
+def _grid_value(grid, x, t):
     from .optimal.dp import value
-    return lambda x, t: value(grid, jnp.asarray(x), jnp.asarray(t))
+    return value(grid, x, t)
 
 
 def value_from_dp(system: HybridSystem, params: PlantParams, lo, hi, *, n_grid=None,
@@ -413,17 +433,29 @@ def along_trajectory(value_fn: ValueFn, system: HybridSystem, params: PlantParam
     """Residuals at (x_k, t_k = k dt), k < N, of a trajectory's states (N+1, n_x) (the
     optimal one from ``optimal.solve``, a learned one from ``systems.rollout_policy``).
     kind: "hjb" (``residual``) or "bellman" (``bellman_residual``). Returns (R, modes)."""
-    states = jnp.asarray(states, params.x0.dtype)
+    xp = jnp if isinstance(states, jax.core.Tracer) else np  # numpy: no small programs of eager operations
+    states = xp.asarray(states, jnp.asarray(params.x0).dtype)
     if states.ndim != 2 or states.shape[1] != system.n_x or states.shape[0] < 2:
         raise ValueError(f"plant {system.name!r}: states must have shape (N+1, {system.n_x}), "
                          f"got {tuple(states.shape)}")
     xs = states[:-1]
-    ts = jnp.arange(xs.shape[0], dtype=xs.dtype) * system.dt
+    ts = xp.arange(xs.shape[0], dtype=xs.dtype) * system.dt
     fn = {"hjb": residual, "bellman": bellman_residual}.get(kind)
     if fn is None:
         raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
     r = fn(value_fn, system, params, xs, ts, policy=policy, **kwargs)
-    return r, jax.vmap(lambda x: system.mode(params, x))(xs)
+    return r, _modes(params, xs, system=system)
+
+
+@partial(jax.jit, static_argnames=("counts", "n_t", "t_max"))
+def _grid(lo, hi, *, counts, n_t, t_max):
+    """``on_grid``'s points (G, n_x), times (n_t,), and every (point, time) pair, flat, in
+    one program (as eager operations, about 20 small ones)."""
+    from .optimal.dp import grid_points
+    pts = grid_points(lo, hi, counts)
+    ts = jnp.linspace(0.0, t_max, n_t).astype(pts.dtype)
+    xs = jnp.broadcast_to(pts, (n_t,) + pts.shape).reshape(-1, pts.shape[1])
+    return pts, ts, xs, jnp.repeat(ts, pts.shape[0])
 
 
 class GridResiduals(NamedTuple):
@@ -439,23 +471,19 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
             policy: Policy | None = None, **kwargs) -> GridResiduals:
     """Residuals on a regular grid of states (``n_points`` per axis over [lo, hi]) times
     ``n_t`` times in [0, t_max] (default t_f - dt, the last step that has one)."""
-    from .optimal.dp import grid_points
-    lo = jnp.asarray(np.atleast_1d(lo), params.x0.dtype)
-    hi = jnp.asarray(np.atleast_1d(hi), params.x0.dtype)
+    dtype = jnp.asarray(params.x0).dtype
+    lo, hi = np.asarray(np.atleast_1d(lo), dtype), np.asarray(np.atleast_1d(hi), dtype)
     if lo.shape != (system.n_x,) or hi.shape != (system.n_x,):
         raise ValueError(f"plant {system.name!r}: lo and hi must have shape ({system.n_x},)")
-    if not bool(jnp.all(jnp.isfinite(lo) & jnp.isfinite(hi) & (lo < hi))):
+    if not np.all(np.isfinite(lo) & np.isfinite(hi) & (lo < hi)):
         raise ValueError(f"plant {system.name!r}: need finite lo < hi, got lo={lo.tolist()}, hi={hi.tolist()}")
     counts = (n_points,) * system.n_x if np.isscalar(n_points) else tuple(n_points)
     if len(counts) != system.n_x or not all(isinstance(c, (int, np.integer)) and c >= 2 for c in counts) \
             or not (isinstance(n_t, (int, np.integer)) and n_t >= 1):
         raise ValueError(f"on_grid: n_points must be an int >= 2 (or one per axis) and n_t an int >= 1, "
                          f"got n_points={n_points!r}, n_t={n_t!r}")
-    pts = grid_points(lo, hi, counts)
-    t_max = system.t_f - system.dt if t_max is None else t_max
-    ts = jnp.linspace(0.0, t_max, n_t).astype(pts.dtype)
-    xs = jnp.broadcast_to(pts, (n_t,) + pts.shape).reshape(-1, system.n_x)
-    tt = jnp.repeat(ts, pts.shape[0])
+    t_max = system.t_f - system.dt if t_max is None else float(t_max)
+    pts, ts, xs, tt = _grid(lo, hi, counts=counts, n_t=n_t, t_max=t_max)
     if kind == "hjb":
         terms = hjb_terms(value_fn, system, params, xs, tt, policy=policy, **kwargs)
         r, v = terms.residual, terms.value
@@ -464,7 +492,7 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
         v = jax.jit(jax.vmap(value_fn))(xs, tt)
     else:
         raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
-    modes = jax.vmap(lambda x: system.mode(params, x))(xs)
+    modes = _modes(params, xs, system=system)
     shape = (n_t, pts.shape[0])
     return GridResiduals(xs.reshape(shape + (system.n_x,)), ts, r.reshape(shape),
                          v.reshape(shape), modes.reshape(shape))

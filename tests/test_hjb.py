@@ -161,6 +161,24 @@ def fo_dp():
     return system, params, value_fn, v0
 
 
+def test_a_grid_value_is_one_program_and_interpolates_by_hand():
+    """V from a ValueGrid, called eagerly, compiles one program (about 50 small ones
+    before, op by op, in every fresh process) and none for other points and times; its
+    values are linear in x and t between grid points (values[k, i] = 7 k + i here)."""
+    from prl_jax.optimal.dp import ValueGrid
+    grid = ValueGrid(np.zeros(1, np.float32), np.ones(1, np.float32), np.arange(35, dtype=np.float32).reshape(5, 7),
+                     0.1)  # a shape no other test uses: the program is this test's own
+    V, sixth = hjb.value_from_grid(grid), jnp.asarray([1.0 / 6.0])
+    with helpers.xla_compiles() as first:
+        assert float(V(np.array([0.5], np.float32), 0.15)) == pytest.approx(13.5)  # (10 + 17) / 2
+    with helpers.xla_compiles() as again:
+        assert float(V([0.25], 0.3)) == pytest.approx(21 + 1.5)                    # t = 3 dt: values[3]
+        assert float(V(sixth, 0.05)) == pytest.approx(3.5 + 1.0, rel=1e-5)             # a JAX array too
+    assert (len(first), len(again)) == (1, 0)
+    grad_x = jax.grad(lambda x: V(x, 0.15))(jnp.asarray([0.5]))   # traced through: dV/dx = 6 per unit
+    np.testing.assert_allclose(np.asarray(grad_x), [6.0], rtol=1e-5)
+
+
 def test_dp_value_at_a_step_time_takes_the_step_that_starts_there():
     """t = k dt in float32 divides to just under k for some k: V(x, t_k) is values[k] and
     dV/dt the forward difference at every step time, not the backward one at some."""

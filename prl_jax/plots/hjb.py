@@ -18,10 +18,9 @@ from ..results import save_figure
 
 def interfaces_1d(system, params, lo: float, hi: float, n: int = 2001) -> list[float]:
     """States x in [lo, hi] where the region of a 1-D plant changes (by bisection)."""
-    import jax
     import jax.numpy as jnp
-    xs = jnp.linspace(lo, hi, n, dtype=params.x0.dtype)[:, None]
-    modes = np.asarray(jax.vmap(lambda x: system.mode(params, x))(xs))
+    xs = np.asarray(jnp.linspace(lo, hi, n, dtype=params.x0.dtype))[:, None]
+    modes = np.asarray(hjb._modes(params, xs, system=system))
     idx = np.nonzero(modes[1:] != modes[:-1])[0]
     if len(idx) == 0:
         return []
