@@ -1,10 +1,11 @@
 """What importing costs every prl_jax process, layer by layer, in fresh interpreters:
-numpy, ml_dtypes on top of numpy, jax, jax with its CPU backend started, and the sweep's
-CLI. ml_dtypes is jax's own dependency; 0.7.0 spends about 0.4 s of each import adding
-its ufunc loops (numpy's ``PyUFunc_AddLoop`` searches the loops already added, once per
-new one), so prl_jax requires ``ml_dtypes<0.7`` (pyproject.toml). ``--compare DIR``
-times the same layers again with DIR first on ``sys.path`` (a ``pip install --target
-DIR ml_dtypes==0.7.0``), in the same run, interleaved.
+numpy, ml_dtypes on top of numpy, jax, jax with its CPU backend started, the sweep's
+CLI, and jaxlib's LAPACK set-up on top of it (it imports scipy.linalg). ml_dtypes is
+jax's own dependency; 0.7.0 spends about 0.4 s of each import adding its ufunc loops
+(numpy's ``PyUFunc_AddLoop`` searches the loops already added, once per new one), so
+prl_jax requires ``ml_dtypes<0.7`` (pyproject.toml). ``--compare DIR`` times the same
+layers again with DIR first on ``sys.path`` (a ``pip install --target DIR
+ml_dtypes==0.7.0``), in the same run, interleaved.
 
     python benchmarks/import_floor.py
     pip install --no-deps --target /tmp/mld7 ml_dtypes==0.7.0
@@ -27,6 +28,12 @@ LAYERS = {
     "jax": "import jax",
     "jax + CPU backend": "import jax; jax.devices()",
     "prl_jax.sweep.cli": "import prl_jax.sweep.cli",
+    # what jax.export's set-up of LAPACK adds to a process that lowers an exported program
+    # (scipy.linalg, for the kernels' function pointers); prl_jax skips it for programs
+    # that call no LAPACK kernel (program_cache._lapack_left_alone)
+    "LAPACK set-up (after the CLI)": "import prl_jax.sweep.cli, time; from jax._src.lax import linalg; "
+                                     "t = time.perf_counter(); linalg.initialize_lapack(); "
+                                     "print(time.perf_counter() - t)",
 }
 _TIMED = ("import time; _t = time.perf_counter()\n{body}\n"
           "print(time.perf_counter() - _t)")
@@ -70,9 +77,10 @@ def main() -> None:
                 times[label][layer].append(seconds(code, path))
     labels = list(paths)
     print(f"import time in a fresh interpreter (measured inside it), median of {args.repeat}")
-    print(f"  {'layer':26s}" + "".join(f" {label[:34]:>36s}" for label in labels))
+    print(f"  {'layer':30s}" + "".join(f" {label[:34]:>36s}" for label in labels))
     for layer in LAYERS:
-        print(f"  {layer:26s}" + "".join(f" {np.median(times[label][layer]):35.3f}s" for label in labels))
+        print(f"  {layer:30s}" + "".join(f" {np.median(times[label][layer]):35.3f}s" for label in labels)
+              + f"   (range {min(times[labels[0]][layer]):.3f}-{max(times[labels[0]][layer]):.3f} s)")
 
 
 if __name__ == "__main__":

@@ -197,6 +197,9 @@ def report(top: int, target: float = 360.0, figure_path: str | None = None, titl
         per[test][name + "#"] += 1
         if name == "backend_compile_duration" and d >= 0.2:
             per[test]["heavy#"] += 1
+        elif name == "backend_compile_duration":
+            per[test]["light"] += d
+            per[test]["light#"] += 1
     total = sum(per.values(), collections.Counter())
     print(f"{len(per)} tests, {total['wall']:.0f} s of test time: tracing {total['jaxpr_trace_duration']:.0f} s, "
           f"lowering {total['jaxpr_to_mlir_module_duration']:.0f} s, XLA {total['backend_compile_duration']:.0f} s "
@@ -223,6 +226,9 @@ def report(top: int, target: float = 360.0, figure_path: str | None = None, titl
     for test, c in sorted(per.items(), key=lambda kv: -kv[1]["wall"])[:top]:
         print(f"{c['wall']:6.1f} {c['jaxpr_trace_duration']:6.1f} {c['jaxpr_to_mlir_module_duration']:6.1f} "
               f"{c['backend_compile_duration']:6.1f} {c['heavy#']:6d}  {test}")
+    print(f"\ncompiles under 0.2 s: {total['light#']} in {total['light']:.0f} s of XLA; the tests with the most:")
+    for test, c in sorted(per.items(), key=lambda kv: -kv[1]["light#"])[:min(top, 10)]:
+        print(f"{c['light#']:6d} {c['light']:6.1f}  {test}")
     sets = collections.defaultdict(list)
     for p in progs:
         sets[(p["config"], p["keys"], p["per_chunk"], p["devices"], p["donate"], p["dtype"])].append(p)

@@ -47,13 +47,28 @@ _METHODS = ("auto", "quadratic", "search")
 
 # ---- inputs -------------------------------------------------------------------------------
 
+def _dtype(params: PlantParams):
+    """The plant's dtype, as ``jnp.asarray(params.x0)`` would have it (without converting)."""
+    x0 = params.x0
+    return jax.dtypes.canonicalize_dtype(x0.dtype if hasattr(x0, "dtype") else np.result_type(x0))
+
+
+def _traced(*values) -> bool:
+    """Whether any leaf of ``values`` (arrays, numbers, lists of them) is a tracer."""
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(values))
+
+
+def _xp(*values):
+    """numpy for concrete inputs, jax.numpy under a trace: as eager JAX operations, each
+    conversion, reshape and broadcast compiles a small program in every fresh process."""
+    return jnp if _traced(*values) else np
+
+
 def _points(system: HybridSystem, params: PlantParams, xs, ts):
-    """(P, n_x) states and (P,) times in the plant's dtype, checked; numpy for concrete
-    points (as eager JAX operations, each reshape and broadcast would compile a small
-    program in every fresh process), JAX arrays under a trace."""
-    traced = any(isinstance(a, jax.core.Tracer) for a in (xs, ts))
+    """(P, n_x) states and (P,) times in the plant's dtype, checked (``_xp``)."""
+    traced = _traced(xs, ts)
     xp = jnp if traced else np
-    dtype = jnp.asarray(params.x0).dtype
+    dtype = _dtype(params)
     xs = xp.asarray(xs, dtype)
     if xs.ndim == 1 and system.n_x == 1:
         xs = xs[:, None]
@@ -81,12 +96,12 @@ def _modes(params, xs, *, system):
 def _check_fns(system: HybridSystem, params: PlantParams, value_fn, policy=None) -> None:
     """A ValueError naming the shape unless ``value_fn(x, t)`` is a scalar and
     ``policy(obs)`` gives n_u actions (they fail inside jax.grad or a reshape otherwise)."""
-    x, t = jnp.asarray(params.x0), jnp.zeros((), jnp.asarray(params.x0).dtype)
+    x, t = jax.ShapeDtypeStruct(np.shape(params.x0), _dtype(params)), jax.ShapeDtypeStruct((), _dtype(params))
     v = jax.eval_shape(value_fn, x, t)
     if np.shape(v) != ():
         raise ValueError(f"plant {system.name!r}: value_fn(x, t) must return a scalar, got shape {np.shape(v)}")
     if policy is not None:
-        u = jax.eval_shape(policy, _obs(x, t))
+        u = jax.eval_shape(lambda x, t: policy(_obs(x, t)), x, t)
         if int(np.prod(np.shape(u))) != system.n_u:
             raise ValueError(f"plant {system.name!r}: policy(obs) must return ({system.n_u},) actions, got shape "
                              f"{np.shape(u)}")
@@ -303,18 +318,20 @@ def interface_jump(value_fn: ValueFn, system: HybridSystem, params: PlantParams,
     resolution of a tabulated V (a few grid cells) and small against its curvature.
     """
     xs, ts = _points(system, params, xs, ts)
-    xp = jnp if isinstance(direction, jax.core.Tracer) else np  # numpy: no small programs of eager operations
-    d = xp.eye(system.n_x, dtype=xs.dtype)[0] if direction is None else xp.asarray(direction, xs.dtype)
-    if d.shape not in ((system.n_x,), xs.shape):
-        raise ValueError(f"plant {system.name!r}: direction must have shape (n_x,) = ({system.n_x},) or "
-                         f"(P, n_x) = {tuple(xs.shape)}, got {tuple(d.shape)}")
-    d = xp.broadcast_to(d, xs.shape)
-    norm = xp.linalg.norm(d, axis=1, keepdims=True)
-    if not bool(xp.all(xp.isfinite(norm) & (norm > 0))):
-        raise ValueError(f"plant {system.name!r}: direction must be finite and nonzero")
     if not (float(eps) > 0):
         raise ValueError(f"interface_jump: eps must be > 0, got {eps!r}")
-    d = d / norm
+    if direction is None:  # the first axis, a unit vector already (numpy: no eager operation)
+        d = np.broadcast_to(np.eye(system.n_x, dtype=xs.dtype)[0], xs.shape)
+    else:  # normalised by JAX, as it always was (numpy's norm can round otherwise)
+        d = jnp.asarray(direction, xs.dtype)
+        if d.shape not in ((system.n_x,), xs.shape):
+            raise ValueError(f"plant {system.name!r}: direction must have shape (n_x,) = ({system.n_x},) or "
+                             f"(P, n_x) = {tuple(xs.shape)}, got {tuple(d.shape)}")
+        d = jnp.broadcast_to(d, xs.shape)
+        norm = jnp.linalg.norm(d, axis=1, keepdims=True)
+        if not _traced(norm) and not bool(jnp.all(jnp.isfinite(norm) & (norm > 0))):
+            raise ValueError(f"plant {system.name!r}: direction must be finite and nonzero")
+        d = d / norm
 
     return _jump_batch(params, xs, ts, d, np.asarray(eps, xs.dtype), value_fn=value_fn, system=system)
 
@@ -343,6 +360,11 @@ def interface_points(system: HybridSystem, params: PlantParams, a, b, n_bisect: 
         raise ValueError(f"plant {system.name!r}: {int(np.sum(qa == qb))} segment(s) have both "
                          f"ends in the same region; no interface to find")
 
+    return _bisect(params, a, b, qa, system=system, n_bisect=n_bisect)
+
+
+@partial(jax.jit, static_argnames=("system", "n_bisect"))
+def _bisect(params, a, b, qa, *, system, n_bisect):
     def one(x0, x1, q0):
         def body(_, lh):
             lo, hi = lh
@@ -353,7 +375,7 @@ def interface_points(system: HybridSystem, params: PlantParams, a, b, n_bisect: 
         lo, hi = jax.lax.fori_loop(0, n_bisect, body, (jnp.zeros((), a.dtype), jnp.ones((), a.dtype)))
         return x0 + 0.5 * (lo + hi) * (x1 - x0)
 
-    return jax.jit(jax.vmap(one))(a, b, qa)
+    return jax.vmap(one)(a, b, qa)
 
 
 # ---- value functions ----------------------------------------------------------------------------
@@ -372,11 +394,11 @@ def value_from_critic(q_fn: Callable[[Array, Array], Array], policy_fn: Policy) 
 
 def value_from_grid(grid) -> ValueFn:
     """V(x, t) from an ``optimal.ValueGrid``: multilinear in x, linear in t between steps;
-    one compiled program per shape of (x, t) (eagerly, the interpolation compiles about 50
-    small ones in every fresh process), the grid one of its arguments. Python numbers go
-    in as they are and anything else but a JAX array through numpy (``jnp.asarray``
-    compiles a small program of its own for each)."""
-    arg = lambda a: a if isinstance(a, (jax.Array, int, float)) else np.asarray(a)
+    one compiled program per shape and dtype of (x, t) (eagerly, the interpolation compiles about 50
+    small ones in every fresh process), the grid one of its arguments. JAX arrays and
+    Python numbers are passed as they are; other inputs (lists, numpy arrays) go through
+    numpy, since ``jnp.asarray`` compiles a small program of its own for each."""
+    arg = lambda a: a if isinstance(a, (jax.Array, int, float)) else _xp(a).asarray(a)
     return lambda x, t: _grid_value(grid, arg(x), arg(t))
 
 
@@ -433,13 +455,14 @@ def along_trajectory(value_fn: ValueFn, system: HybridSystem, params: PlantParam
     """Residuals at (x_k, t_k = k dt), k < N, of a trajectory's states (N+1, n_x) (the
     optimal one from ``optimal.solve``, a learned one from ``systems.rollout_policy``).
     kind: "hjb" (``residual``) or "bellman" (``bellman_residual``). Returns (R, modes)."""
-    xp = jnp if isinstance(states, jax.core.Tracer) else np  # numpy: no small programs of eager operations
-    states = xp.asarray(states, jnp.asarray(params.x0).dtype)
+    xp = _xp(states)
+    states = xp.asarray(states, _dtype(params))
     if states.ndim != 2 or states.shape[1] != system.n_x or states.shape[0] < 2:
         raise ValueError(f"plant {system.name!r}: states must have shape (N+1, {system.n_x}), "
                          f"got {tuple(states.shape)}")
     xs = states[:-1]
-    ts = xp.arange(xs.shape[0], dtype=xs.dtype) * system.dt
+    step = jnp.result_type(xs.dtype, system.dt)  # the dtype ``jnp.arange(...) * dt`` has
+    ts = xp.arange(xs.shape[0]).astype(step) * xp.asarray(system.dt, step)
     fn = {"hjb": residual, "bellman": bellman_residual}.get(kind)
     if fn is None:
         raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
@@ -447,15 +470,25 @@ def along_trajectory(value_fn: ValueFn, system: HybridSystem, params: PlantParam
     return r, _modes(params, xs, system=system)
 
 
-@partial(jax.jit, static_argnames=("counts", "n_t", "t_max"))
-def _grid(lo, hi, *, counts, n_t, t_max):
-    """``on_grid``'s points (G, n_x), times (n_t,), and every (point, time) pair, flat, in
-    one program (as eager operations, about 20 small ones)."""
-    from .optimal.dp import grid_points
-    pts = grid_points(lo, hi, counts)
-    ts = jnp.linspace(0.0, t_max, n_t).astype(pts.dtype)
-    xs = jnp.broadcast_to(pts, (n_t,) + pts.shape).reshape(-1, pts.shape[1])
-    return pts, ts, xs, jnp.repeat(ts, pts.shape[0])
+@jax.jit
+def _grid(axes, ts):
+    """``on_grid``'s points (G, n_x) on the axes' product grid, and every (point, time)
+    pair, flat, in one program (as eager operations, about 20 small ones)."""
+    pts = jnp.stack([m.ravel() for m in jnp.meshgrid(*axes, indexing="ij")], axis=-1)
+    xs = jnp.broadcast_to(pts, (ts.shape[0],) + pts.shape).reshape(-1, pts.shape[1])
+    return pts, xs, jnp.repeat(ts, pts.shape[0])
+
+
+@partial(jax.jit, static_argnames="value_fn")
+def _values(xs, ts, *, value_fn):
+    return jax.vmap(value_fn)(xs, ts)
+
+
+@partial(jax.jit, static_argnames="n_points")
+def _on_grid_shapes(xs, ts, r, v, modes, *, n_points):
+    """``on_grid``'s flat results as (n_t, n_points, ...) arrays, in one program."""
+    shape = (ts.shape[0], n_points)
+    return xs.reshape(shape + xs.shape[1:]), ts, r.reshape(shape), v.reshape(shape), modes.reshape(shape)
 
 
 class GridResiduals(NamedTuple):
@@ -471,7 +504,7 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
             policy: Policy | None = None, **kwargs) -> GridResiduals:
     """Residuals on a regular grid of states (``n_points`` per axis over [lo, hi]) times
     ``n_t`` times in [0, t_max] (default t_f - dt, the last step that has one)."""
-    dtype = jnp.asarray(params.x0).dtype
+    dtype = _dtype(params)
     lo, hi = np.asarray(np.atleast_1d(lo), dtype), np.asarray(np.atleast_1d(hi), dtype)
     if lo.shape != (system.n_x,) or hi.shape != (system.n_x,):
         raise ValueError(f"plant {system.name!r}: lo and hi must have shape ({system.n_x},)")
@@ -482,17 +515,19 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
             or not (isinstance(n_t, (int, np.integer)) and n_t >= 1):
         raise ValueError(f"on_grid: n_points must be an int >= 2 (or one per axis) and n_t an int >= 1, "
                          f"got n_points={n_points!r}, n_t={n_t!r}")
-    t_max = system.t_f - system.dt if t_max is None else float(t_max)
-    pts, ts, xs, tt = _grid(lo, hi, counts=counts, n_t=n_t, t_max=t_max)
+    t_max = system.t_f - system.dt if t_max is None else t_max
+    # the axes and times as ``optimal.dp.grid_points`` makes them (one program per length):
+    # in one fused program with the rest, a 2-D plant's points moved by a rounding
+    axes = tuple(jnp.linspace(lo[i], hi[i], n) for i, n in enumerate(counts))
+    ts = jnp.linspace(0.0, t_max, n_t).astype(axes[0].dtype)
+    pts, xs, tt = _grid(axes, ts)
     if kind == "hjb":
         terms = hjb_terms(value_fn, system, params, xs, tt, policy=policy, **kwargs)
         r, v = terms.residual, terms.value
     elif kind == "bellman":
         r = bellman_residual(value_fn, system, params, xs, tt, policy=policy, **kwargs)
-        v = jax.jit(jax.vmap(value_fn))(xs, tt)
+        v = _values(xs, tt, value_fn=value_fn)
     else:
         raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
     modes = _modes(params, xs, system=system)
-    shape = (n_t, pts.shape[0])
-    return GridResiduals(xs.reshape(shape + (system.n_x,)), ts, r.reshape(shape),
-                         v.reshape(shape), modes.reshape(shape))
+    return GridResiduals(*_on_grid_shapes(xs, ts, r, v, modes, n_points=pts.shape[0]))

@@ -196,6 +196,7 @@ def lower_exported(program: Exported, in_shardings, out_sharding, donate: tuple[
 
 
 _lapack_skip = threading.local()
+_lapack_lock = threading.Lock()
 
 
 @cache
@@ -221,38 +222,44 @@ def _lapack_left_alone(skip: bool):
     """Within this thread's lowering, skip jax.export's set-up of LAPACK when ``skip``.
 
     Lowering any exported program for the CPU first initialises jaxlib's LAPACK kernels
-    (``jax._src.export._export._ensure_backends_initialized``), and that imports
-    ``scipy.linalg`` for their function pointers: 0.22-0.26 s of every warm sweep on this
-    project's 2-core CPU (benchmarks/README.md, 2026-12-25), for programs that call no
-    LAPACK kernel. ``lower_exported`` skips it for a module that names none
-    (``_calls_lapack``); a program that does, and any other thread's lowering, set it up
-    as JAX does. Where a jax has no such function, nothing is skipped."""
-    if skip and _lapack_hook():
-        _lapack_skip.on = True
-        try:
-            yield
-        finally:
-            _lapack_skip.on = False
-    else:
+    (``jax._src.lax.linalg.initialize_lapack``, called by jax.export alone), and that
+    imports ``scipy.linalg`` for their function pointers: 0.12-0.22 s on top of the CLI's
+    imports on this project's 2-core CPU, and 0.26-0.36 s of a warm sweep's compile_s
+    (benchmarks/README.md, 2026-12-25), for programs that call no LAPACK kernel.
+    ``lower_exported`` skips it for a module that names none (``_calls_lapack``); a
+    program that does, and any other thread's lowering, set it up as JAX does. Where a
+    jax has no such function, nothing is skipped."""
+    if not (skip and _lapack_hook()):
         yield
+        return
+    before = getattr(_lapack_skip, "on", False)
+    _lapack_skip.on = True
+    try:
+        yield
+    finally:
+        _lapack_skip.on = before
 
 
 @cache
 def _lapack_hook() -> bool:
-    """Put a thread's ``_lapack_left_alone`` in front of jax.export's LAPACK set-up, once
-    a process; False where this jax has none."""
+    """Put a thread's ``_lapack_left_alone`` in front of JAX's LAPACK set-up, once a
+    process; False where this jax has none."""
     try:
-        from jax._src.export import _export
+        from jax._src.lax import linalg
     except ImportError:
         return False
-    original = getattr(_export, "_ensure_backends_initialized", None)
-    if original is None:
-        return False
+    with _lapack_lock:
+        original = getattr(linalg, "initialize_lapack", None)
+        if original is None:
+            return False
+        if getattr(original, "_prl_jax_hook", False):
+            return True
 
-    def ensure(*args, **kwargs):
-        if not getattr(_lapack_skip, "on", False):
-            return original(*args, **kwargs)
-    _export._ensure_backends_initialized = ensure
+        def initialize_lapack(*args, **kwargs):
+            if not getattr(_lapack_skip, "on", False):
+                return original(*args, **kwargs)
+        initialize_lapack._prl_jax_hook = True
+        linalg.initialize_lapack = initialize_lapack
     return True
 
 

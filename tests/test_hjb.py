@@ -172,8 +172,8 @@ def test_a_grid_value_is_one_program_and_interpolates_by_hand():
     with helpers.xla_compiles() as first:
         assert float(V(np.array([0.5], np.float32), 0.15)) == pytest.approx(13.5)  # (10 + 17) / 2
     with helpers.xla_compiles() as again:
-        assert float(V([0.25], 0.3)) == pytest.approx(21 + 1.5)                    # t = 3 dt: values[3]
-        assert float(V(sixth, 0.05)) == pytest.approx(3.5 + 1.0, rel=1e-5)             # a JAX array too
+        assert float(V([0.25], 0.3)) == pytest.approx(22.5)  # t = 3 dt: values[3] at 1.5 cells
+        assert float(V(sixth, 0.05)) == pytest.approx(4.5, rel=1e-5)  # (1 + 8) / 2, from a JAX array
     assert (len(first), len(again)) == (1, 0)
     grad_x = jax.grad(lambda x: V(x, 0.15))(jnp.asarray([0.5]))   # traced through: dV/dx = 6 per unit
     np.testing.assert_allclose(np.asarray(grad_x), [6.0], rtol=1e-5)

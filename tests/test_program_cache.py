@@ -69,7 +69,7 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else(field
     every fresh process: 5-40 ms on this project's 2-core CPU, about 1 s of a warm sweep's
     start in all before they were taken out); a second run in that process compiles
     nothing, and evaluating one of its policies compiles only the trajectory's program.
-    Nor does it import scipy, as jax.export's set-up of LAPACK would (0.22-0.26 s of a
+    Nor does it import scipy, as jax.export's set-up of LAPACK would (0.12-0.22 s of a
     warm sweep); a program that calls LAPACK, loaded and lowered in that process
     afterwards, still gets it set up, and inverts its matrix."""
     import json
@@ -79,7 +79,7 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else(field
     first = run(Config(**fields), seeds=seeds)  # its programs on disk, in this session's cache
     one = jax.sharding.SingleDeviceSharding(jax.devices()[0])
     inverse = program_cache.export(jnp.linalg.inv, (jax.ShapeDtypeStruct((3, 3), np.float32),), one, one)
-    key = f"test-lapack-inverse-{os.getpid()}"
+    key = "test-lapack-inverse"  # one file, rewritten by each session
     assert program_cache.store(key, [inverse])
     probe = ("import json, sys\nfrom helpers import xla_compiles\nfrom prl_jax.config import Config\n"
              "from prl_jax.execution import run\nconfig, seeds = Config(**json.loads(sys.argv[1])), int(sys.argv[2])\n"
@@ -110,12 +110,10 @@ def test_a_fresh_process_compiles_the_runs_three_programs_and_nothing_else(field
     np.testing.assert_allclose(np.asarray(inverted) @ [[2, 1, 0], [0, 3, 1], [1, 0, 4]], np.eye(3), atol=1e-5)
 
 
-def test_only_a_module_that_names_no_lapack_kernel_skips_its_set_up():
+def test_a_module_calls_lapack_when_it_names_any_kernel_jaxlib_registers_for_it():
     """The check that lets ``lower_exported`` skip jax.export's LAPACK set-up (skipped
     for a program that calls LAPACK, the kernel crashes the process): every kernel
     jaxlib registers counts, ``lapack_*`` or not."""
-    import jax
-    import jax.numpy as jnp
     m, v = jax.ShapeDtypeStruct((3, 3), np.float32), jax.ShapeDtypeStruct((3,), np.float32)
     module = lambda f, *args: jax.export.export(jax.jit(f))(*args).mlir_module_serialized
     assert program_cache._calls_lapack(module(jnp.linalg.inv, m))
