@@ -393,11 +393,12 @@ def value_from_critic(q_fn: Callable[[Array, Array], Array], policy_fn: Policy) 
 
 
 def value_from_grid(grid) -> ValueFn:
-    """V(x, t) from an ``optimal.ValueGrid``: multilinear in x, linear in t between steps;
-    one compiled program per shape and dtype of (x, t) (eagerly, the interpolation compiles about 50
-    small ones in every fresh process), the grid one of its arguments. JAX arrays and
-    Python numbers are passed as they are; other inputs (lists, numpy arrays) go through
-    numpy, since ``jnp.asarray`` compiles a small program of its own for each."""
+    """V(x, t) from an ``optimal.ValueGrid``: multilinear in x, linear in t between steps.
+
+    One compiled program per shape and dtype of (x, t), with the grid among its arguments
+    (op by op, the interpolation compiled about 50 small programs in every fresh process).
+    JAX arrays and Python numbers are passed as they are; other inputs (lists, numpy
+    arrays) go through numpy, since ``jnp.asarray`` compiles a small program for each."""
     arg = lambda a: a if isinstance(a, (jax.Array, int, float)) else _xp(a).asarray(a)
     return lambda x, t: _grid_value(grid, arg(x), arg(t))
 
