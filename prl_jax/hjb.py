@@ -28,6 +28,7 @@ takes the better of the two, which is always a feasible value.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from functools import partial
 from typing import NamedTuple
@@ -66,8 +67,7 @@ def _xp(*values):
 
 def _points(system: HybridSystem, params: PlantParams, xs, ts):
     """(P, n_x) states and (P,) times in the plant's dtype, checked (``_xp``)."""
-    traced = _traced(xs, ts)
-    xp = jnp if traced else np
+    xp = _xp(xs, ts)
     dtype = _dtype(params)
     xs = xp.asarray(xs, dtype)
     if xs.ndim == 1 and system.n_x == 1:
@@ -79,7 +79,7 @@ def _points(system: HybridSystem, params: PlantParams, xs, ts):
     if ts.ndim > 1 or (ts.ndim == 1 and ts.shape[0] != xs.shape[0]):
         raise ValueError(f"plant {system.name!r}: ts must be a scalar or have shape (P,) = "
                          f"({xs.shape[0]},), got {tuple(ts.shape)}")
-    if not traced:  # concrete points only (under a trace there is nothing to look at)
+    if xp is np:  # concrete points only (under a trace there is nothing to look at)
         for name, a, what in (("xs", xs, "states"), ("ts", ts, "times")):
             rows = np.flatnonzero(~np.isfinite(a.reshape(a.shape[:1] + (-1,))).all(axis=-1))
             if rows.size:
@@ -473,11 +473,11 @@ def along_trajectory(value_fn: ValueFn, system: HybridSystem, params: PlantParam
 
 @jax.jit
 def _grid(axes, ts):
-    """``on_grid``'s points (G, n_x) on the axes' product grid, and every (point, time)
-    pair, flat, in one program (as eager operations, about 20 small ones)."""
+    """Every (point, time) pair of ``on_grid``, flat: the points of the axes' product
+    grid, repeated per time, in one program (as eager operations, about 20 small ones)."""
     pts = jnp.stack([m.ravel() for m in jnp.meshgrid(*axes, indexing="ij")], axis=-1)
     xs = jnp.broadcast_to(pts, (ts.shape[0],) + pts.shape).reshape(-1, pts.shape[1])
-    return pts, xs, jnp.repeat(ts, pts.shape[0])
+    return xs, jnp.repeat(ts, pts.shape[0])
 
 
 @partial(jax.jit, static_argnames="value_fn")
@@ -485,11 +485,10 @@ def _values(xs, ts, *, value_fn):
     return jax.vmap(value_fn)(xs, ts)
 
 
-@partial(jax.jit, static_argnames="n_points")
-def _on_grid_shapes(xs, ts, r, v, modes, *, n_points):
+@partial(jax.jit, static_argnames="shape")
+def _on_grid_shapes(xs, r, v, modes, *, shape):
     """``on_grid``'s flat results as (n_t, n_points, ...) arrays, in one program."""
-    shape = (ts.shape[0], n_points)
-    return xs.reshape(shape + xs.shape[1:]), ts, r.reshape(shape), v.reshape(shape), modes.reshape(shape)
+    return xs.reshape(shape + xs.shape[1:]), r.reshape(shape), v.reshape(shape), modes.reshape(shape)
 
 
 class GridResiduals(NamedTuple):
@@ -521,7 +520,7 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
     # in one fused program with the rest, a 2-D plant's points moved by a rounding
     axes = tuple(jnp.linspace(lo[i], hi[i], n) for i, n in enumerate(counts))
     ts = jnp.linspace(0.0, t_max, n_t).astype(axes[0].dtype)
-    pts, xs, tt = _grid(axes, ts)
+    xs, tt = _grid(axes, ts)
     if kind == "hjb":
         terms = hjb_terms(value_fn, system, params, xs, tt, policy=policy, **kwargs)
         r, v = terms.residual, terms.value
@@ -531,4 +530,5 @@ def on_grid(value_fn: ValueFn, system: HybridSystem, params: PlantParams, lo, hi
     else:
         raise ValueError(f"kind must be 'hjb' or 'bellman', got {kind!r}")
     modes = _modes(params, xs, system=system)
-    return GridResiduals(*_on_grid_shapes(xs, ts, r, v, modes, n_points=pts.shape[0]))
+    xs, r, v, modes = _on_grid_shapes(xs, r, v, modes, shape=(n_t, math.prod(counts)))
+    return GridResiduals(xs, ts, r, v, modes)
