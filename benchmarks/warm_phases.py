@@ -11,10 +11,13 @@ same ``main``), with timers around ``cli.plan``, ``execution._programs`` and
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
 import tempfile
+
+from warm_start import sweep_arguments, sweep_flags  # benchmarks/ is the script's own directory
 
 DRIVER = r'''
 import json, os, sys, time
@@ -50,17 +53,11 @@ os._exit(0)
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--plant", default="fo")
-    p.add_argument("--actor", default="rl")
-    p.add_argument("--seeds", type=int, default=5)
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--repeat", type=int, default=3)
+    sweep_arguments(p)
     args = p.parse_args()
-    import json
     with tempfile.TemporaryDirectory() as tmp:
         env = {**os.environ, "PRL_JAX_CACHE": os.path.join(tmp, "cache")}
-        sweep = ["--plant", args.plant, "--actor", args.actor, "--seeds", str(args.seeds), "--episodes",
-                 str(args.episodes), "--no-reference", "--no-figures", "--quiet"]
+        sweep = sweep_flags(args)
         rows = []
         for i in range(args.repeat + 1):  # the first fills the cache
             out = os.path.join(tmp, f"out{i}")

@@ -36,13 +36,25 @@ def timed(cmd: list[str], env: dict, cwd: str) -> float:
     return time.perf_counter() - t0
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def sweep_arguments(p: argparse.ArgumentParser) -> None:
+    """The measured sweep's options (also ``warm_phases.py``'s)."""
     p.add_argument("--plant", default="fo")
     p.add_argument("--actor", default="rl")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--episodes", type=int, default=200)
     p.add_argument("--repeat", type=int, default=3)
+
+
+def sweep_flags(args) -> list[str]:
+    """The sweep's command-line flags for those options: one group, no reference, no
+    figures, quiet."""
+    return ["--plant", args.plant, "--actor", args.actor, "--seeds", str(args.seeds), "--episodes",
+            str(args.episodes), "--no-reference", "--no-figures", "--quiet"]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sweep_arguments(p)
     p.add_argument("--figure", default=None, help="write a bar chart of the rest against the floors here")
     p.add_argument("--target", type=float, default=1.5, help="the target for the rest, in seconds (issue 19)")
     p.add_argument("--against", default=None, metavar="DIR",
@@ -54,9 +66,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         # each checkout a cache of its own; ``python -m`` takes prl_jax from the working directory
         envs = {name: {**os.environ, "PRL_JAX_CACHE": str(Path(tmp) / f"cache{i}")} for i, name in enumerate(trees)}
-        sweep = [sys.executable, "-m", "prl_jax.sweep", "--plant", args.plant, "--actor", args.actor,
-                 "--seeds", str(args.seeds), "--episodes", str(args.episodes), "--no-reference",
-                 "--no-figures", "--quiet"]
+        sweep = [sys.executable, "-m", "prl_jax.sweep", *sweep_flags(args)]
 
         def one(tree: str, label: str) -> dict:
             out, env = Path(tmp) / "out", envs[tree]
